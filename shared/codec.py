@@ -1,0 +1,129 @@
+"""msgpack wire format for message models.
+
+A payload is a msgpack array `[type_name, schema_version, fields]`; numpy arrays inside `fields`
+travel as maps `{"__nd__": 1, "dtype": str, "shape": [..], "data": bytes}` so any msgpack reader
+can rebuild them. Decoding never trusts the sender: sizes are checked before anything is allocated,
+and every failure (truncated, malformed, wrong type or version, out-of-range value) raises the one
+`DecodeError`, which node code logs, counts and drops.
+"""
+
+from __future__ import annotations
+
+from typing import Any, TypeVar
+
+import msgpack
+import numpy as np
+from pydantic import BaseModel, ValidationError
+
+from shared.arrays import MAX_ARRAY_BYTES, WIRE_DTYPES
+
+M = TypeVar("M", bound=BaseModel)
+
+MAX_PAYLOAD_BYTES = 64 * 1024 * 1024
+_ND = "__nd__"
+
+
+class DecodeError(ValueError):
+    """A payload that cannot become a valid message. `reason` is short and loggable."""
+
+    def __init__(self, reason: str, model: str = "?") -> None:
+        super().__init__(f"{model}: {reason}")
+        self.reason = reason
+        self.model = model
+
+
+class EncodeError(ValueError):
+    """A message that cannot be put on the wire (e.g. an array of a forbidden dtype)."""
+
+
+def _pack_default(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        if obj.dtype.name not in WIRE_DTYPES:
+            raise EncodeError(f"array dtype {obj.dtype} not allowed on the wire")
+        arr = np.ascontiguousarray(obj)
+        return {_ND: 1, "dtype": arr.dtype.str, "shape": list(arr.shape), "data": arr.tobytes()}
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, tuple):
+        return list(obj)
+    raise EncodeError(f"cannot encode {type(obj).__name__}")
+
+
+def _unpack_array(d: dict) -> np.ndarray:
+    try:
+        dtype = np.dtype(d["dtype"])
+        shape = d["shape"]
+        data = d["data"]
+    except (KeyError, TypeError) as exc:
+        raise DecodeError(f"array map malformed: {exc}") from None
+    if dtype.name not in WIRE_DTYPES:
+        raise DecodeError(f"array dtype {dtype} not allowed")
+    if not isinstance(shape, list) or len(shape) > 8 or not all(isinstance(s, int) and s >= 0 for s in shape):
+        raise DecodeError(f"array shape {shape!r} invalid")
+    n = 1
+    for s in shape:
+        n *= s
+        if n * dtype.itemsize > MAX_ARRAY_BYTES:
+            raise DecodeError(f"array claims {n * dtype.itemsize} bytes, limit {MAX_ARRAY_BYTES}")
+    if not isinstance(data, bytes) or len(data) != n * dtype.itemsize:
+        got = len(data) if isinstance(data, bytes) else type(data).__name__
+        raise DecodeError(f"array data is {got} bytes, shape {shape} needs {n * dtype.itemsize}")
+    return np.frombuffer(data, dtype=dtype).reshape(shape)
+
+
+def _object_hook(d: dict) -> Any:
+    if d.get(_ND) == 1:
+        return _unpack_array(d)
+    return d
+
+
+def type_name(model: type[BaseModel]) -> str:
+    return model.__name__
+
+
+def encode(msg: BaseModel) -> bytes:
+    """Message -> bytes. Raises EncodeError for content that has no wire form."""
+    fields = msg.model_dump(mode="python")
+    version = getattr(type(msg), "SCHEMA_VERSION", 1)
+    try:
+        return msgpack.packb([type_name(type(msg)), version, fields], default=_pack_default, use_bin_type=True)
+    except (TypeError, ValueError, OverflowError) as exc:
+        if isinstance(exc, EncodeError):
+            raise
+        raise EncodeError(str(exc)) from exc
+
+
+def decode(data: bytes | bytearray | memoryview, model: type[M]) -> M:
+    """bytes -> validated message of `model`, or DecodeError with the reason."""
+    name = type_name(model)
+    if len(data) > MAX_PAYLOAD_BYTES:
+        raise DecodeError(f"payload is {len(data)} bytes, limit {MAX_PAYLOAD_BYTES}", name)
+    try:
+        obj = msgpack.unpackb(
+            data,
+            raw=False,
+            object_hook=_object_hook,
+            strict_map_key=True,
+            max_bin_len=MAX_PAYLOAD_BYTES,
+            max_str_len=1024 * 1024,
+            max_array_len=1_000_000,
+            max_map_len=100_000,
+        )
+    except DecodeError as exc:
+        raise DecodeError(exc.reason, name) from None
+    except Exception as exc:  # msgpack raises several unrelated types for bad input
+        raise DecodeError(f"not msgpack: {type(exc).__name__}: {exc}", name) from None
+    if not (isinstance(obj, list) and len(obj) == 3 and isinstance(obj[0], str) and isinstance(obj[2], dict)):
+        raise DecodeError("envelope is not [type, version, fields]", name)
+    got_type, version, fields = obj
+    if got_type != name:
+        raise DecodeError(f"payload is a {got_type}, expected {name}", name)
+    want = getattr(model, "SCHEMA_VERSION", 1)
+    if version != want:
+        raise DecodeError(f"schema version {version!r}, this build speaks {want}", name)
+    try:
+        return model.model_validate(fields)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        loc = ".".join(str(p) for p in first["loc"]) or "<root>"
+        raise DecodeError(f"field {loc}: {first['msg']} ({exc.error_count()} error(s))", name) from None

@@ -1,0 +1,73 @@
+"""Every Zenoh key expression the system uses, built in one place.
+
+Data:      ezreal/<robot>/<stream>            e.g. ezreal/scout/camera/rgb
+Presence:  ezreal/<robot>/alive/<role>/<impl>  (liveliness tokens)
+Health:    ezreal/<robot>/health/<role>/<impl> (queryable)
+Queries:   ezreal/<robot>/memory/reid
+Ownership: ezreal/<robot>/lease/<role>         (queryable held by the active implementation)
+"""
+
+from __future__ import annotations
+
+import re
+
+PREFIX = "ezreal"
+_CHUNK = re.compile(r"^[A-Za-z0-9_\-]+$")
+
+
+def _check(kind: str, value: str) -> str:
+    if not _CHUNK.match(value):
+        raise ValueError(f"{kind} {value!r} must be letters, digits, '_' or '-'")
+    return value
+
+
+def stream(robot: str, name: str) -> str:
+    """Key of a data stream; `name` may hold '/' (camera/rgb) but no wildcards."""
+    for part in name.split("/"):
+        _check("stream part", part)
+    return f"{PREFIX}/{_check('robot', robot)}/{name}"
+
+
+def alive(robot: str, role: str, impl: str) -> str:
+    return f"{PREFIX}/{_check('robot', robot)}/alive/{_check('role', role)}/{_check('impl', impl)}"
+
+
+def alive_pattern(robot: str, role: str = "*") -> str:
+    role_part = "*" if role == "*" else _check("role", role)
+    return f"{PREFIX}/{_check('robot', robot)}/alive/{role_part}/*"
+
+
+def parse_alive(key: str) -> tuple[str, str, str]:
+    """ezreal/<robot>/alive/<role>/<impl> -> (robot, role, impl)."""
+    parts = key.split("/")
+    if len(parts) != 5 or parts[0] != PREFIX or parts[2] != "alive":
+        raise ValueError(f"{key!r} is not a liveliness key")
+    return parts[1], parts[3], parts[4]
+
+
+def health(robot: str, role: str, impl: str) -> str:
+    return f"{PREFIX}/{_check('robot', robot)}/health/{_check('role', role)}/{_check('impl', impl)}"
+
+
+def health_pattern(robot: str) -> str:
+    return f"{PREFIX}/{_check('robot', robot)}/health/*/*"
+
+
+def reid(robot: str) -> str:
+    return f"{PREFIX}/{_check('robot', robot)}/memory/reid"
+
+
+def lease(robot: str, role: str) -> str:
+    return f"{PREFIX}/{_check('robot', robot)}/lease/{_check('role', role)}"
+
+
+def all_streams(robot: str) -> str:
+    return f"{PREFIX}/{_check('robot', robot)}/**"
+
+
+def stream_of(robot: str, key: str) -> str:
+    """Inverse of stream(): the stream name of a data key."""
+    head = f"{PREFIX}/{robot}/"
+    if not key.startswith(head):
+        raise ValueError(f"{key!r} is not under {head}")
+    return key[len(head):]

@@ -1,0 +1,425 @@
+"""One pydantic model per stream: the only contract between services.
+
+Every model carries `stamp` (seconds on the service clock: wall time on the robot, simulated time in
+lockstep), `frame_id` (the frame its geometry is expressed in) and, where the data derives from a
+camera frame, `seq` (that frame's sequence number) so any output traces back to its input. Units are
+SI, angles radians. Validation rejects what a downstream service could not act on safely (NaN
+velocities, negative image sizes, a pixel buffer that does not match its header).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Any, ClassVar, Literal
+
+import cv2
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from shared.arrays import ndarray_field
+from shared.geometry import SE3
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+NonNegFinite = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+Seq = Annotated[int, Field(ge=0, le=2**62)]
+MAX_IMAGE_SIDE = 8192
+
+
+class Message(BaseModel):
+    """Base of every stream model. SCHEMA_VERSION bumps on any incompatible field change."""
+
+    model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True, validate_assignment=False)
+    SCHEMA_VERSION: ClassVar[int] = 1
+
+    stamp: NonNegFinite = 0.0
+    frame_id: str = Field(default="", max_length=128)
+
+
+class Pose(BaseModel):
+    """A 6-DoF pose on the wire: position (m) and unit quaternion (x, y, z, w)."""
+
+    model_config = ConfigDict(extra="forbid")
+    position: tuple[Finite, Finite, Finite] = (0.0, 0.0, 0.0)
+    orientation: tuple[Finite, Finite, Finite, Finite] = (0.0, 0.0, 0.0, 1.0)
+
+    @model_validator(mode="after")
+    def _unit_quaternion(self) -> Pose:
+        n = math.sqrt(sum(c * c for c in self.orientation))
+        if not 0.9 < n < 1.1:
+            raise ValueError(f"orientation {self.orientation} is not a unit quaternion (norm {n:.3f})")
+        return self
+
+    @staticmethod
+    def from_se3(T: SE3) -> Pose:
+        return Pose(position=tuple(float(c) for c in T.t), orientation=tuple(float(c) for c in T.q))
+
+    def to_se3(self) -> SE3:
+        return SE3(np.array(self.position), np.array(self.orientation))
+
+
+Vec3 = tuple[Finite, Finite, Finite]
+
+
+# --- camera -------------------------------------------------------------------------------------
+
+
+class Image(Message):
+    """camera/rgb: raw rgb8 between processes on one host, JPEG across a network link."""
+
+    STREAM: ClassVar[str] = "camera/rgb"
+    seq: Seq
+    width: int = Field(ge=1, le=MAX_IMAGE_SIDE)
+    height: int = Field(ge=1, le=MAX_IMAGE_SIDE)
+    encoding: Literal["rgb8", "jpeg"] = "rgb8"
+    data: bytes
+
+    @model_validator(mode="after")
+    def _buffer_matches_header(self) -> Image:
+        if self.encoding == "rgb8" and len(self.data) != self.width * self.height * 3:
+            raise ValueError(
+                f"rgb8 buffer is {len(self.data)} bytes, header says {self.width}x{self.height}x3"
+            )
+        if self.encoding == "jpeg" and not self.data.startswith(b"\xff\xd8"):
+            raise ValueError("jpeg payload lacks the SOI marker")
+        return self
+
+    @staticmethod
+    def from_array(rgb: np.ndarray, *, seq: int, stamp: float, frame_id: str = "camera_optical",
+                   jpeg_quality: int | None = None) -> Image:
+        h, w = rgb.shape[:2]
+        if jpeg_quality is None:
+            return Image(seq=seq, stamp=stamp, frame_id=frame_id, width=w, height=h, encoding="rgb8",
+                         data=np.ascontiguousarray(rgb, dtype=np.uint8).tobytes())
+        ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
+                               [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])
+        if not ok:
+            raise ValueError("JPEG encoding failed")
+        return Image(seq=seq, stamp=stamp, frame_id=frame_id, width=w, height=h, encoding="jpeg",
+                     data=buf.tobytes())
+
+    def to_array(self) -> np.ndarray:
+        """(H, W, 3) uint8 RGB, whatever the wire encoding."""
+        if self.encoding == "rgb8":
+            return np.frombuffer(self.data, np.uint8).reshape(self.height, self.width, 3)
+        bgr = cv2.imdecode(np.frombuffer(self.data, np.uint8), cv2.IMREAD_COLOR)
+        if bgr is None or bgr.shape[:2] != (self.height, self.width):
+            raise ValueError("JPEG payload does not decode to the declared size")
+        return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+class DepthImage(Message):
+    """camera/depth: metric depth along the optical axis (m); inf where nothing returned."""
+
+    STREAM: ClassVar[str] = "camera/depth"
+    seq: Seq
+    depth: ndarray_field("float32", ndim=2)
+
+    @model_validator(mode="after")
+    def _no_nan_or_negative(self) -> DepthImage:
+        d = self.depth
+        if d.shape[0] < 1 or d.shape[1] < 1 or max(d.shape) > MAX_IMAGE_SIDE:
+            raise ValueError(f"depth size {d.shape} out of range")
+        if np.isnan(d).any() or (d < 0).any():
+            raise ValueError("depth holds NaN or negative values")
+        return self
+
+
+class Segmentation(Message):
+    """camera/segmentation: simulator ground-truth class per pixel (sim only; the oracle encoder's
+    input and the training labels of the compact encoder). `classes[label]` names each label."""
+
+    STREAM: ClassVar[str] = "camera/segmentation"
+    seq: Seq
+    labels: ndarray_field("uint8", ndim=2)
+    classes: list[str] = Field(default_factory=list, max_length=256)
+
+
+class CameraInfo(Message):
+    """camera/info: intrinsics and the optical frame's pose in base_link (its extrinsics)."""
+
+    STREAM: ClassVar[str] = "camera/info"
+    width: int = Field(ge=1, le=MAX_IMAGE_SIDE)
+    height: int = Field(ge=1, le=MAX_IMAGE_SIDE)
+    K: tuple[Finite, Finite, Finite, Finite, Finite, Finite, Finite, Finite, Finite]
+    T_base_camera: Pose
+
+    @model_validator(mode="after")
+    def _positive_focal(self) -> CameraInfo:
+        if self.K[0] <= 0 or self.K[4] <= 0:
+            raise ValueError(f"focal lengths fx={self.K[0]} fy={self.K[4]} must be positive")
+        return self
+
+
+# --- base ---------------------------------------------------------------------------------------
+
+
+class Odometry(Message):
+    """odom: base_link pose in the odom frame and its body-frame velocity."""
+
+    STREAM: ClassVar[str] = "odom"
+    seq: Seq = 0
+    pose: Pose
+    linear: Finite = 0.0
+    angular: Finite = 0.0
+
+
+MAX_LINEAR = 5.0
+MAX_ANGULAR = 5.0
+
+
+class Twist(Message):
+    """cmd_vel: body-frame command. `seq` is the camera frame the command answers (lockstep)."""
+
+    STREAM: ClassVar[str] = "cmd_vel"
+    linear: Annotated[float, Field(ge=-MAX_LINEAR, le=MAX_LINEAR, allow_inf_nan=False)] = 0.0
+    angular: Annotated[float, Field(ge=-MAX_ANGULAR, le=MAX_ANGULAR, allow_inf_nan=False)] = 0.0
+    seq: Seq | None = None
+    source: str = Field(default="", max_length=64)
+
+
+class BaseStatus(Message):
+    """base/status: what the base reports about itself and what the driver thinks of the link."""
+
+    STREAM: ClassVar[str] = "base/status"
+    driver: str = Field(max_length=32)
+    battery_voltage: NonNegFinite | None = None
+    control_mode: str = Field(default="unknown", max_length=32)
+    error_code: int = Field(default=0, ge=0, le=0xFFFF)
+    error_bits: list[str] = Field(default_factory=list, max_length=32)
+    rc_override: bool = False
+    estop: bool = False
+    faults: list[str] = Field(default_factory=list, max_length=64)
+    commanded_linear: Finite = 0.0
+    commanded_angular: Finite = 0.0
+
+
+class EmergencyStop(Message):
+    """base/estop: latch (engage=True) or clear the emergency stop in the base driver."""
+
+    STREAM: ClassVar[str] = "base/estop"
+    engage: bool
+    reason: str = Field(default="", max_length=200)
+
+
+# --- task ---------------------------------------------------------------------------------------
+
+
+class Goal(Message):
+    """goal: the text prompt naming the target, and the episode it belongs to."""
+
+    STREAM: ClassVar[str] = "goal"
+    prompt: str = Field(min_length=1, max_length=200)
+    episode_id: str = Field(default="", max_length=64)
+    target_kind: str | None = Field(default=None, max_length=64)  # sim only: for the oracle encoder
+
+
+class Clock(Message):
+    """clock: simulated time, published by the simulated driver each lockstep step."""
+
+    STREAM: ClassVar[str] = "clock"
+    step: int = Field(ge=0)
+    lockstep: bool = True
+
+
+class EpisodeEvent(Message):
+    """episode/events: simulator ground truth, for evaluation only; no service may act on it."""
+
+    STREAM: ClassVar[str] = "episode/events"
+    seq: Seq
+    kind: Literal["start", "step", "end"] = "step"
+    scenario: str = Field(default="", max_length=32)
+    seed: int = 0
+    robot_pose: Pose
+    target_position: Vec3
+    target_distance: NonNegFinite
+    target_visible_px: int = Field(ge=0)
+    target_visible_fraction: Annotated[float, Field(ge=0.0, le=1.0)]
+    collision: bool = False
+    collisions: int = Field(default=0, ge=0)
+    reason: str = Field(default="", max_length=200)
+
+
+# --- perception ---------------------------------------------------------------------------------
+
+
+class LevelSaliency(BaseModel):
+    model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True)
+    rows: int = Field(ge=1, le=256)
+    cols: int = Field(ge=1, le=256)
+    raw: ndarray_field("float32", ndim=2, finite=True)
+    fused: ndarray_field("float32", ndim=2, finite=True) | None = None
+
+    @model_validator(mode="after")
+    def _shapes(self) -> LevelSaliency:
+        for name in ("raw", "fused"):
+            a = getattr(self, name)
+            if a is not None and a.shape != (self.rows, self.cols):
+                raise ValueError(f"{name} has shape {a.shape}, expected ({self.rows}, {self.cols})")
+        return self
+
+
+class Saliency(Message):
+    """perception/saliency: every pyramid level's tile scores, raw and fused, finest first."""
+
+    STREAM: ClassVar[str] = "perception/saliency"
+    seq: Seq
+    prompt: str = Field(max_length=200)
+    levels: list[LevelSaliency] = Field(min_length=1, max_length=8)
+
+
+class LevelStats(BaseModel):
+    """Per-level visibility evidence (method §4): mu, sigma and the sparsity ratio r = max/mu."""
+
+    model_config = ConfigDict(extra="forbid")
+    level: int = Field(ge=0, le=8)
+    mu: Finite
+    sigma: NonNegFinite
+    r: Finite
+    max: Finite
+    passed: bool
+
+
+Visibility = Literal["visible", "partial", "occluded"]
+
+
+class TargetObservation(Message):
+    """perception/target: where the prompted target is, and whether it is seen at all."""
+
+    STREAM: ClassVar[str] = "perception/target"
+    seq: Seq
+    prompt: str = Field(max_length=200)
+    visibility: Visibility
+    direction_world: Vec3
+    bearing_world: Finite
+    bearing_camera: Finite
+    anchor: tuple[int, int]
+    anchor_pixel: tuple[Finite, Finite]
+    anchor_score: Finite
+    level_stats: list[LevelStats] = Field(max_length=8)
+    descriptor: ndarray_field("float32", ndim=1, finite=True)
+    encoder: str = Field(max_length=200)
+    robot_pose: Pose
+    latency_ms: NonNegFinite = 0.0
+    depth_at_anchor: NonNegFinite | None = None
+    fills_view: bool = False
+
+    @model_validator(mode="after")
+    def _unit_direction(self) -> TargetObservation:
+        n = math.sqrt(sum(c * c for c in self.direction_world))
+        if not 0.99 < n < 1.01:
+            raise ValueError(f"direction_world norm {n:.3f} is not 1")
+        if self.descriptor.size > 4096:
+            raise ValueError("descriptor longer than 4096")
+        return self
+
+
+# --- memory -------------------------------------------------------------------------------------
+
+
+class Heading(Message):
+    """memory/heading: the heading the planner should follow, and how much to trust it."""
+
+    STREAM: ClassVar[str] = "memory/heading"
+    seq: Seq
+    source: Literal["live", "fused", "none"]
+    direction_world: Vec3 = (1.0, 0.0, 0.0)
+    bearing_world: Finite = 0.0
+    confidence: Annotated[float, Field(ge=0.0, le=1.0)] = 0.0
+    keyframe_count: int = Field(default=0, ge=0)
+    newest_keyframe_age: NonNegFinite | None = None
+    newest_keyframe_pose: Pose | None = None
+    impl: str = Field(default="", max_length=64)
+
+
+class ReidRequest(BaseModel):
+    """Query payload for ezreal/<robot>/memory/reid: candidate tiles to check against keyframes."""
+
+    model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True)
+    SCHEMA_VERSION: ClassVar[int] = 1
+    embeddings: ndarray_field("float32", ndim=2, finite=True)
+    prompt_scores: list[Finite]
+
+    @model_validator(mode="after")
+    def _paired(self) -> ReidRequest:
+        if self.embeddings.shape[0] != len(self.prompt_scores):
+            raise ValueError(f"{self.embeddings.shape[0]} embeddings but {len(self.prompt_scores)} scores")
+        if self.embeddings.shape[0] > 512:
+            raise ValueError("at most 512 candidates per query")
+        return self
+
+
+class ReidVerdict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    consistency: Finite
+    prompt_score: Finite
+    is_target: bool
+    reason: str = ""
+
+
+class ReidReply(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    SCHEMA_VERSION: ClassVar[int] = 1
+    verdicts: list[ReidVerdict]
+    keyframe_count: int = Field(ge=0)
+
+
+# --- planner ------------------------------------------------------------------------------------
+
+
+class OccupancyGrid(Message):
+    """planner/grid: a window of the occupancy map; cells -1 unknown, 0 free, 100 occupied."""
+
+    STREAM: ClassVar[str] = "planner/grid"
+    seq: Seq
+    resolution: Annotated[float, Field(gt=0.0, le=10.0, allow_inf_nan=False)]
+    origin: tuple[Finite, Finite]
+    cells: ndarray_field("int8", ndim=2)
+
+    @model_validator(mode="after")
+    def _size(self) -> OccupancyGrid:
+        if max(self.cells.shape) > 16384:
+            raise ValueError(f"grid {self.cells.shape} too large")
+        return self
+
+
+BehaviourState = Literal["IDLE", "PURSUE", "MAINTAIN", "ACTIVE_SEARCH", "FALLBACK", "ARRIVED", "TIMEOUT"]
+
+
+class PlannerState(Message):
+    """planner/state: behaviour state, why it was entered, and what the robot is heading for."""
+
+    STREAM: ClassVar[str] = "planner/state"
+    seq: Seq
+    state: BehaviourState
+    reason: str = Field(default="", max_length=300)
+    frontier: tuple[Finite, Finite] | None = None
+    goal: tuple[Finite, Finite] | None = None
+    path: ndarray_field("float32", ndim=2, finite=True) | None = None
+    frontiers_searched: int = Field(default=0, ge=0)
+
+
+# --- service health -----------------------------------------------------------------------------
+
+
+class Health(Message):
+    """Reply of a service's health queryable: counters that `ezreal status` shows."""
+
+    STREAM: ClassVar[str] = "health"
+    role: str
+    impl: str
+    pid: int = 0
+    uptime_s: NonNegFinite = 0.0
+    msgs_in: int = 0
+    msgs_out: int = 0
+    drops: int = 0
+    decode_errors: int = 0
+    loop_period_ms: NonNegFinite = 0.0
+    latency_ms: NonNegFinite = 0.0
+    rates_hz: dict[str, NonNegFinite] = Field(default_factory=dict)
+    extra: dict[str, Any] = Field(default_factory=dict)
+
+
+ALL_MODELS: tuple[type[BaseModel], ...] = (
+    Image, DepthImage, Segmentation, CameraInfo, Odometry, Twist, BaseStatus, EmergencyStop, Goal, Clock, EpisodeEvent,
+    Saliency, TargetObservation, Heading, OccupancyGrid, PlannerState, Health, ReidRequest, ReidReply,
+)
