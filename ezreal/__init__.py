@@ -1,0 +1,1 @@
+"""The `ezreal` command line: operate, inspect and benchmark the EZREAL services."""

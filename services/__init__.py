@@ -1,0 +1,1 @@
+"""EZREAL services: one package per role, each a pure core plus a thin Zenoh node."""

@@ -1,0 +1,1 @@
+"""Base driver: the Scout-Mini CAN driver (scout/) and the simulated robot in MuJoCo worlds (sim/)."""

@@ -1,0 +1,1 @@
+"""Memory: keyframes, heading fusion under occlusion, feature-level re-identification (method §5-7)."""
