@@ -1,0 +1,103 @@
+"""The `memory` config section as a pydantic model: every tunable of keyframes, fusion, re-ID, store.
+
+The documented defaults live in config/defaults/memory.json5; this model validates them (and any user
+override) at start-up, so a typo or an out-of-range value fails before the first frame, naming the
+field. Unknown keys are rejected everywhere (extra="forbid").
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from shared.config import section
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class KeyframeParams(_Strict):
+    """Method §5: when an observation becomes a keyframe, and how many are kept."""
+
+    window_size: int = Field(20, ge=1, le=1000)
+    min_anchor_score: float = Field(0.0, allow_inf_nan=False)
+    anchor_level: int | None = Field(None, ge=0, le=8)
+    min_interval_s: float = Field(0.5, ge=0.0, allow_inf_nan=False)
+    min_distance_m: float = Field(1.0, ge=0.0, allow_inf_nan=False)
+    min_angle_deg: float = Field(3.0, ge=0.0, le=180.0)
+    refresh_interval_s: float = Field(2.0, ge=0.0, allow_inf_nan=False)
+    time_reset_tolerance_s: float = Field(1.0, ge=0.0, allow_inf_nan=False)
+
+    @property
+    def min_angle_rad(self) -> float:
+        return math.radians(self.min_angle_deg)
+
+    @model_validator(mode="after")
+    def _refresh_after_interval(self) -> KeyframeParams:
+        if self.refresh_interval_s < self.min_interval_s:
+            raise ValueError(f"refresh_interval_s={self.refresh_interval_s} < min_interval_s={self.min_interval_s}")
+        return self
+
+
+class TargetPointParams(_Strict):
+    """Optional extension to §6: steer toward a triangulated target point instead of the mean ray."""
+
+    enabled: bool = False
+    min_baseline_m: float = Field(3.0, gt=0.0, allow_inf_nan=False)
+    min_conditioning: float = Field(0.02, gt=0.0, le=0.5)
+    max_range_m: float = Field(500.0, gt=0.0, allow_inf_nan=False)
+
+
+class FusionParams(_Strict):
+    """Method §6: weights, decay and confidence of the fused heading."""
+
+    half_life_s: float = Field(5.0, gt=0.0, allow_inf_nan=False)
+    r_exponent: float = Field(1.0, ge=0.0, le=10.0)
+    sigma_exponent: float = Field(1.0, ge=0.0, le=10.0)
+    saliency_floor: float = Field(1e-6, gt=0.0, le=1.0)
+    max_age_s: float = Field(120.0, gt=0.0, allow_inf_nan=False)
+    confidence_half_life_s: float = Field(10.0, gt=0.0, allow_inf_nan=False)
+    min_resultant: float = Field(1e-6, gt=0.0, lt=1.0)
+    live_smoothing: float = Field(0.0, ge=0.0, lt=1.0)
+    live_confidence: float = Field(1.0, ge=0.0, le=1.0)
+    partial_policy: Literal["fused", "live"] = "fused"
+    partial_live_confidence: float = Field(0.5, ge=0.0, le=1.0)
+    target_point: TargetPointParams = TargetPointParams()
+
+
+class ReidParams(_Strict):
+    """Method §7: a candidate is the target iff prompt score AND descriptor consistency pass."""
+
+    min_prompt_score: float = Field(0.2, allow_inf_nan=False)
+    min_consistency: float = Field(0.8, ge=-1.0, le=1.0)
+    consistency: Literal["max", "weighted_mean"] = "max"
+
+
+class StoreParams(_Strict):
+    """Where and how the window survives a restart (requirement 5)."""
+
+    state_dir: str = Field("~/.local/state/ezreal/memory", min_length=1)
+    fsync: bool = True
+
+
+class NodeParams(_Strict):
+    """The thin node's queueing: every perception/target message is answered, in order."""
+
+    inbox_depth: int = Field(256, ge=2, le=100_000)
+    period_s: float = Field(0.05, gt=0.0, le=10.0)
+
+
+class MemoryConfig(_Strict):
+    keyframes: KeyframeParams = KeyframeParams()
+    fusion: FusionParams = FusionParams()
+    reid: ReidParams = ReidParams()
+    store: StoreParams = StoreParams()
+    node: NodeParams = NodeParams()
+
+
+def memory_config(cfg: dict[str, Any]) -> MemoryConfig:
+    """The validated `memory` section of a loaded config (ConfigError naming the field otherwise)."""
+    return section(cfg, "memory", MemoryConfig)

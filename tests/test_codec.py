@@ -1,0 +1,118 @@
+"""Codec round-trips and rejections, property-based where the input space is large."""
+
+from __future__ import annotations
+
+import math
+
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from shared import messages as m
+from shared.codec import DecodeError, EncodeError, decode, encode
+
+finite = st.floats(min_value=-5.0, max_value=5.0, allow_nan=False, allow_infinity=False)
+
+
+@given(linear=finite, angular=finite, seq=st.one_of(st.none(), st.integers(0, 2**40)),
+       stamp=st.floats(0, 1e10, allow_nan=False))
+def test_twist_round_trip(linear, angular, seq, stamp):
+    msg = m.Twist(linear=linear, angular=angular, seq=seq, stamp=stamp)
+    assert decode(encode(msg), m.Twist) == msg
+
+
+@settings(max_examples=30, deadline=None)
+@given(h=st.integers(1, 40), w=st.integers(1, 40), seed=st.integers(0, 1000))
+def test_depth_and_image_round_trip(h, w, seed):
+    rng = np.random.default_rng(seed)
+    depth = rng.uniform(0, 300, (h, w)).astype(np.float32)
+    depth[0, 0] = np.inf
+    d = decode(encode(m.DepthImage(seq=seed, depth=depth)), m.DepthImage)
+    assert np.array_equal(d.depth, depth) and d.depth.dtype == np.float32
+    rgb = rng.integers(0, 255, (h, w, 3), dtype=np.uint8)
+    img = decode(encode(m.Image.from_array(rgb, seq=1, stamp=0.0)), m.Image)
+    assert np.array_equal(img.to_array(), rgb)
+
+
+def test_jpeg_image_round_trip_is_close():
+    rgb = np.zeros((48, 64, 3), np.uint8)
+    rgb[:, 32:] = (200, 30, 30)
+    img = decode(encode(m.Image.from_array(rgb, seq=1, stamp=0.0, jpeg_quality=95)), m.Image)
+    assert img.encoding == "jpeg"
+    assert np.abs(img.to_array().astype(int) - rgb).mean() < 4
+
+
+@settings(max_examples=200, deadline=None)
+@given(data=st.binary(max_size=64))
+def test_random_bytes_never_escape_as_other_errors(data):
+    try:
+        decode(data, m.Twist)
+    except DecodeError:
+        pass
+
+
+@settings(max_examples=100, deadline=None)
+@given(cut=st.integers(0, 200))
+def test_truncated_payload_rejected(cut):
+    payload = encode(m.DepthImage(seq=3, depth=np.ones((8, 8), np.float32)))
+    cut = min(cut, len(payload) - 1)
+    with pytest.raises(DecodeError):
+        decode(payload[:cut], m.DepthImage)
+
+
+def _envelope(name: str, version: int, fields: dict) -> bytes:
+    return msgpack.packb([name, version, fields], use_bin_type=True)
+
+
+@pytest.mark.parametrize("fields,needle", [
+    ({"linear": math.nan}, "linear"),
+    ({"linear": math.inf}, "linear"),
+    ({"linear": 99.0}, "linear"),
+    ({"angular": "fast"}, "angular"),
+    ({"bogus": 1}, "bogus"),
+])
+def test_out_of_range_twist_rejected_with_field(fields, needle):
+    with pytest.raises(DecodeError) as err:
+        decode(_envelope("Twist", 1, fields), m.Twist)
+    assert needle in err.value.reason
+
+
+def test_wrong_type_and_version_rejected():
+    with pytest.raises(DecodeError, match="expected Twist"):
+        decode(encode(m.Goal(prompt="a tower")), m.Twist)
+    with pytest.raises(DecodeError, match="schema version"):
+        decode(_envelope("Twist", 99, {}), m.Twist)
+
+
+def test_negative_image_size_rejected():
+    with pytest.raises(DecodeError, match="width"):
+        decode(_envelope("Image", 1, {"seq": 0, "width": -640, "height": 480, "data": b""}), m.Image)
+
+
+def test_image_buffer_mismatch_rejected():
+    with pytest.raises(DecodeError, match="buffer"):
+        decode(_envelope("Image", 1, {"seq": 0, "width": 64, "height": 48, "data": b"\0" * 10}), m.Image)
+
+
+def test_ten_gigabyte_array_claim_rejected_without_allocating():
+    claim = {"__nd__": 1, "dtype": "<f4", "shape": [50000, 50000], "data": b"\0" * 16}
+    with pytest.raises(DecodeError, match="claims"):
+        decode(_envelope("DepthImage", 1, {"seq": 0, "depth": claim}), m.DepthImage)
+
+
+def test_object_dtype_rejected_both_ways():
+    claim = {"__nd__": 1, "dtype": "|O", "shape": [1], "data": b"\0" * 8}
+    with pytest.raises(DecodeError, match="dtype"):
+        decode(_envelope("DepthImage", 1, {"seq": 0, "depth": claim}), m.DepthImage)
+    with pytest.raises(EncodeError):
+        encode(m.Health(role="a", impl="b", extra={"x": np.array([object()])}))
+
+
+def test_nan_depth_rejected():
+    d = np.ones((4, 4), np.float32)
+    d[1, 1] = np.nan
+    payload = encode(m.DepthImage.model_construct(seq=0, depth=d, stamp=0.0, frame_id=""))
+    with pytest.raises(DecodeError, match="NaN"):
+        decode(payload, m.DepthImage)

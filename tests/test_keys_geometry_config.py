@@ -1,0 +1,90 @@
+"""Key construction, geometry conventions and config validation."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from shared import keys
+from shared.config import ConfigError, load_config, section
+from shared.geometry import (
+    SE2,
+    SE3,
+    CameraIntrinsics,
+    camera_pose_in_base,
+    quat_from_rpy,
+    quat_from_yaw,
+    quat_to_matrix,
+    world_ray,
+    wrap_angle,
+)
+
+
+def test_keys():
+    assert keys.stream("scout", "camera/rgb") == "ezreal/scout/camera/rgb"
+    assert keys.alive("scout", "memory", "fixed-heading") == "ezreal/scout/alive/memory/fixed-heading"
+    assert keys.parse_alive("ezreal/scout/alive/memory/latest") == ("scout", "memory", "latest")
+    assert keys.stream_of("scout", "ezreal/scout/perception/target") == "perception/target"
+    for bad in ("a/b", "*", "x y", ""):
+        with pytest.raises(ValueError):
+            keys.alive("scout", bad, "impl")
+    with pytest.raises(ValueError):
+        keys.stream("scout", "camera/**")
+
+
+def test_wrap_angle():
+    assert wrap_angle(math.pi) == pytest.approx(-math.pi)
+    assert wrap_angle(3 * math.pi / 2) == pytest.approx(-math.pi / 2)
+    assert np.allclose(wrap_angle(np.array([0.0, 2 * math.pi, -3 * math.pi])), [0.0, 0.0, -math.pi])
+
+
+def test_se2_se3_compose_inverse():
+    a = SE2(1.0, 2.0, 0.5)
+    b = SE2(-0.3, 0.7, -1.2)
+    ab = a.compose(b)
+    back = a.inverse().compose(ab)
+    assert (back.x, back.y, back.yaw) == pytest.approx((b.x, b.y, b.yaw))
+    T = SE3(np.array([1.0, 2.0, 3.0]), quat_from_rpy(0.1, -0.2, 0.3))
+    ident = T.compose(T.inverse())
+    assert np.allclose(ident.t, 0) and np.allclose(quat_to_matrix(ident.q), np.eye(3))
+    assert T.to_se2().yaw == pytest.approx(0.3, abs=0.05)
+
+
+def test_camera_bearing_convention():
+    K = CameraIntrinsics.from_fov(640, 480, 90.0)
+    assert K.bearing_of_pixel(320, 240) == pytest.approx(0.0)
+    assert K.bearing_of_pixel(0, 240) == pytest.approx(math.radians(45))   # left is positive
+    assert K.bearing_of_pixel(640, 240) == pytest.approx(-math.radians(45))
+
+
+def test_world_ray_uses_pose_and_extrinsics():
+    K = CameraIntrinsics.from_fov(640, 480, 90.0)
+    T_bc = camera_pose_in_base((0.2, 0.0, 0.5))
+    T_wb = SE3(np.array([5.0, 5.0, 0.0]), quat_from_yaw(math.pi / 2))
+    d = world_ray(K, T_bc, T_wb, 320, 240)
+    assert np.allclose(d, [0, 1, 0], atol=1e-9)      # robot faces +y
+    d_left = world_ray(K, T_bc, T_wb, 0, 240)
+    assert math.degrees(math.atan2(d_left[1], d_left[0])) == pytest.approx(135.0)
+
+
+def test_config_defaults_and_overrides(tmp_path):
+    from pydantic import BaseModel, ConfigDict, Field
+
+    class Demo(BaseModel):
+        model_config = ConfigDict(extra="forbid")
+        rate_hz: float = Field(10.0, gt=0)
+
+    cfg = load_config(overrides=["demo.rate_hz=5"])
+    assert section(cfg, "demo", Demo).rate_hz == 5
+    with pytest.raises(ConfigError, match=r"demo\.rate_hz"):
+        section(load_config(overrides=["demo.rate_hz=-1"]), "demo", Demo)
+    with pytest.raises(ConfigError, match=r"demo\.typo"):
+        section(load_config(overrides=["demo.typo=1"]), "demo", Demo)
+    bad = tmp_path / "bad.json5"
+    bad.write_text("{ demo: { rate_hz: ")
+    with pytest.raises(ConfigError, match="JSON5"):
+        load_config(bad)
+    with pytest.raises(ConfigError, match=r"section\.key=value"):
+        load_config(overrides=["nonsense"])
