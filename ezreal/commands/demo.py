@@ -1,0 +1,70 @@
+"""`ezreal demo`: the main job. One closed-loop simulated episode, end to end.
+
+Starts the router and the four services as separate processes (simulated driver in lockstep,
+perception with the compact encoder, memory, planner), publishes the goal, runs until the planner
+reports ARRIVED or TIMEOUT (or the simulated time limit), then writes DIR/result.json and
+DIR/trajectory.png and prints a summary. Exits 0 whether the robot arrived or not; non-zero only
+when the system itself failed (a service crashed or never came up).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from ezreal.common import add_config_arguments
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("demo", help="run one closed-loop simulated episode (the main job)", description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--seed", type=int, default=1, help="world seed (default %(default)s)")
+    p.add_argument("--scenario", choices=["open", "short", "long", "mixed"], default="open",
+                   help="occlusion along the approach: none, ~3 s, ~8 s, several (default %(default)s)")
+    p.add_argument("--target", default=None, metavar="KIND",
+                   help="target kind (water_tower, library, radio_mast, statue); default: chosen by the seed")
+    p.add_argument("--prompt", default=None, help="text prompt; default: the target kind's first prompt")
+    p.add_argument("--encoder", default="compact", help="perception encoder: compact, oracle or hf:<name-or-folder>")
+    p.add_argument("--memory-impl", default="fused", choices=["fused", "fixed-heading", "latest"],
+                   help="memory implementation (default %(default)s)")
+    p.add_argument("--max-sim-time", type=float, default=240.0, help="episode time budget in sim seconds")
+    p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder (default %(default)s)")
+    add_config_arguments(p)
+    p.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from ezreal.episode_runner import EpisodeSpec, SystemFault, run_episode
+    from ezreal.world_view import write_trajectory_png
+
+    spec = EpisodeSpec(seed=args.seed, scenario=args.scenario, prompt=args.prompt, target_kind=args.target,
+                       encoder=args.encoder, memory_impl=args.memory_impl, max_sim_time_s=args.max_sim_time,
+                       config=args.config, overrides=args.overrides)
+    tty = sys.stderr.isatty()
+    last = [0.0]
+
+    def progress(line: str) -> None:
+        import time
+
+        if tty:
+            print("\r" + line[:150].ljust(150), end="", file=sys.stderr, flush=True)
+        elif time.monotonic() - last[0] > 5.0:
+            print(line, file=sys.stderr, flush=True)
+            last[0] = time.monotonic()
+
+    try:
+        result = run_episode(spec, args.out, progress)
+    except SystemFault as exc:
+        print(f"\nezreal demo: system fault: {exc}", file=sys.stderr)
+        return 3
+    if tty:
+        print(file=sys.stderr)
+    write_trajectory_png(args.out, spec, result)
+    summary = {k: result.get(k) for k in ("success", "final_distance_m", "path_length_m", "sim_time_s",
+                                          "collisions", "end_reason", "rsr", "rpl_m", "target_kind", "prompt")}
+    summary["events"] = len(result.get("invisibility_events", []))
+    print(json.dumps(summary, indent=2))
+    print(f"wrote {args.out / 'result.json'} and {args.out / 'trajectory.png'}")
+    return 0

@@ -1,0 +1,185 @@
+"""Episode bookkeeping: record what crossed the bus during a simulated episode and score it.
+
+Scoring follows the paper's protocol (method §10b):
+- SR: the episode succeeds when the robot ENDS within `success_radius_m` of the target (ground truth).
+- Invisibility event: the ground-truth target is hidden (fewer than `min_visible_px` pixels) for at
+  least `min_event_s`, after the robot had already observed it. It lasts until the target is
+  visible again in ground truth.
+- RSR: share of events after which the robot re-observes the target (perception says "visible"
+  with a bearing within `bearing_tol_deg` of the truth) while the planner is back in PURSUE,
+  within `recovery_window_s` of the target becoming visible again.
+- RPL: path length from the disappearance to that re-observation.
+These thresholds are parameters of `ScoringConfig`, reported in result.json beside the figures.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import asdict, dataclass, field
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from shared import messages as m
+from shared.geometry import angle_diff
+
+
+class ScoringConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    success_radius_m: float = Field(5.0, gt=0)
+    min_visible_px: int = Field(20, ge=1)
+    min_event_s: float = Field(0.5, ge=0)
+    bearing_tol_deg: float = Field(20.0, gt=0)
+    recovery_window_s: float = Field(30.0, gt=0)
+
+
+@dataclass
+class Step:
+    seq: int
+    t: float
+    x: float
+    y: float
+    yaw: float
+    target: tuple[float, float, float]
+    distance: float
+    visible_px: int
+    collisions: int
+
+
+@dataclass
+class EpisodeLog:
+    """Everything the scorer and the plot need, keyed by camera frame seq."""
+
+    steps: list[Step] = field(default_factory=list)
+    perception: dict[int, tuple[str, float]] = field(default_factory=dict)   # seq -> (visibility, bearing)
+    heading: dict[int, tuple[str, int]] = field(default_factory=dict)         # seq -> (source, keyframes)
+    states: dict[int, str] = field(default_factory=dict)                      # seq -> behaviour state
+    transitions: list[dict] = field(default_factory=list)
+    end_reason: str = ""
+    scenario: str = ""
+    seed: int = 0
+
+
+class EpisodeRecorder:
+    """Bus callbacks that fill an EpisodeLog; thread-safe, cheap (runs in subscriber threads)."""
+
+    def __init__(self) -> None:
+        self.log = EpisodeLog()
+        self._lock = threading.Lock()
+        self.last_state: m.PlannerState | None = None
+
+    def on_event(self, ev: m.EpisodeEvent) -> None:
+        T = ev.robot_pose.to_se3()
+        with self._lock:
+            if self.log.steps and ev.seq <= self.log.steps[-1].seq:
+                return
+            self.log.scenario, self.log.seed = ev.scenario, ev.seed
+            self.log.steps.append(Step(ev.seq, ev.stamp, float(T.t[0]), float(T.t[1]), T.yaw,
+                                       tuple(ev.target_position), ev.target_distance, ev.target_visible_px,
+                                       ev.collisions))
+
+    def on_target(self, obs: m.TargetObservation) -> None:
+        with self._lock:
+            self.log.perception[obs.seq] = (obs.visibility, obs.bearing_world)
+
+    def on_heading(self, h: m.Heading) -> None:
+        with self._lock:
+            self.log.heading[h.seq] = (h.source, h.keyframe_count)
+
+    def on_state(self, st: m.PlannerState) -> None:
+        with self._lock:
+            prev = self.last_state
+            if prev is None or prev.state != st.state:
+                self.log.transitions.append({"seq": st.seq, "t": st.stamp, "from": prev.state if prev else None,
+                                             "to": st.state, "reason": st.reason})
+            self.log.states[st.seq] = st.state
+            self.last_state = st
+
+
+def _path_length(steps: list[Step], i: int, j: int) -> float:
+    return sum(math.hypot(steps[k + 1].x - steps[k].x, steps[k + 1].y - steps[k].y) for k in range(i, j))
+
+
+def _state_at(states: dict[int, str], seq: int) -> str | None:
+    best = None
+    for s, st in states.items():
+        if s <= seq and (best is None or s > best[0]):
+            best = (s, st)
+    return best[1] if best else None
+
+
+def invisibility_events(log: EpisodeLog, cfg: ScoringConfig) -> list[dict]:
+    steps = log.steps
+    events: list[dict] = []
+    seen_once = False
+    i = 0
+    n = len(steps)
+    while i < n:
+        if log.perception.get(steps[i].seq, ("", 0.0))[0] == "visible":
+            seen_once = True
+        hidden = steps[i].visible_px < cfg.min_visible_px
+        if not (hidden and seen_once and i > 0 and steps[i - 1].visible_px >= cfg.min_visible_px):
+            i += 1
+            continue
+        start = i
+        while i < n and steps[i].visible_px < cfg.min_visible_px:
+            i += 1
+        end = i  # first visible step again, or n
+        duration = (steps[end - 1].t if end == n else steps[end].t) - steps[start].t
+        if duration < cfg.min_event_s:
+            continue
+        event = {"start_t": steps[start].t, "end_t": steps[end].t if end < n else None,
+                 "duration_s": duration, "recovered": False, "recovery_t": None, "recovery_path_m": None}
+        if end < n:
+            for r in range(end, n):
+                if steps[r].t - steps[end].t > cfg.recovery_window_s:
+                    break
+                vis, bearing = log.perception.get(steps[r].seq, ("", 0.0))
+                truth = math.atan2(steps[r].target[1] - steps[r].y, steps[r].target[0] - steps[r].x)
+                if (vis == "visible" and abs(math.degrees(angle_diff(bearing, truth))) <= cfg.bearing_tol_deg
+                        and _state_at(log.states, steps[r].seq) == "PURSUE"):
+                    event.update(recovered=True, recovery_t=steps[r].t,
+                                 recovery_path_m=_path_length(steps, start, r))
+                    break
+        events.append(event)
+    return events
+
+
+def score(log: EpisodeLog, cfg: ScoringConfig) -> dict:
+    """result.json content for one episode."""
+    steps = log.steps
+    if not steps:
+        return {"success": False, "error": "no simulator steps recorded", "scoring": cfg.model_dump()}
+    final = steps[-1]
+    events = invisibility_events(log, cfg)
+    recovered = [e for e in events if e["recovered"]]
+    keyframe_steps = []
+    last_kf = 0
+    for s in steps:
+        kf = log.heading.get(s.seq, ("", last_kf))[1]
+        if kf > last_kf:
+            keyframe_steps.append([s.x, s.y])
+        last_kf = max(last_kf, kf)
+    return {
+        "success": final.distance <= cfg.success_radius_m,
+        "final_distance_m": final.distance,
+        "start_distance_m": steps[0].distance,
+        "path_length_m": _path_length(steps, 0, len(steps) - 1),
+        "sim_time_s": final.t - steps[0].t,
+        "steps": len(steps),
+        "collisions": final.collisions,
+        "end_reason": log.end_reason,
+        "final_state": _state_at(log.states, final.seq),
+        "scenario": log.scenario,
+        "seed": log.seed,
+        "invisibility_events": events,
+        "rsr": (len(recovered) / len(events)) if events else None,
+        "rpl_m": (sum(e["recovery_path_m"] for e in recovered) / len(recovered)) if recovered else None,
+        "state_transitions": log.transitions,
+        "keyframe_positions": keyframe_steps,
+        "scoring": cfg.model_dump(),
+    }
+
+
+def steps_as_dicts(log: EpisodeLog) -> list[dict]:
+    return [asdict(s) for s in log.steps]

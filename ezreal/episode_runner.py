@@ -1,0 +1,169 @@
+"""Run one closed-loop simulated episode: router + the four services as separate processes.
+
+The services run in lockstep on the simulator's clock, so the outcome depends on the seed and the
+configuration only. This module is what `ezreal demo` and `ezreal bench nav` share.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import zenoh
+
+from ezreal.episode import EpisodeRecorder, ScoringConfig, score, steps_as_dicts
+from ezreal.launch import Launcher
+from shared import keys
+from shared import messages as m
+from shared.bus import Bus
+from shared.health import HealthCounters
+from shared.testing import free_port, session_config
+
+ROBOT = "sim"
+
+
+class SystemFault(RuntimeError):
+    """A service died or never came up: the system, not the navigation, failed."""
+
+
+@dataclass
+class EpisodeSpec:
+    seed: int = 1
+    scenario: str = "open"
+    prompt: str | None = None
+    target_kind: str | None = None
+    encoder: str = "compact"
+    memory_impl: str = "fused"
+    perception_args: list[str] = field(default_factory=list)
+    planner_args: list[str] = field(default_factory=list)
+    max_sim_time_s: float = 240.0
+    wall_timeout_s: float = 1800.0
+    config: str | None = None
+    overrides: list[str] = field(default_factory=list)
+
+
+def _wait_port(port: int, timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.5):
+                return
+        except OSError:
+            time.sleep(0.1)
+    raise SystemFault(f"router did not open port {port} within {timeout:.0f} s")
+
+
+def _alive(session: zenoh.Session) -> set[str]:
+    found = set()
+    for r in session.liveliness().get(keys.alive_pattern(ROBOT), timeout=1.0):
+        if r.ok is not None:
+            found.add(keys.parse_alive(str(r.ok.key_expr))[1])
+    return found
+
+
+def resolve_target(spec: EpisodeSpec) -> tuple[str, str]:
+    """(target kind, prompt) of the episode's world: the prompt defaults to the kind's first one."""
+    from services.base_driver.sim import TARGET_KINDS, generate_world
+
+    world = generate_world(spec.seed, spec.scenario, spec.target_kind)
+    kind = world.target_kind
+    return kind, spec.prompt or TARGET_KINDS[kind].prompts[0]
+
+
+def run_episode(spec: EpisodeSpec, out: Path, progress: Callable[[str], None] | None = None,
+                scoring: ScoringConfig | None = None) -> dict:
+    """Run the episode, write out/result.json, return the result. Raises SystemFault on a crash."""
+    out.mkdir(parents=True, exist_ok=True)
+    kind, prompt = resolve_target(spec)
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    common = ["--robot", ROBOT, "--profile", "sim", "--connect", endpoint, "--clock", "sim"]
+    cfg_args = (["--config", spec.config] if spec.config else []) + [a for o in spec.overrides for a in ("--set", o)]
+    recorder = EpisodeRecorder()
+    ended = threading.Event()
+    with Launcher(out / "logs") as launcher:
+        launcher.start("router", ["router", "--robot", ROBOT, "--listen", endpoint])
+        _wait_port(port, 30.0)
+        launcher.start("perception", ["run", "perception", *common, *cfg_args, "--encoder", spec.encoder,
+                                      *spec.perception_args])
+        launcher.start("memory", ["run", "memory", *common, *cfg_args, "--impl", spec.memory_impl,
+                                  "--state-dir", str(out / "memory_state")])
+        launcher.start("planner", ["run", "planner", *common, *cfg_args, "--max-time", str(spec.max_sim_time_s),
+                                   *spec.planner_args])
+        with zenoh.open(session_config("client", [], [endpoint])) as session:
+            bus = Bus(session, ROBOT, HealthCounters("episode", "recorder"))
+            bus.subscribe("episode/events", on_message=_guard(recorder.on_event, ended))
+            bus.subscribe("perception/target", on_message=recorder.on_target)
+            bus.subscribe("memory/heading", on_message=recorder.on_heading)
+            bus.subscribe("planner/state", on_message=recorder.on_state)
+            goal_pub = bus.publisher("goal")
+            deadline = time.monotonic() + 120.0
+            while _alive(session) < {"perception", "memory", "planner"}:
+                _check(launcher)
+                if time.monotonic() > deadline:
+                    raise SystemFault(f"services not alive after 120 s: {sorted(_alive(session))}")
+                time.sleep(0.2)
+            goal = m.Goal(prompt=prompt, episode_id=f"{spec.scenario}-{spec.seed}", target_kind=kind)
+            goal_pub.put(goal)
+            launcher.start("base_driver", ["run", "base_driver", *common, *cfg_args, "--driver", "sim", "--lockstep",
+                                           "--seed", str(spec.seed), "--scenario", spec.scenario,
+                                           "--target", kind, "--max-sim-time", str(spec.max_sim_time_s)])
+            start = time.monotonic()
+            last_goal = 0.0
+            while not ended.is_set():
+                _check(launcher)
+                now = time.monotonic()
+                if now - last_goal > 1.0:  # late joiners (a restarted service) get the goal again
+                    goal_pub.put(goal)
+                    last_goal = now
+                st = recorder.last_state
+                if st is not None and st.state in ("ARRIVED", "TIMEOUT"):
+                    recorder.log.end_reason = f"planner {st.state}: {st.reason}"
+                    break
+                if now - start > spec.wall_timeout_s:
+                    recorder.log.end_reason = f"wall-clock timeout {spec.wall_timeout_s:.0f} s"
+                    break
+                if progress is not None:
+                    progress(_progress_line(recorder))
+                ended.wait(0.5)
+            if ended.is_set() and not recorder.log.end_reason:
+                recorder.log.end_reason = f"sim time limit {spec.max_sim_time_s:.0f} s"
+            time.sleep(0.3)  # let the last messages land
+            bus.close()
+    result = score(recorder.log, scoring or ScoringConfig())
+    result.update(prompt=prompt, target_kind=kind, encoder=spec.encoder, memory_impl=spec.memory_impl,
+                  planner_args=spec.planner_args, perception_args=spec.perception_args)
+    (out / "result.json").write_text(json.dumps(result, indent=2))
+    (out / "steps.json").write_text(json.dumps(steps_as_dicts(recorder.log)))
+    return result
+
+
+def _guard(on_event: Callable[[m.EpisodeEvent], None], ended: threading.Event) -> Callable[[m.EpisodeEvent], None]:
+    def handler(ev: m.EpisodeEvent) -> None:
+        on_event(ev)
+        if ev.kind == "end":
+            ended.set()
+
+    return handler
+
+
+def _check(launcher: Launcher) -> None:
+    dead = launcher.dead()
+    if dead:
+        sp = dead[0]
+        raise SystemFault(f"service {sp.name} exited with code {sp.proc.returncode}; last log lines:\n{sp.tail()}")
+
+
+def _progress_line(rec: EpisodeRecorder) -> str:
+    if not rec.log.steps:
+        return "waiting for the simulator..."
+    s = rec.log.steps[-1]
+    vis = rec.log.perception.get(s.seq, ("?", 0.0))[0]
+    state = rec.last_state.state if rec.last_state else "?"
+    return (f"t={s.t:6.1f}s  dist={s.distance:6.1f} m  state={state:<13} perception={vis:<8} "
+            f"gt_px={s.visible_px:<6} collisions={s.collisions}")
