@@ -17,7 +17,9 @@ several nodes as real Zenoh peers inside one pytest process this way.
 
 from __future__ import annotations
 
+import json
 import logging
+import os
 import signal
 import threading
 import time
@@ -36,6 +38,12 @@ from shared.log import setup_logging
 from shared.messages import Clock as ClockMsg
 
 MAX_CONSECUTIVE_STEP_ERRORS = 10
+LEASE_SETTLE_S = 0.3
+EXIT_ROLE_TAKEN = 4
+
+
+class RoleTaken(RuntimeError):
+    """Another implementation already serves this role: two would publish on the same keys."""
 
 
 @dataclass
@@ -57,6 +65,8 @@ class Node(ABC):
     period_s: float = 0.1
     # Sim-clock consumers need the clock stream; the simulated driver publishes it instead.
     follows_sim_clock: ClassVar[bool] = True
+    # At most one implementation per role may run (hot-swap stops one before starting the other).
+    exclusive: ClassVar[bool] = True
 
     ctx: NodeContext
 
@@ -81,6 +91,39 @@ def make_node_clock(kind: str, bus: Bus, follow: bool) -> Clock:
     return clock
 
 
+def lease_holders(session: zenoh.Session, robot: str, role: str, timeout: float = 0.5) -> list[dict]:
+    """Who currently holds the role's lease (each holder answers the lease queryable)."""
+    holders = []
+    for reply in session.get(keys.lease(robot, role), timeout=timeout):
+        if reply.ok is not None:
+            try:
+                holders.append(json.loads(reply.ok.payload.to_bytes()))
+            except ValueError:
+                continue
+    return holders
+
+
+def claim_role(session: zenoh.Session, robot: str, role: str, impl: str) -> zenoh.Queryable:
+    """Take the role's lease or raise RoleTaken. Two services starting at once both declare, then
+    the later claimant (by start time, then session id) backs off, so exactly one survives."""
+    mine = {"impl": impl, "pid": os.getpid(), "zid": str(session.info.zid()), "since": time.time()}
+    others = lease_holders(session, robot, role)
+    if others:
+        h = others[0]
+        raise RoleTaken(f"role {role} is already served by {role}/{h.get('impl')} (pid {h.get('pid')}); "
+                        f"stop it first or use `ezreal swap {role} {impl}`")
+    payload = json.dumps(mine)
+    queryable = session.declare_queryable(keys.lease(robot, role), lambda q: q.reply(q.key_expr, payload))
+    time.sleep(LEASE_SETTLE_S)
+    rivals = [h for h in lease_holders(session, robot, role) if h.get("zid") != mine["zid"]]
+    earlier = [h for h in rivals if (h.get("since", 0), h.get("zid", "")) < (mine["since"], mine["zid"])]
+    if earlier:
+        queryable.undeclare()
+        h = earlier[0]
+        raise RoleTaken(f"role {role} was claimed first by {role}/{h.get('impl')} (pid {h.get('pid')})")
+    return queryable
+
+
 def run_in_session(
     node: Node,
     session: zenoh.Session,
@@ -102,6 +145,7 @@ def run_in_session(
         except Exception as exc:  # never let a status poll hurt the node
             log.debug("health reply failed: %r", exc)
 
+    lease = claim_role(session, robot, node.role, node.impl) if node.exclusive else None
     token = session.liveliness().declare_token(keys.alive(robot, node.role, node.impl))
     queryable = session.declare_queryable(keys.health(robot, node.role, node.impl), answer_health)
     errors = 0
@@ -129,9 +173,10 @@ def run_in_session(
         except Exception:
             log.exception("teardown failed")
         bus.close()
-        for d in (queryable, token):
+        for d in (queryable, token, lease):
             try:
-                d.undeclare()
+                if d is not None:
+                    d.undeclare()
             except Exception:
                 pass
 
@@ -160,6 +205,9 @@ def serve(
     try:
         with zenoh.open(conf) as session:
             run_in_session(node, session, robot, stop, clock_kind, log)
+    except RoleTaken as exc:
+        log.error("refusing to start: %s", exc)
+        return EXIT_ROLE_TAKEN
     except Exception:
         log.exception("%s/%s crashed", node.role, node.impl)
         return 1

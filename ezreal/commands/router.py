@@ -16,6 +16,7 @@ class RouterNode(Node):
     impl = "zenoh"
     period_s = 0.5
     follows_sim_clock = False
+    exclusive = False  # a robot may run several routers (e.g. one per network interface)
 
     def setup(self, ctx: NodeContext) -> None:
         self.ctx = ctx
