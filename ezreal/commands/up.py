@@ -1,0 +1,188 @@
+"""`ezreal up / down / swap / supervise`: run the whole stack as supervised processes.
+
+up        start the supervisor in the background (router + services from a deploy profile,
+          config/deploy/<profile>.json5), wait until every service is alive, print the status.
+down      stop the supervisor: it SIGTERMs every service (SIGKILL after the grace period).
+swap      replace the running implementation of a role (e.g. `ezreal swap memory fixed-heading`)
+          while the rest keep running; the old one is stopped before the new one starts.
+supervise run the supervisor in the foreground (what `up` starts).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from ezreal.launch import service_env
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    for name, func, helptext in (("up", _up, "start router + services under a supervisor (background)"),
+                                 ("supervise", _supervise, "run the supervisor in the foreground")):
+        p = sub.add_parser(name, help=helptext, description=__doc__,
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
+        p.add_argument("--profile", default="sim",
+                       help="deploy profile: config/deploy/<profile>.json5 or a .json5 path (default %(default)s)")
+        p.add_argument("--config", default=None, metavar="FILE",
+                       help="service configuration file passed to every service (see --config of ezreal run)")
+        p.add_argument("--robot", default=None, help="override the profile's robot name")
+        p.add_argument("--router-endpoint", default=None, help="override the profile's router endpoint")
+        p.add_argument("--run-dir", default=None, help="override the folder for pid file, status and logs")
+        if name == "up":
+            p.add_argument("--timeout", type=float, default=120.0,
+                           help="seconds to wait for every service to be alive (default %(default)s)")
+        p.set_defaults(func=func)
+
+    p = sub.add_parser("down", help="stop the supervisor and every service it started")
+    p.add_argument("--profile", default="sim", help="deploy profile used with `up` (default %(default)s)")
+    p.add_argument("--robot", default=None, help="override the profile's robot name")
+    p.add_argument("--run-dir", default=None, help="override the run folder")
+    p.add_argument("--timeout", type=float, default=20.0, help="seconds before SIGKILL (default %(default)s)")
+    p.set_defaults(func=_down)
+
+    p = sub.add_parser("swap", help="hot-swap the implementation of a role, e.g. memory fixed-heading")
+    p.add_argument("role", choices=["perception", "memory", "planner", "base_driver"], help="role to swap")
+    p.add_argument("impl", help="implementation to run instead (e.g. fixed-heading, latest, fused, whole-image)")
+    p.add_argument("--profile", default="sim", help="deploy profile used with `up` (default %(default)s)")
+    p.add_argument("--robot", default=None, help="override the profile's robot name")
+    p.add_argument("--router-endpoint", default=None, help="override the profile's router endpoint")
+    p.add_argument("--timeout", type=float, default=60.0, help="seconds to wait for the swap (default %(default)s)")
+    p.set_defaults(func=_swap)
+
+
+def _profile(args: argparse.Namespace):
+    from ezreal.supervisor import load_profile
+
+    prof = load_profile(args.profile, {"robot": args.robot, "router_endpoint": getattr(args, "router_endpoint", None),
+                                       "run_dir": getattr(args, "run_dir", None)})
+    if getattr(args, "config", None):
+        for entry in prof.services.values():
+            entry.args = ["--config", str(Path(args.config).resolve()), *entry.args]
+    return prof
+
+
+def _supervisor_pid(prof) -> int | None:
+    from ezreal.supervisor import run_dir
+
+    pidfile = run_dir(prof) / "supervisor.pid"
+    try:
+        pid = int(pidfile.read_text())
+        os.kill(pid, 0)
+        return pid
+    except (OSError, ValueError):
+        return None
+
+
+def _supervise(args: argparse.Namespace) -> int:
+    from ezreal.supervisor import supervise
+    from shared.log import setup_logging
+
+    setup_logging("ezreal.supervisor")
+    return supervise(_profile(args))
+
+
+def _up(args: argparse.Namespace) -> int:
+    from ezreal.commands.status import collect
+    from ezreal.supervisor import run_dir
+    from shared.testing import session_config
+
+    prof = _profile(args)
+    if (pid := _supervisor_pid(prof)) is not None:
+        print(f"ezreal up: a supervisor for robot {prof.robot!r} is already running (pid {pid}); "
+              f"use `ezreal down` first", file=sys.stderr)
+        return 1
+    d = run_dir(prof)
+    d.mkdir(parents=True, exist_ok=True)
+    argv = [sys.executable, "-m", "ezreal.cli", "supervise", "--profile", args.profile, "--robot", prof.robot,
+            "--router-endpoint", prof.router_endpoint, "--run-dir", prof.run_dir]
+    if args.config:
+        argv += ["--config", args.config]
+    with open(d / "supervisor.log", "ab") as logf:
+        proc = subprocess.Popen(argv, stdout=logf, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                env=service_env(), start_new_session=True)
+    import zenoh
+
+    want = {e.role for e in prof.services.values() if e.enabled} | ({"router"} if prof.run_router else set())
+    deadline = time.monotonic() + args.timeout
+    services: list[dict] = []
+    time.sleep(0.5)
+    with zenoh.open(session_config("client", [], [prof.router_endpoint])) as session:
+        while time.monotonic() < deadline:
+            if proc.poll() is not None:
+                print(f"ezreal up: supervisor exited with {proc.returncode}; see {d / 'supervisor.log'}",
+                      file=sys.stderr)
+                return 1
+            services = collect(session, prof.robot, 1.0)
+            if want <= {s["role"] for s in services}:
+                break
+            time.sleep(0.5)
+    missing = want - {s["role"] for s in services}
+    print(f"supervisor pid {proc.pid}; logs in {d / 'logs'}")
+    for s in services:
+        h = s.get("health") or {}
+        print(f"  {s['role']:<12} {s['impl']:<14} pid {h.get('pid', '?')}")
+    if missing:
+        print(f"ezreal up: not alive after {args.timeout:.0f} s: {', '.join(sorted(missing))}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _down(args: argparse.Namespace) -> int:
+    from ezreal.supervisor import run_dir
+
+    prof = _profile(args)
+    pid = _supervisor_pid(prof)
+    if pid is None:
+        print(f"ezreal down: no supervisor running for robot {prof.robot!r}")
+        return 0
+    os.kill(pid, signal.SIGTERM)
+    deadline = time.monotonic() + args.timeout
+    while time.monotonic() < deadline:
+        try:
+            os.kill(pid, 0)
+        except OSError:
+            break
+        time.sleep(0.1)
+    else:
+        os.killpg(pid, signal.SIGKILL)
+    # Belt and braces: anything the status file still lists as ours and alive gets SIGKILL.
+    status_file = run_dir(prof) / "supervisor.json"
+    leftovers = []
+    if status_file.exists():
+        for name, s in json.loads(status_file.read_text()).get("services", {}).items():
+            try:
+                os.kill(s["pid"], 0)
+                os.killpg(s["pid"], signal.SIGKILL)
+                leftovers.append(name)
+            except OSError:
+                pass
+    print("stopped" + (f" (killed leftovers: {', '.join(leftovers)})" if leftovers else ""))
+    return 0
+
+
+def _swap(args: argparse.Namespace) -> int:
+    import zenoh
+
+    from ezreal.supervisor import control_key
+    from shared.testing import session_config
+
+    prof = _profile(args)
+    with zenoh.open(session_config("client", [], [prof.router_endpoint])) as session:
+        replies = [r for r in session.get(control_key(prof.robot), payload=json.dumps(
+            {"cmd": "swap", "role": args.role, "impl": args.impl}), timeout=args.timeout) if r.ok is not None]
+    if not replies:
+        print(f"ezreal swap: no supervisor answered for robot {prof.robot!r} (is `ezreal up` running?)",
+              file=sys.stderr)
+        return 1
+    reply = json.loads(replies[0].ok.payload.to_bytes())
+    if not reply.get("ok"):
+        print(f"ezreal swap: {reply.get('error')}", file=sys.stderr)
+        return 1
+    print(f"swapped {reply['role']}: {reply['from']} -> {reply['to']} (gap {reply['gap_s']} s)")
+    return 0
