@@ -12,11 +12,11 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.patches import Circle, Polygon  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.patches import Circle, Polygon
 
-from ezreal.episode import EpisodeLog, _state_at  # noqa: E402
+from ezreal.episode import EpisodeLog, _state_at
 
 STATE_COLOURS = {
     "IDLE": "#999999", "PURSUE": "#1f77b4", "MAINTAIN": "#ff7f0e", "ACTIVE_SEARCH": "#d62728",
