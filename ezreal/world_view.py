@@ -1,0 +1,67 @@
+"""Top-down footprints of a simulated world, for trajectory plots."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+
+def _circle(cx: float, cy: float, r: float, n: int = 24) -> np.ndarray:
+    a = np.linspace(0, 2 * math.pi, n, endpoint=False)
+    return np.stack([cx + r * np.cos(a), cy + r * np.sin(a)], axis=1)
+
+
+def _box(cx: float, cy: float, hx: float, hy: float, yaw: float) -> np.ndarray:
+    corners = np.array([[hx, hy], [-hx, hy], [-hx, -hy], [hx, -hy]])
+    c, s = math.cos(yaw), math.sin(yaw)
+    return corners @ np.array([[c, s], [-s, c]]) + np.array([cx, cy])
+
+
+def _segment(x0: float, y0: float, x1: float, y1: float, r: float) -> np.ndarray:
+    length = math.hypot(x1 - x0, y1 - y0)
+    yaw = math.atan2(y1 - y0, x1 - x0)
+    return _box((x0 + x1) / 2, (y0 + y1) / 2, length / 2 + r, r, yaw)
+
+
+def footprints(world) -> list[tuple[np.ndarray, str]]:
+    """(polygon (N, 2), kind) for every primitive of a WorldSpec, kind from its class label."""
+    from services.base_driver.sim import CLASS_NAMES, TARGET_KINDS
+
+    target_labels = {k.label for k in TARGET_KINDS.values()}
+    out = []
+    for p in world.primitives:
+        name = CLASS_NAMES[p.label] if p.label < len(CLASS_NAMES) else "other"
+        if name in ("sky", "ground", "robot"):
+            continue
+        kind = "target" if p.label in target_labels else name
+        if p.fromto is not None:
+            x0, y0, _, x1, y1, _ = p.fromto
+            poly = _segment(x0, y0, x1, y1, p.size[0])
+        elif p.type == "box":
+            poly = _box(p.pos[0], p.pos[1], p.size[0], p.size[1], p.yaw)
+        else:
+            poly = _circle(p.pos[0], p.pos[1], p.size[0])
+        out.append((poly, kind))
+    return out
+
+
+def write_trajectory_png(out: Path, spec, result: dict) -> Path:
+    """Re-generate the episode's world from its seed and draw the recorded run over it."""
+    import json
+
+    from ezreal.episode import EpisodeLog, Step
+    from ezreal.trajectory_plot import plot_trajectory
+    from services.base_driver.sim import generate_world
+
+    world = generate_world(spec.seed, spec.scenario, result.get("target_kind"))
+    log = EpisodeLog()
+    log.steps = [Step(**{**s, "target": tuple(s["target"])}) for s in json.loads((out / "steps.json").read_text())]
+    for tr in result.get("state_transitions", []):
+        log.states[tr["seq"]] = tr["to"]
+    path = out / "trajectory.png"
+    title = (f"seed {spec.seed}, scenario {spec.scenario}, target {result.get('target_kind')}: "
+             f"\"{result.get('prompt')}\"")
+    plot_trajectory(log, result, footprints(world), path, title)
+    return path
