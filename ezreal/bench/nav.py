@@ -1,0 +1,213 @@
+"""`ezreal bench nav`: navigation under dynamic visibility (the paper's Table, method §10b).
+
+Scenarios short / long / mixed x K seeds x methods, each episode the real services over Zenoh in
+lockstep (ezreal.episode_runner), episodes in parallel. Resumable: one JSON line per finished
+episode is appended to OUT/episodes.jsonl and a rerun skips what is there. Writes OUT/nav.md,
+OUT/nav.csv and OUT/nav.png: RSR, RPL (m), SR, mean time and collisions, each with a 95 % CI.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor, as_completed
+from pathlib import Path
+
+from ezreal.stats import mean_ci, wilson
+
+# Method -> how the stack is configured. Fixed-Heading: keep the last observed direction, no
+# recovery behaviour (method §10b).
+METHODS: dict[str, dict] = {
+    "full": {"memory_impl": "fused", "planner_args": []},
+    "fixed-heading": {"memory_impl": "fixed-heading", "planner_args": ["--no-active-search"]},
+    "no-visibility": {"memory_impl": "fused", "planner_args": ["--no-visibility-detection"]},
+    "no-fusion": {"memory_impl": "latest", "planner_args": []},
+    "no-active-search": {"memory_impl": "fused", "planner_args": ["--no-active-search"]},
+}
+SCENARIOS = ("short", "long", "mixed")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("nav", help="navigation under dynamic visibility: RSR / RPL / SR per method",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--scenarios", default=",".join(SCENARIOS), help="comma list (default %(default)s)")
+    p.add_argument("--methods", default=",".join(METHODS), help=f"comma list of {', '.join(METHODS)}")
+    p.add_argument("--seeds", type=int, default=20, help="seeds per cell, K (default %(default)s)")
+    p.add_argument("--seed-start", type=int, default=1, help="first seed (default %(default)s)")
+    p.add_argument("--jobs", type=int, default=2, help="episodes in parallel (default %(default)s)")
+    p.add_argument("--encoder", default="compact", help="perception encoder (default %(default)s)")
+    p.add_argument("--max-sim-time", type=float, default=240.0, help="episode budget in sim seconds")
+    p.add_argument("--out", type=Path, default=Path("out/bench_nav"), help="output folder (default %(default)s)")
+    p.add_argument("--tiny", action="store_true",
+                   help="CI smoke configuration: one seed, scenario short, methods full and fixed-heading")
+    p.add_argument("--json", action="store_true", help="print one JSON object of the figures")
+    p.set_defaults(func=_run)
+
+
+def _key(method: str, scenario: str, seed: int) -> str:
+    return f"{method}/{scenario}/{seed}"
+
+
+def _load(path: Path) -> dict[str, dict]:
+    done = {}
+    if path.exists():
+        for line in path.read_text().splitlines():
+            try:
+                row = json.loads(line)
+                done[_key(row["method"], row["scenario"], row["seed"])] = row
+            except (ValueError, KeyError):
+                continue  # a line cut by a crash: that episode runs again
+    return done
+
+
+def _one(method: str, scenario: str, seed: int, args: argparse.Namespace) -> dict:
+    from ezreal.episode_runner import EpisodeSpec, SystemFault, run_episode
+
+    m = METHODS[method]
+    spec = EpisodeSpec(seed=seed, scenario=scenario, encoder=args.encoder, memory_impl=m["memory_impl"],
+                       planner_args=m["planner_args"], max_sim_time_s=args.max_sim_time)
+    out = args.out / "episodes" / method / f"{scenario}-{seed}"
+    t0 = time.monotonic()
+    try:
+        r = run_episode(spec, out)
+        fault = None
+    except SystemFault as exc:
+        r, fault = {}, str(exc)[:500]
+    events = r.get("invisibility_events", [])
+    return {"method": method, "scenario": scenario, "seed": seed, "fault": fault,
+            "success": r.get("success"), "final_distance_m": r.get("final_distance_m"),
+            "sim_time_s": r.get("sim_time_s"), "path_length_m": r.get("path_length_m"),
+            "collisions": r.get("collisions"), "events": len(events),
+            "recovered": sum(1 for e in events if e["recovered"]),
+            "recovery_paths_m": [e["recovery_path_m"] for e in events if e["recovered"]],
+            "end_reason": r.get("end_reason"), "wall_s": round(time.monotonic() - t0, 1)}
+
+
+def aggregate(rows: list[dict], methods: list[str], scenarios: list[str]) -> list[dict]:
+    cells = []
+    for method in methods:
+        for scenario in scenarios:
+            rs = [r for r in rows if r["method"] == method and r["scenario"] == scenario and not r.get("fault")]
+            ev = sum(r["events"] for r in rs)
+            rec = sum(r["recovered"] for r in rs)
+            rsr = wilson(rec, ev)
+            sr = wilson(sum(1 for r in rs if r["success"]), len(rs))
+            rpl = mean_ci([p for r in rs for p in r["recovery_paths_m"]])
+            t = mean_ci([r["sim_time_s"] for r in rs])
+            col = mean_ci([r["collisions"] for r in rs])
+            cells.append({"method": method, "scenario": scenario, "episodes": len(rs), "events": ev,
+                          "faults": sum(1 for r in rows if r["method"] == method and r["scenario"] == scenario
+                                        and r.get("fault")),
+                          "rsr": rsr, "rpl_m": rpl, "sr": sr, "time_s": t, "collisions": col})
+    return cells
+
+
+def _fmt(ci: tuple, pct: bool = False, digits: int = 1) -> str:
+    v, lo, hi = ci
+    if v is None:
+        return "–"
+    k = 100.0 if pct else 1.0
+    return f"{v * k:.{digits}f} [{lo * k:.{digits}f}, {hi * k:.{digits}f}]"
+
+
+def write_outputs(cells: list[dict], out: Path) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    lines = ["| method | scenario | n | events | RSR % | RPL m | SR % | time s | collisions |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for c in cells:
+        lines.append(f"| {c['method']} | {c['scenario']} | {c['episodes']} | {c['events']} | "
+                     f"{_fmt(c['rsr'], True)} | {_fmt(c['rpl_m'])} | {_fmt(c['sr'], True)} | "
+                     f"{_fmt(c['time_s'])} | {_fmt(c['collisions'], digits=2)} |")
+    lines.append("")
+    lines.append("95 % intervals: Wilson for shares (RSR pools events over episodes), normal for means.")
+    (out / "nav.md").write_text("\n".join(lines) + "\n")
+    with open(out / "nav.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["method", "scenario", "episodes", "events", "rsr", "rsr_lo", "rsr_hi", "rpl_m", "rpl_lo",
+                    "rpl_hi", "sr", "sr_lo", "sr_hi", "time_s", "collisions"])
+        for c in cells:
+            w.writerow([c["method"], c["scenario"], c["episodes"], c["events"], *c["rsr"], *c["rpl_m"], *c["sr"],
+                        c["time_s"][0], c["collisions"][0]])
+    _plot(cells, out / "nav.png")
+
+
+def _plot(cells: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    methods = list(dict.fromkeys(c["method"] for c in cells))
+    scenarios = list(dict.fromkeys(c["scenario"] for c in cells))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), dpi=110)
+    width = 0.8 / max(len(methods), 1)
+    for ax, metric, label in ((axes[0], "rsr", "RSR (%)"), (axes[1], "sr", "SR (%)")):
+        for i, method in enumerate(methods):
+            vals, errs = [], [[], []]
+            for s in scenarios:
+                c = next(c for c in cells if c["method"] == method and c["scenario"] == s)
+                v, lo, hi = c[metric]
+                vals.append((v or 0) * 100)
+                errs[0].append(((v or 0) - (lo or 0)) * 100)
+                errs[1].append(((hi or 0) - (v or 0)) * 100)
+            ax.bar(np.arange(len(scenarios)) + i * width, vals, width, yerr=errs, capsize=2, label=method)
+        ax.set_xticks(np.arange(len(scenarios)) + width * (len(methods) - 1) / 2, scenarios)
+        ax.set_ylabel(label)
+        ax.set_ylim(0, 100)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def _run(args: argparse.Namespace) -> int:
+    if args.tiny:
+        args.seeds, args.scenarios, args.methods = 1, "short", "full,fixed-heading"
+        args.max_sim_time = min(args.max_sim_time, 120.0)
+    methods = [m for m in args.methods.split(",") if m]
+    scenarios = [s for s in args.scenarios.split(",") if s]
+    for m in methods:
+        if m not in METHODS:
+            print(f"ezreal bench nav: unknown method {m!r} (known: {', '.join(METHODS)})", file=sys.stderr)
+            return 2
+    args.out.mkdir(parents=True, exist_ok=True)
+    path = args.out / "episodes.jsonl"
+    done = _load(path)
+    todo = [(m, s, k) for m in methods for s in scenarios for k in range(args.seed_start, args.seed_start + args.seeds)
+            if _key(m, s, k) not in done]
+    total = len(todo)
+    lock = threading.Lock()
+    t0 = time.monotonic()
+    finished = 0
+    print(f"bench nav: {len(done)} episodes already done, {total} to run with {args.jobs} job(s)", file=sys.stderr)
+    with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+        futures = [pool.submit(_one, m, s, k, args) for m, s, k in todo]
+        for fut in as_completed(futures):
+            row = fut.result()
+            with lock:
+                with open(path, "a") as f:
+                    f.write(json.dumps(row) + "\n")
+                done[_key(row["method"], row["scenario"], row["seed"])] = row
+                finished += 1
+                elapsed = time.monotonic() - t0
+                eta = elapsed / finished * (total - finished)
+                bar = "#" * int(30 * finished / total) + "." * (30 - int(30 * finished / total))
+                print(f"[{bar}] {finished}/{total} {row['method']}/{row['scenario']}/{row['seed']}: "
+                      f"{'FAULT' if row['fault'] else ('success' if row['success'] else 'fail')}  "
+                      f"ETA {eta / 60:.1f} min", file=sys.stderr, flush=True)
+    rows = [r for r in done.values() if r["method"] in methods and r["scenario"] in scenarios]
+    cells = aggregate(rows, methods, scenarios)
+    write_outputs(cells, args.out)
+    faults = sum(1 for r in rows if r.get("fault"))
+    if args.json:
+        print(json.dumps({"cells": cells, "episodes": len(rows), "faults": faults}))
+    else:
+        print((args.out / "nav.md").read_text())
+        print(f"wrote {args.out / 'nav.md'}, nav.csv, nav.png")
+    return 1 if faults == len(rows) and rows else 0

@@ -1,0 +1,22 @@
+"""The whole stack, closed loop: router + four services as processes over real Zenoh, lockstep."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from ezreal.episode_runner import EpisodeSpec, run_episode
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+def test_open_episode_arrives(tmp_path):
+    spec = EpisodeSpec(seed=1, scenario="open", max_sim_time_s=200.0)
+    result = run_episode(spec, tmp_path)
+    assert (tmp_path / "result.json").exists()
+    saved = json.loads((tmp_path / "result.json").read_text())
+    assert saved["success"] is True, (saved["final_distance_m"], saved["end_reason"])
+    assert saved["final_distance_m"] <= 5.0
+    assert result["final_state"] == "ARRIVED"
+    assert result["path_length_m"] > 30.0
