@@ -1,0 +1,572 @@
+"""The Scout-Mini driver core: a state machine between cmd_vel and the CAN bus, with the safety in it.
+
+Pure in the sense that matters for testing: no Zenoh, no threads, no clock of its own. The caller
+passes `now` (monotonic seconds) to every method and hands in a factory for a python-can bus, so a
+test drives it with a fake clock and a fake or virtual bus and gets the same frames every run.
+`ControlLoop` is the only place that reads a real clock: a thread calling `tick()` every 20 ms.
+
+States (`LinkState`):
+  opening    no bus: opening one, or waiting out a backoff after CAN trouble
+  handshake  bus open, base not in CAN mode yet: send 0x421 every handshake_retry_s, stream zeros
+  active     base reports CAN mode: stream the (limited) latest command at 50 Hz
+  overridden the RC transmitter (or UART) has control: stream zeros, report rc_override
+  refused    a protocol V1 base (0x151 seen): send nothing, ever, and say why
+
+Safety rules, each of which a test pins down:
+- the command is zero unless the state is active, the base reports vehicle_state normal, the
+  e-stop latch is clear and a valid cmd_vel arrived within cmd_timeout_s;
+- every interruption (restart, reconnect, fault, e-stop clear, RC handing back) drops the held
+  command, so motion restarts from zero on the next fresh cmd_vel, never from a stale one;
+- safety stops go to zero at once; only commanded changes are rate-limited;
+- NaN/inf and commands outside the DBC range are rejected, counted, and stop the motion;
+- CAN errors become faults and a backoff, never an exception out of tick().
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+import can
+
+from services.base_driver.scout import protocol as p
+from services.base_driver.scout.config import ScoutConfig
+from services.base_driver.scout.odometry import OdometryIntegrator, PoseEstimate
+from shared.log import RateLimitedLog
+
+BusFactory = Callable[[], can.BusABC]
+log = logging.getLogger("ezreal.base_driver.scout")
+
+# SocketCAN error-frame classes (linux/can/error.h), as python-can reports them in arbitration_id.
+CAN_ERR_CLASSES = {
+    0x001: "tx_timeout", 0x002: "lost_arbitration", 0x004: "controller_problem", 0x008: "protocol_violation",
+    0x010: "transceiver_problem", 0x020: "no_ack", 0x040: "bus_off", 0x080: "bus_error", 0x100: "restarted",
+}
+CAN_ERR_BUSOFF = 0x040
+
+# What to check first, per fault (docs/base_driver.md, troubleshooting).
+FAULT_HINTS = {
+    "can_open_failed": "is the interface up? `ip link set can0 up type can bitrate 500000`; "
+                       "check --can-interface/--can-channel (Jetsons often name it can1/can2)",
+    "can_send_failed": "nothing ACKs our frames: base off, CAN_H/CAN_L swapped or loose, wrong bitrate",
+    "can_bus_off": "the controller went bus-off: wiring or bitrate; set `restart-ms 100` on the link",
+}
+
+
+class LinkState(StrEnum):
+    OPENING = "opening"
+    HANDSHAKE = "handshake"
+    ACTIVE = "active"
+    OVERRIDDEN = "overridden"
+    REFUSED = "refused"
+
+
+@dataclass
+class DriverCounters:
+    frames_rx: int = 0
+    frames_tx: int = 0
+    unknown_frames: int = 0
+    malformed_frames: int = 0
+    error_frames: int = 0
+    foreign_host_frames: int = 0
+    send_errors: int = 0
+    receive_errors: int = 0
+    open_failures: int = 0
+    bus_resets: int = 0
+    handshakes_sent: int = 0
+    reentries: int = 0
+    commands_accepted: int = 0
+    commands_rejected: int = 0
+    commands_clamped: int = 0
+    watchdog_stops: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return dict(self.__dict__)
+
+
+@dataclass(frozen=True)
+class DriverStatus:
+    state: str
+    control_mode: str
+    vehicle_state: str
+    battery_voltage: float | None
+    error_code: int
+    error_bits: list[str]
+    rc_override: bool
+    estop: bool
+    faults: list[str]
+    commanded_linear: float
+    commanded_angular: float
+    counters: dict[str, int] = field(default_factory=dict)
+
+
+def _approach(current: float, target: float, accel: float, decel: float, dt: float) -> float:
+    """Move toward target by at most accel*dt when speeding up, decel*dt when slowing down."""
+    if current == target:
+        return target
+    if target * current < 0.0:  # reversing: brake to zero first (at the decel rate), then accelerate
+        step = decel * dt
+        return 0.0 if abs(current) <= step else current - math.copysign(step, current)
+    step = (decel if abs(target) < abs(current) else accel) * dt
+    if abs(target - current) <= step:
+        return target
+    return current + math.copysign(step, target - current)
+
+
+class ScoutDriverCore:
+    """See the module docstring. Thread-safe: cmd_vel/e-stop arrive on Zenoh threads, tick() on
+    the control thread, status() on the node thread; one lock serialises them (all short)."""
+
+    def __init__(self, cfg: ScoutConfig, bus_factory: BusFactory, protocol: p.ScoutProtocol | None = None,
+                 sleep: Callable[[float], None] = time.sleep) -> None:
+        self.cfg = cfg
+        self.proto = protocol or p.ScoutProtocol()
+        self._bus_factory = bus_factory
+        self._sleep = sleep
+        self._lock = threading.RLock()
+        self._rlog = RateLimitedLog(log)
+        self.counters = DriverCounters()
+        self.odom = OdometryIntegrator(cfg.odometry)
+        self._lin_range = self.proto.signal_range(p.FrameId.MOTION_COMMAND, "linear_velocity")
+        self._ang_range = self.proto.signal_range(p.FrameId.MOTION_COMMAND, "angular_velocity")
+
+        self.state = LinkState.OPENING
+        self._bus: can.BusABC | None = None
+        self._next_open_at = -math.inf
+        self._backoff = cfg.recovery.backoff_initial_s
+        self._last_bus_failure: float | None = None
+        self._consecutive_send_errors = 0
+        self._state_since = 0.0
+        self._next_handshake_at = -math.inf
+        self._last_tick: float | None = None
+
+        self._cmd: tuple[float, float] | None = None
+        self._cmd_time = -math.inf
+        self._out = (0.0, 0.0)
+        self._watchdog_tripped = False
+
+        self._estop = False
+        self._estop_reason = ""
+
+        self._sys: p.SystemState | None = None
+        self._last_link_rx: float | None = None
+        self._link_lost = False
+        self._v1_seen = False
+
+        # transient faults: name -> (detail, time last seen)
+        self._transient: dict[str, tuple[str, float]] = {}
+        self._now = 0.0
+        self._closed = False
+
+    # --- inputs (any thread) ----------------------------------------------------------------
+
+    def submit_command(self, linear: float, angular: float, now: float) -> bool:
+        """A cmd_vel. Returns False (and stops the motion) if rejected."""
+        with self._lock:
+            reason = self._reject_reason(linear, angular)
+            if reason is not None:
+                self.counters.commands_rejected += 1
+                self._note_fault("command_rejected", reason, now)
+                self._drop_command()
+                self._rlog.warning("cmd_rejected", "cmd_vel rejected: %s", reason)
+                return False
+            lim = self.cfg.limits
+            lin = max(-lim.max_linear_mps, min(lim.max_linear_mps, linear))
+            ang = max(-lim.max_angular_rps, min(lim.max_angular_rps, angular))
+            if (lin, ang) != (linear, angular):
+                self.counters.commands_clamped += 1
+            self._cmd = (lin, ang)
+            self._cmd_time = now
+            self._watchdog_tripped = False
+            self.counters.commands_accepted += 1
+            return True
+
+    def _reject_reason(self, linear: float, angular: float) -> str | None:
+        if not (math.isfinite(linear) and math.isfinite(angular)):
+            return f"non-finite command linear={linear} angular={angular}"
+        (llo, lhi), (alo, ahi) = self._lin_range, self._ang_range
+        if not llo <= linear <= lhi:
+            return f"linear {linear} m/s outside the protocol range [{llo}, {lhi}]"
+        if not alo <= angular <= ahi:
+            return f"angular {angular} rad/s outside the protocol range [{alo}, {ahi}]"
+        return None
+
+    def set_estop(self, engage: bool, reason: str, now: float) -> None:
+        """Engage latches until an explicit clear; clearing never resumes the old command."""
+        with self._lock:
+            if engage:
+                if not self._estop:
+                    log.warning("emergency stop engaged: %s", reason or "(no reason given)")
+                self._estop = True
+                self._estop_reason = reason
+                self._drop_command(immediate=True)
+            elif self._estop:
+                log.warning("emergency stop cleared: %s", reason or "(no reason given)")
+                self._estop = False
+                self._estop_reason = ""
+                self._drop_command(immediate=True)
+
+    # --- the 50 Hz step ---------------------------------------------------------------------
+
+    def tick(self, now: float) -> None:
+        """Receive everything pending, update the state machine, send this period's frames."""
+        with self._lock:
+            if self._closed:
+                return
+            self._now = now
+            dt = 0.0 if self._last_tick is None else min(max(now - self._last_tick, 0.0), 0.1)
+            self._last_tick = now
+            if self._bus is None and (now < self._next_open_at or not self._open(now)):
+                return
+            try:
+                self._receive(now)
+            except (can.CanError, OSError) as exc:
+                self.counters.receive_errors += 1
+                self._bus_failed("can_receive_failed", exc, now)
+                return
+            if self._bus is None or self.state is LinkState.REFUSED:
+                return  # a bus-off error frame closed the bus, or the base speaks V1
+            self._check_link(now)
+            if self.state is LinkState.HANDSHAKE and now >= self._next_handshake_at:
+                self._next_handshake_at = now + self.cfg.control.handshake_retry_s
+                if not self._send(self.proto.encode_control_mode(p.ControlMode.CAN, self.cfg.control.control_mode_dlc),
+                                  now):
+                    return
+                self.counters.handshakes_sent += 1
+            self._out = self._next_output(now, dt)
+            self._send(self.proto.encode_motion(*self._out), now)
+
+    def _next_output(self, now: float, dt: float) -> tuple[float, float]:
+        target = self._target(now)
+        if target is None:  # a safety stop: zero at once, no ramp
+            return (0.0, 0.0)
+        lim = self.cfg.limits
+        lin = _approach(self._out[0], target[0], lim.max_linear_accel, lim.max_linear_decel, dt)
+        ang = _approach(self._out[1], target[1], lim.max_angular_accel, lim.max_angular_decel, dt)
+        return (lin, ang)
+
+    def _target(self, now: float) -> tuple[float, float] | None:
+        """The command to ramp toward, or None when motion is refused (a safety stop)."""
+        if self.state is not LinkState.ACTIVE or self._estop or self._link_lost:
+            return None
+        if self._sys is None or self._sys.vehicle_state != p.VehicleState.NORMAL:
+            return None
+        if self._cmd is None:
+            return None
+        if now - self._cmd_time > self.cfg.control.cmd_timeout_s:
+            if not self._watchdog_tripped:
+                self._watchdog_tripped = True
+                self.counters.watchdog_stops += 1
+                log.info("cmd_vel watchdog: no command for %.0f ms, stopping",
+                         (now - self._cmd_time) * 1000)
+            self._cmd = None
+            return None
+        return self._cmd
+
+    # --- receive side -----------------------------------------------------------------------
+
+    def _receive(self, now: float) -> None:
+        assert self._bus is not None
+        for _ in range(self.cfg.can.max_frames_per_tick):
+            msg = self._bus.recv(timeout=0.0)
+            if msg is None:
+                return
+            self.counters.frames_rx += 1
+            if msg.is_error_frame:
+                self._on_error_frame(msg, now)
+                if self._bus is None:
+                    return
+                continue
+            try:
+                frame = self.proto.decode(msg)
+            except p.ProtocolV1Detected as exc:
+                self._refuse_v1(exc.detail)
+                return
+            except p.UnknownFrame:
+                self.counters.unknown_frames += 1
+                continue
+            except p.MalformedFrame as exc:
+                self.counters.malformed_frames += 1
+                self._note_fault("malformed_frames", exc.detail, now)
+                continue
+            # Odometry integrates over the frames' own receive stamps (kernel time on socketcan), so
+            # two frames read in one tick still count as two periods of motion.
+            self._dispatch(frame, now, msg.timestamp if msg.timestamp > 0 else now)
+
+    def _dispatch(self, frame: p.Frame, now: float, stamp: float) -> None:
+        if isinstance(frame, p.SystemState):
+            self._last_link_rx = now
+            self._on_system_state(frame, now)
+        elif isinstance(frame, p.MotionState):
+            self._last_link_rx = now
+            self.odom.on_motion_state(frame.linear, frame.angular, stamp)
+        elif isinstance(frame, p.WheelOdometry):
+            self.odom.on_wheels(frame.left_mm, frame.right_mm, stamp)
+        elif isinstance(frame, p.ControlModeRequest | p.MotionCommand):
+            # Another host is commanding this base: two masters fight, so report it loudly.
+            self.counters.foreign_host_frames += 1
+            self._note_fault("foreign_host_commands", "another node on the bus sends 0x421/0x111", now)
+        # actuator and light frames: decoded (so malformed ones are counted), nothing to act on
+
+    def _on_system_state(self, s: p.SystemState, now: float) -> None:
+        prev = self._sys
+        self._sys = s
+        if prev is not None and prev.vehicle_state != s.vehicle_state:
+            log.warning("base vehicle state %s -> %s", p.vehicle_state_name(prev.vehicle_state),
+                        p.vehicle_state_name(s.vehicle_state))
+            self._drop_command(immediate=True)
+        if prev is not None and prev.error_code != s.error_code:
+            log.warning("base error code 0x%04X -> 0x%04X (%s)", prev.error_code, s.error_code,
+                        ", ".join(p.bit_names(s.error_code, p.ERROR_BITS)) or "clear")
+        mode = s.control_mode
+        if mode == p.ControlMode.CAN:
+            if self.state is not LinkState.ACTIVE:
+                log.info("base in CAN command mode (was %s)", self.state.value)
+                self._set_state(LinkState.ACTIVE, now)
+        elif mode == p.ControlMode.STANDBY:
+            if self.state is not LinkState.HANDSHAKE:
+                if self.state is LinkState.ACTIVE:
+                    self.counters.reentries += 1
+                    self.odom.reset_baseline()  # a restarted base starts its wheel counters again
+                    log.warning("base dropped to standby (restarted?): re-entering CAN command mode")
+                self._set_state(LinkState.HANDSHAKE, now)
+                self._next_handshake_at = now  # re-send 0x421 in this very tick
+        elif self.state is not LinkState.OVERRIDDEN:  # RC (3) or UART (2) has control
+            log.warning("base control mode %s: commands are overridden", p.mode_name(mode))
+            self._set_state(LinkState.OVERRIDDEN, now)
+
+    def _on_error_frame(self, msg: can.Message, now: float) -> None:
+        self.counters.error_frames += 1
+        cls = msg.arbitration_id & 0x1FF
+        names = [n for bit, n in CAN_ERR_CLASSES.items() if cls & bit] or ["unspecified"]
+        self._note_fault("can_error_frames", ", ".join(names), now)
+        if cls & CAN_ERR_BUSOFF:
+            self._bus_failed("can_bus_off", can.CanOperationError("controller went bus-off"), now)
+
+    def _refuse_v1(self, detail: str) -> None:
+        if not self._v1_seen:
+            log.error("%s", detail)
+        self._v1_seen = True
+        self._drop_command(immediate=True)
+        self._set_state(LinkState.REFUSED, self._now)
+
+    def _check_link(self, now: float) -> None:
+        since = self._last_link_rx if self._last_link_rx is not None else self._state_since
+        lost = now - since > self.cfg.control.link_timeout_s
+        if lost and not self._link_lost:
+            log.warning("no 0x211/0x221 from the base for %.1f s: link lost", now - since)
+            self._drop_command(immediate=True)
+            if self.state in (LinkState.ACTIVE, LinkState.OVERRIDDEN):
+                self._set_state(LinkState.HANDSHAKE, now)
+                self._next_handshake_at = now
+        elif not lost and self._link_lost:
+            log.info("base link back")
+            self._drop_command(immediate=True)
+        self._link_lost = lost
+
+    # --- bus management ---------------------------------------------------------------------
+
+    def _open(self, now: float) -> bool:
+        try:
+            self._bus = self._bus_factory()
+        except Exception as exc:  # python-can raises OSError, CanError, ValueError, ImportError...
+            self.counters.open_failures += 1
+            self._bus_failed("can_open_failed", exc, now)
+            return False
+        log.info("CAN bus open (%s %s)", self.cfg.can.interface, self.cfg.can.channel)
+        self._transient.pop("can_open_failed", None)
+        self._consecutive_send_errors = 0
+        self._last_link_rx = None
+        self._link_lost = False
+        self._sys = None
+        self.odom.reset_baseline()
+        self._set_state(LinkState.HANDSHAKE, now)
+        self._next_handshake_at = now
+        return True
+
+    def _send(self, msg: can.Message, now: float) -> bool:
+        assert self._bus is not None
+        try:
+            self._bus.send(msg, timeout=self.cfg.can.send_timeout_s)
+        except (can.CanError, OSError) as exc:
+            self.counters.send_errors += 1
+            self._consecutive_send_errors += 1
+            self._note_fault("can_send_failed", repr(exc), now)
+            self._drop_command(immediate=True)
+            if self._consecutive_send_errors >= self.cfg.recovery.max_consecutive_send_errors:
+                self._bus_failed("can_send_failed", exc, now)
+            return False
+        self._consecutive_send_errors = 0
+        self.counters.frames_tx += 1
+        return True
+
+    def _bus_failed(self, fault: str, exc: BaseException, now: float) -> None:
+        """Close the bus, report, and schedule a reopen after a backoff that grows while trouble lasts."""
+        rec = self.cfg.recovery
+        if self._last_bus_failure is None or now - self._last_bus_failure > rec.backoff_reset_s:
+            self._backoff = rec.backoff_initial_s
+        else:
+            self._backoff = min(self._backoff * 2.0, rec.backoff_max_s)
+        self._last_bus_failure = now
+        self._note_fault(fault, repr(exc), now)
+        log.warning("%s: %r; retrying in %.1f s", fault, exc, self._backoff)
+        self._close_bus()
+        if fault != "can_open_failed":
+            self.counters.bus_resets += 1
+        self._next_open_at = now + self._backoff
+        self._drop_command(immediate=True)
+        self._set_state(LinkState.OPENING, now)
+
+    def _close_bus(self) -> None:
+        bus, self._bus = self._bus, None
+        if bus is not None:
+            try:
+                bus.shutdown()
+            except Exception as exc:
+                log.debug("bus shutdown: %r", exc)
+
+    def shutdown(self) -> None:
+        """Stop the base politely: a few zero frames (and optionally standby), then close the bus."""
+        with self._lock:
+            self._drop_command(immediate=True)
+            bus = self._bus
+            if bus is not None and self.state is not LinkState.REFUSED:
+                zero = self.proto.encode_motion(0.0, 0.0)
+                for i in range(self.cfg.control.shutdown_zero_frames):
+                    try:
+                        bus.send(zero, timeout=self.cfg.can.send_timeout_s)
+                        self.counters.frames_tx += 1
+                    except (can.CanError, OSError) as exc:
+                        log.warning("zero frame on shutdown failed: %r", exc)
+                        break
+                    if i + 1 < self.cfg.control.shutdown_zero_frames:
+                        self._sleep(self.cfg.control.shutdown_frame_spacing_s)
+                if self.cfg.control.standby_on_shutdown:
+                    try:
+                        bus.send(self.proto.encode_control_mode(p.ControlMode.STANDBY,
+                                                                self.cfg.control.control_mode_dlc))
+                    except (can.CanError, OSError):
+                        pass
+            self._close_bus()
+            self._closed = True
+            self._set_state(LinkState.OPENING, self._now)
+
+    # --- bookkeeping ------------------------------------------------------------------------
+
+    def _set_state(self, state: LinkState, now: float) -> None:
+        if state is self.state:
+            return
+        if state is not LinkState.REFUSED and self.state is LinkState.REFUSED:
+            return  # refusal is final
+        self.state = state
+        self._state_since = now
+        # Every transition is an interruption: motion restarts from zero on a fresh command.
+        self._drop_command(immediate=True)
+
+    def _drop_command(self, immediate: bool = False) -> None:
+        self._cmd = None
+        self._cmd_time = -math.inf
+        self._watchdog_tripped = True
+        if immediate:
+            self._out = (0.0, 0.0)
+
+    def _note_fault(self, name: str, detail: str, now: float) -> None:
+        self._transient[name] = (detail, now)
+
+    def faults(self, now: float | None = None) -> list[str]:
+        with self._lock:
+            now = self._now if now is None else now
+            out: list[str] = []
+            if self.state is LinkState.REFUSED:
+                out.append("protocol_v1_unsupported: " + p.V1_REFUSAL)
+            hold = self.cfg.recovery.fault_hold_s
+            for name, (detail, t) in sorted(self._transient.items()):
+                if now - t <= hold or (name == "can_open_failed" and self._bus is None):
+                    hint = FAULT_HINTS.get(name)
+                    out.append(f"{name}: {detail}" + (f" ({hint})" if hint else ""))
+            if self._bus is not None and self._link_lost:
+                out.append("base_silent: no 0x211/0x221 from the base; check wiring (CAN_H yellow, CAN_L blue), "
+                           "bitrate 500k, interface name, base power")
+            if (self.state is LinkState.HANDSHAKE and not self._link_lost
+                    and now - self._state_since > self.cfg.recovery.handshake_fault_after_s):
+                if self._sys is not None:
+                    out.append("handshake_pending: base stays in standby after 0x421; check the RC switch SWB is up")
+                else:
+                    out.append("no_system_state: the base sends 0x221 but no 0x211, so its mode is unknown")
+            if self._sys is not None:
+                if self._sys.vehicle_state == p.VehicleState.ESTOP:
+                    out.append("base_estop: the base reports its emergency stop pressed")
+                elif self._sys.vehicle_state != p.VehicleState.NORMAL:
+                    out.append(f"base_{p.vehicle_state_name(self._sys.vehicle_state)}: vehicle state "
+                               f"{self._sys.vehicle_state}, motion refused")
+                if self._sys.error_code:
+                    bits = ", ".join(p.bit_names(self._sys.error_code, p.ERROR_BITS))
+                    out.append(f"base_error_code: 0x{self._sys.error_code:04X} ({bits})")
+            if self._estop:
+                out.append(f"estop_latched: {self._estop_reason or 'no reason given'}")
+            return out
+
+    def status(self, now: float | None = None) -> DriverStatus:
+        with self._lock:
+            s = self._sys
+            mode = p.mode_name(s.control_mode) if s is not None else "unknown"
+            return DriverStatus(
+                state=self.state.value,
+                control_mode=mode,
+                vehicle_state=p.vehicle_state_name(s.vehicle_state) if s is not None else "unknown",
+                battery_voltage=s.battery_voltage if s is not None else None,
+                error_code=s.error_code if s is not None else 0,
+                error_bits=p.bit_names(s.error_code, p.ERROR_BITS) if s is not None else [],
+                rc_override=s is not None and s.control_mode == p.ControlMode.RC,
+                estop=self._estop or (s is not None and s.vehicle_state == p.VehicleState.ESTOP),
+                faults=self.faults(now),
+                commanded_linear=self._out[0],
+                commanded_angular=self._out[1],
+                counters=self.counters.as_dict(),
+            )
+
+    def pose(self) -> PoseEstimate:
+        with self._lock:
+            return self.odom.estimate()
+
+
+class ControlLoop:
+    """The real-time side: a daemon thread that ticks the core every period_s on the monotonic clock,
+    independent of Zenoh, so the watchdog and the 50 Hz stream keep going if the bus stalls."""
+
+    def __init__(self, core: ScoutDriverCore, period_s: float,
+                 clock: Callable[[], float] = time.monotonic, name: str = "scout-can") -> None:
+        self.core = core
+        self.period_s = period_s
+        self.clock = clock
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self.overruns = 0
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def _run(self) -> None:
+        next_t = self.clock()
+        while not self._stop.is_set():
+            try:
+                self.core.tick(self.clock())
+            except Exception:  # tick() handles CAN trouble itself; this is a bug, keep the loop alive
+                log.exception("driver tick failed")
+            next_t += self.period_s
+            delay = next_t - self.clock()
+            if delay < -self.period_s:  # fell behind (machine stalled): resync, never burst
+                self.overruns += 1
+                next_t = self.clock()
+                delay = 0.0
+            self._stop.wait(max(delay, 0.0))
+
+    def stop(self, timeout: float = 2.0) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout)

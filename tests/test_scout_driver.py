@@ -1,0 +1,450 @@
+"""The driver core on an in-memory bus with a fake clock: every safety rule, frame by frame."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import can
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from services.base_driver.scout import protocol as p
+from services.base_driver.scout.config import ScoutConfig
+from services.base_driver.scout.driver import LinkState, ScoutDriverCore
+from services.base_driver.scout.testing import FlakyBusFactory
+
+PROTO = p.ScoutProtocol()
+PERIOD = 0.02
+
+
+class Harness:
+    """Core + flaky fake bus + a fake clock; `base()` plays the base's side by hand."""
+
+    def __init__(self, cfg: ScoutConfig | None = None) -> None:
+        self.cfg = cfg or ScoutConfig()
+        self.factory = FlakyBusFactory()
+        self.core = ScoutDriverCore(self.cfg, self.factory, PROTO, sleep=lambda s: None)
+        self.t = 0.0
+        self.mode = p.ControlMode.STANDBY
+        self.vehicle = p.VehicleState.NORMAL
+        self.error = 0
+        self.talk = True
+
+    def base(self) -> None:
+        if self.talk and self.factory.opened:
+            self.factory.bus.inject(PROTO.encode_system_state(self.vehicle, self.mode, 26.4, self.error, 0))
+
+    def tick(self, n: int = 1) -> None:
+        for _ in range(n):
+            self.base()
+            self.core.tick(self.t)
+            self.t = round(self.t + PERIOD, 9)
+
+    def sent(self) -> list[can.Message]:
+        return [m for b in self.factory.opened for m in b.sent]
+
+    def last_motion(self) -> tuple[float, float]:
+        f = PROTO.decode([m for m in self.sent() if m.arbitration_id == 0x111][-1])
+        return (f.linear, f.angular)
+
+    def clear(self) -> None:
+        for b in self.factory.opened:
+            b.sent.clear()
+
+    def activate(self) -> None:
+        self.tick()
+        self.mode = p.ControlMode.CAN
+        self.tick()
+        assert self.core.state is LinkState.ACTIVE
+
+    def cmd(self, linear: float, angular: float = 0.0) -> bool:
+        return self.core.submit_command(linear, angular, self.t)
+
+    def drive(self, linear: float, n: int, angular: float = 0.0) -> None:
+        """A planner publishing at the tick rate for n ticks."""
+        for _ in range(n):
+            self.cmd(linear, angular)
+            self.tick()
+
+
+@pytest.fixture
+def h():
+    harness = Harness()
+    yield harness
+    harness.core.shutdown()
+    for b in harness.factory.opened:
+        b.shutdown()
+
+
+def test_handshake_comes_first_and_motion_waits_for_can_mode(h):
+    h.cmd(0.5)
+    h.tick()
+    first = h.sent()
+    assert first[0].arbitration_id == 0x421 and bytes(first[0].data) == bytes.fromhex("0100000000000000")
+    h.tick(10)  # base stays in standby: 0x421 repeats every handshake_retry_s, 0x111 stays zero
+    h.cmd(0.5)
+    h.tick(5)
+    handshakes = [m for m in h.sent() if m.arbitration_id == 0x421]
+    assert len(handshakes) >= 2
+    assert all(PROTO.decode(m).linear == 0.0 for m in h.sent() if m.arbitration_id == 0x111)
+    h.mode = p.ControlMode.CAN
+    h.tick()
+    assert h.core.state is LinkState.ACTIVE
+    assert h.last_motion() == (0.0, 0.0)  # the command sent during the handshake is not replayed
+    for _ in range(40):
+        h.cmd(0.5)
+        h.tick()
+    assert h.last_motion()[0] == 0.5
+    assert not [m for m in h.sent()[-10:] if m.arbitration_id == 0x421]  # no 0x421 once in CAN mode
+
+
+def test_streams_at_50_hz_even_without_commands(h):
+    h.activate()
+    h.clear()
+    h.tick(50)
+    assert len([m for m in h.sent() if m.arbitration_id == 0x111]) == 50
+
+
+def test_watchdog_zeroes_within_timeout_plus_one_period(h):
+    h.activate()
+    for _ in range(30):
+        h.cmd(0.4, 0.2)
+        h.tick()
+    t_last = h.t - PERIOD  # the last command and the tick that consumed it happened at this time
+    assert h.last_motion() == (0.4, 0.2)
+    zero_at = None
+    for _ in range(30):
+        t = h.t
+        h.tick()
+        if h.last_motion() == (0.0, 0.0):
+            zero_at = t
+            break
+    assert zero_at is not None
+    latency = zero_at - t_last
+    assert latency <= h.cfg.control.cmd_timeout_s + PERIOD + 1e-9
+    assert latency > h.cfg.control.cmd_timeout_s - PERIOD  # and not early either
+    assert h.core.counters.watchdog_stops == 1
+
+
+def test_speed_limits_clamp_and_count(h):
+    h.activate()
+    for _ in range(200):
+        h.cmd(2.5, -2.0)
+        h.tick()
+    assert h.last_motion() == (h.cfg.limits.max_linear_mps, -h.cfg.limits.max_angular_rps)
+    assert h.core.counters.commands_clamped == 200
+
+
+def test_acceleration_limit_ramps_but_stops_are_immediate(h):
+    h.activate()
+    h.clear()
+    speeds = []
+    for _ in range(30):
+        h.cmd(1.0)
+        h.tick()
+        speeds.append(h.last_motion()[0])
+    steps = [b - a for a, b in itertools.pairwise([0.0, *speeds])]
+    assert max(steps) <= h.cfg.limits.max_linear_accel * PERIOD + 0.0011  # one wire unit of rounding
+    assert speeds[-1] == pytest.approx(0.6, abs=0.002)  # 30 ticks x 0.02 m/s, still ramping
+    h.core.set_estop(True, "test", h.t)
+    h.tick()
+    assert h.last_motion() == (0.0, 0.0)  # no ramp down for a safety stop
+
+
+def test_commanded_slowdown_uses_the_decel_limit(h):
+    h.activate()
+    for _ in range(100):
+        h.cmd(1.0)
+        h.tick()
+    assert h.last_motion()[0] == 1.0
+    h.cmd(0.0)
+    h.tick()
+    assert h.last_motion()[0] == pytest.approx(1.0 - h.cfg.limits.max_linear_decel * PERIOD, abs=0.001)
+    h.cmd(-1.0)  # reversing brakes at the decel rate, through zero
+    h.tick(1)
+    assert h.last_motion()[0] == pytest.approx(1.0 - 2 * h.cfg.limits.max_linear_decel * PERIOD, abs=0.001)
+
+
+@pytest.mark.parametrize(("linear", "angular"), [
+    (math.nan, 0.0), (0.0, math.inf), (-math.inf, 0.0), (3.5, 0.0), (0.0, -2.6),
+])
+def test_invalid_commands_are_rejected_counted_and_stop(h, linear, angular):
+    h.activate()
+    for _ in range(20):
+        h.cmd(0.3)
+        h.tick()
+    assert h.last_motion()[0] == 0.3
+    assert h.cmd(linear, angular) is False
+    h.tick()
+    assert h.last_motion() == (0.0, 0.0)
+    assert h.core.counters.commands_rejected == 1
+    assert any(f.startswith("command_rejected") for f in h.core.faults())
+
+
+def test_estop_latches_until_cleared_and_never_resumes_old_command(h):
+    h.activate()
+    h.cmd(0.3)
+    h.tick(2)
+    h.core.set_estop(True, "operator", h.t)
+    for _ in range(10):
+        h.cmd(0.3)  # the planner keeps publishing: still refused
+        h.tick()
+        assert h.last_motion() == (0.0, 0.0)
+    st = h.core.status()
+    assert st.estop and any(f.startswith("estop_latched: operator") for f in st.faults)
+    h.cmd(0.3)
+    h.core.set_estop(False, "cleared", h.t)
+    h.tick(3)
+    assert h.last_motion() == (0.0, 0.0)  # the command from before the clear is gone
+    h.drive(0.3, 30)
+    assert h.last_motion()[0] == 0.3
+
+
+def test_motion_refused_while_vehicle_state_is_not_normal(h):
+    h.activate()
+    h.vehicle = p.VehicleState.ESTOP
+    for _ in range(10):
+        h.cmd(0.3)
+        h.tick()
+        assert h.last_motion() == (0.0, 0.0)
+    st = h.core.status()
+    assert st.estop and any(f.startswith("base_estop") for f in st.faults)
+    h.vehicle = p.VehicleState.EXCEPTION
+    h.tick()
+    assert any(f.startswith("base_exception") for f in h.core.faults())
+    h.vehicle = p.VehicleState.NORMAL
+    h.tick()
+    h.drive(0.3, 30)
+    assert h.last_motion()[0] == 0.3
+
+
+def test_rc_override_is_reported_and_zeroes(h):
+    h.activate()
+    h.mode = p.ControlMode.RC
+    for _ in range(5):
+        h.cmd(0.3)
+        h.tick()
+    st = h.core.status()
+    assert st.rc_override and st.control_mode == "remote_control" and st.state == "overridden"
+    assert h.last_motion() == (0.0, 0.0)
+    assert not [m for m in h.sent()[-5:] if m.arbitration_id == 0x421]  # no fighting the RC
+    h.mode = p.ControlMode.STANDBY  # RC hands back: standby, handshake again
+    h.clear()
+    h.tick()
+    assert [m for m in h.sent() if m.arbitration_id == 0x421]
+
+
+def test_reentry_after_base_restart(h):
+    h.activate()
+    for _ in range(20):
+        h.cmd(0.3)
+        h.tick()
+    h.mode = p.ControlMode.STANDBY  # the base power-cycled
+    h.clear()
+    h.cmd(0.3)
+    h.tick()
+    assert h.core.state is LinkState.HANDSHAKE and h.core.counters.reentries == 1
+    assert next(m.arbitration_id for m in h.sent()) == 0x421  # re-sent at once
+    assert h.last_motion() == (0.0, 0.0)
+    h.mode = p.ControlMode.CAN
+    h.tick()
+    assert h.last_motion() == (0.0, 0.0)  # not the pre-restart command
+    h.drive(0.3, 20)
+    assert h.last_motion()[0] == 0.3
+
+
+def test_base_silence_is_a_fault_and_stops(h):
+    h.activate()
+    h.cmd(0.3)
+    h.tick(20)
+    h.talk = False
+    for _ in range(40):
+        h.cmd(0.3)
+        h.tick()
+    assert h.last_motion() == (0.0, 0.0)
+    assert any(f.startswith("base_silent") for f in h.core.faults())
+    assert h.core.state is LinkState.HANDSHAKE
+    h.talk = True
+    h.tick(2)
+    assert h.core.state is LinkState.ACTIVE and not any(f.startswith("base_silent") for f in h.core.faults())
+
+
+def test_malformed_and_unknown_frames_are_counted_and_ignored(h):
+    h.activate()
+    bus = h.factory.bus
+    bus.inject(can.Message(arbitration_id=0x211, data=b"\x00\x00", is_extended_id=False))
+    bus.inject(can.Message(arbitration_id=0x7FF, data=b"\x01\x02", is_extended_id=False))
+    bus.inject(can.Message(arbitration_id=0x18FF0011, data=bytes(8), is_extended_id=True))
+    bus.inject(can.Message(arbitration_id=0x221, data=bytes(3), is_extended_id=False))
+    h.drive(0.2, 20)
+    c = h.core.counters
+    assert c.malformed_frames == 2 and c.unknown_frames == 2
+    assert h.core.state is LinkState.ACTIVE and h.last_motion()[0] == 0.2
+
+
+def test_protocol_v1_base_is_refused(h):
+    h.tick()
+    h.factory.bus.inject(can.Message(arbitration_id=0x151, data=bytes.fromhex("0001010800000044"),
+                                     is_extended_id=False))
+    h.tick()
+    h.clear()
+    h.cmd(0.3)
+    h.tick(20)
+    assert h.core.state is LinkState.REFUSED
+    assert h.sent() == []  # nothing at all goes to a V1 base
+    assert any("protocol V1" in f for f in h.core.faults())
+
+
+def test_foreign_host_on_the_bus_is_reported(h):
+    h.activate()
+    h.factory.bus.inject(PROTO.encode_motion(0.5, 0.0))
+    h.tick()
+    assert h.core.counters.foreign_host_frames == 1
+    assert any(f.startswith("foreign_host_commands") for f in h.core.faults())
+
+
+# --- CAN trouble ---------------------------------------------------------------------------------
+
+def test_interface_missing_retries_with_backoff_and_no_crash(h):
+    h.factory.fail_open = OSError(19, "No such device")
+    attempts = []
+    for _ in range(500):  # 10 s
+        before = h.factory.open_attempts
+        h.tick()
+        if h.factory.open_attempts > before:
+            attempts.append(h.t - PERIOD)
+    gaps = [round(b - a, 2) for a, b in itertools.pairwise(attempts)]
+    assert gaps[:4] == [0.5, 1.0, 2.0, 4.0] and max(gaps) <= h.cfg.recovery.backoff_max_s + PERIOD
+    st = h.core.status()
+    assert st.state == "opening" and any(f.startswith("can_open_failed") for f in st.faults)
+    h.factory.fail_open = None
+    h.tick(300)
+    assert h.core.state in (LinkState.HANDSHAKE, LinkState.ACTIVE)
+    assert not any(f.startswith("can_open_failed") for f in h.core.faults())
+
+
+def test_send_errors_reset_the_bus_and_no_stale_command_after_recovery(h):
+    h.activate()
+    for _ in range(30):
+        h.cmd(0.4)
+        h.tick()
+    assert h.last_motion()[0] == 0.4
+    h.factory.fail_send = can.CanOperationError("Transmit buffer full")  # no ACK: TX queue fills
+    for _ in range(5):
+        h.cmd(0.4)
+        h.tick()
+    assert h.core.state is LinkState.OPENING and h.core.counters.bus_resets == 1
+    assert any(f.startswith("can_send_failed") for f in h.core.faults())
+    h.factory.fail_send = None
+    h.mode = p.ControlMode.CAN
+    n_before = len(h.sent())
+    for _ in range(60):  # backoff, reopen, handshake; no fresh command in this window
+        h.tick()
+    after = [PROTO.decode(m) for m in h.sent()[n_before:] if m.arbitration_id == 0x111]
+    assert after and all(f.linear == 0.0 for f in after)  # the 0.4 from before the fault never returns
+    assert len(h.factory.opened) == 2 and h.core.state is LinkState.ACTIVE
+    h.cmd(0.4)
+    h.tick(5)
+    assert 0.0 < h.last_motion()[0] <= 0.4
+
+
+def test_single_send_glitch_stops_without_bus_reset(h):
+    h.activate()
+    for _ in range(30):
+        h.cmd(0.4)
+        h.tick()
+    h.factory.fail_send = can.CanOperationError("glitch")
+    h.tick()
+    h.factory.fail_send = None
+    h.tick()
+    assert h.core.counters.send_errors == 1 and h.core.counters.bus_resets == 0
+    assert h.last_motion() == (0.0, 0.0)
+
+
+def test_receive_error_and_bus_off_error_frame_recover(h):
+    h.activate()
+    h.factory.bus.fail_recv = can.CanOperationError("Network is down")
+    h.tick()
+    assert h.core.state is LinkState.OPENING and h.core.counters.receive_errors == 1
+    h.tick(40)
+    assert h.core.state is LinkState.ACTIVE
+    # socketcan reports bus-off as an error frame with class 0x40
+    h.factory.bus.inject(can.Message(arbitration_id=0x040, is_error_frame=True, data=bytes(8)))
+    h.tick()
+    assert h.core.state is LinkState.OPENING and h.core.counters.error_frames == 1
+    assert any("bus_off" in f for f in h.core.faults())
+
+
+def test_no_ack_error_frames_are_reported_but_not_fatal(h):
+    h.activate()
+    h.factory.bus.inject(can.Message(arbitration_id=0x020, is_error_frame=True, data=bytes(8)))
+    h.cmd(0.1)
+    h.tick()
+    assert h.core.state is LinkState.ACTIVE
+    assert any(f == "can_error_frames: no_ack" for f in h.core.faults())
+    h.tick(int(h.cfg.recovery.fault_hold_s / PERIOD) + 2)
+    assert not any(f.startswith("can_error_frames") for f in h.core.faults())
+
+
+def test_clean_shutdown_sends_zero_frames(h):
+    h.activate()
+    for _ in range(30):
+        h.cmd(0.4)
+        h.tick()
+    h.clear()
+    bus = h.factory.bus
+    h.core.shutdown()
+    zeros = [PROTO.decode(m) for m in bus.sent]
+    assert len(zeros) == h.cfg.control.shutdown_zero_frames and all(z.linear == 0 for z in zeros)
+    assert bus.closed
+    h.tick(5)  # ticks after shutdown do nothing (no reopen)
+    assert len(h.factory.opened) == 1 and bus.sent == h.sent()
+
+
+def test_status_reports_battery_mode_and_error_bits(h):
+    h.activate()
+    h.error = 0x0003
+    h.tick()
+    st = h.core.status()
+    assert st.battery_voltage == 26.4 and st.control_mode == "can_command" and st.error_code == 3
+    assert st.error_bits == ["battery_undervoltage_fault", "battery_undervoltage_warning"]
+    assert any(f.startswith("base_error_code: 0x0003") for f in st.faults)
+
+
+def test_handshake_pending_and_missing_system_state_are_faults(h):
+    h.tick(int(h.cfg.recovery.handshake_fault_after_s / PERIOD) + 5)  # base talks, stays in standby
+    assert any(f.startswith("handshake_pending") for f in h.core.faults())
+    h2 = Harness()
+    h2.talk = False
+    h2.tick()
+    for _ in range(int(h2.cfg.recovery.handshake_fault_after_s / PERIOD) + 5):
+        h2.factory.bus.inject(PROTO.encode_motion_state(0.0, 0.0))
+        h2.tick()
+    assert any(f.startswith("no_system_state") for f in h2.core.faults())
+    h2.core.shutdown()
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.tuples(st.floats(-4.0, 4.0), st.floats(-3.0, 3.0), st.integers(1, 20)), min_size=1, max_size=12))
+def test_output_always_within_limits_and_ramp(seq):
+    """Whatever a planner sends, every 0x111 is within the limits and within one ramp step of the last."""
+    h = Harness()
+    try:
+        h.activate()
+        lim = h.cfg.limits
+        for linear, angular, n in seq:
+            for _ in range(n):
+                h.cmd(linear, angular)
+                h.tick()
+        frames = [PROTO.decode(m) for m in h.sent() if m.arbitration_id == 0x111]
+        prev = None
+        for f in frames:
+            assert abs(f.linear) <= lim.max_linear_mps and abs(f.angular) <= lim.max_angular_rps
+            if prev is not None and f.linear != 0.0:
+                step = max(lim.max_linear_accel, lim.max_linear_decel) * PERIOD
+                assert abs(f.linear - prev.linear) <= step + 0.0011
+            prev = f
+    finally:
+        h.core.shutdown()
