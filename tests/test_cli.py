@@ -55,7 +55,7 @@ def test_bad_config_override_names_the_field():
 
 
 def test_status_lists_alive_services_and_pub_reaches_echo(graph):
-    from tests.test_runner import Echo
+    from test_runner import Echo
 
     graph.start(Echo())
     endpoint = graph.endpoint

@@ -49,6 +49,7 @@ class TargetPointParams(_Strict):
     min_baseline_m: float = Field(3.0, gt=0.0, allow_inf_nan=False)
     min_conditioning: float = Field(0.02, gt=0.0, le=0.5)
     max_range_m: float = Field(500.0, gt=0.0, allow_inf_nan=False)
+    max_residual_deg: float = Field(2.0, gt=0.0, le=90.0)
 
 
 class FusionParams(_Strict):
@@ -71,7 +72,8 @@ class FusionParams(_Strict):
 class ReidParams(_Strict):
     """Method §7: a candidate is the target iff prompt score AND descriptor consistency pass."""
 
-    min_prompt_score: float = Field(0.2, allow_inf_nan=False)
+    min_prompt_score: float = Field(0.0, allow_inf_nan=False)
+    prompt_score_ratio: float = Field(0.5, ge=0.0, le=10.0)
     min_consistency: float = Field(0.8, ge=-1.0, le=1.0)
     consistency: Literal["max", "weighted_mean"] = "max"
 

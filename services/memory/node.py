@@ -1,0 +1,190 @@
+"""The memory service's thin Zenoh node: binds a MemoryCore to the bus, the store and the re-ID key.
+
+- perception/target -> core.observe -> memory/heading, one Heading per observation, in order, with
+  the observation's seq (a lockstep planner waits for the heading of frame k). The inbox is deep and
+  drained every step, so a burst is queued, not collapsed to the newest message.
+- Every change of the persisted state (a new keyframe, a reset; for fixed-heading its last seen
+  direction) is saved (atomic replace) BEFORE the heading that reflects it goes out, so a kill -9 at
+  any moment loses at most the observation being processed.
+- On start the persisted window is restored; a corrupt file is quarantined, logged and counted
+  (health extra `store_corrupt`), and the service starts empty instead of crashing.
+- goal: a new prompt or episode clears the window.
+- ezreal/<robot>/memory/reid: a callback queryable doing only quick work (a few hundred dot products
+  against an immutable snapshot of the descriptors). A malformed query gets reply_err with the
+  reason and is counted (decode_errors, extra `reid_errors`); nothing a query holds can kill the node.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+from typing import ClassVar
+
+import zenoh
+
+from services.memory.config import MemoryConfig
+from services.memory.impls import MemoryCore, make_core
+from services.memory.reid import ReidError
+from services.memory.store import WindowStore
+from shared import keys
+from shared.codec import DecodeError, decode, encode
+from shared.log import RateLimitedLog
+from shared.messages import Goal, Heading, ReidRequest, TargetObservation
+from shared.runner import Node, NodeContext
+
+
+class MemoryNode(Node):
+    role: ClassVar[str] = "memory"
+    impl: ClassVar[str] = "fused"
+
+    def __init__(self, cfg: MemoryConfig, state_dir: str | Path) -> None:
+        self.cfg = cfg
+        self.state_dir = Path(state_dir)
+        self.period_s = cfg.node.period_s
+        self._counts_lock = threading.Lock()
+        self.core: MemoryCore | None = None
+        self._queryable: zenoh.Queryable | None = None
+
+    @property
+    def state_file(self) -> Path:
+        return self.state_dir / f"window-{self.ctx.robot}.msgpack"
+
+    # --- counters shown by `ezreal status` (health extra) -----------------------------------------
+
+    def _count(self, name: str, n: int = 1) -> None:
+        with self._counts_lock:
+            self.ctx.health.extra[name] = int(self.ctx.health.extra.get(name, 0)) + n
+
+    def _set(self, name: str, value: object) -> None:
+        with self._counts_lock:
+            self.ctx.health.extra[name] = value
+
+    # --- lifecycle ----------------------------------------------------------------------------
+
+    def setup(self, ctx: NodeContext) -> None:
+        self.ctx = ctx
+        self._rlog = RateLimitedLog(ctx.log)
+        for name in ("observations", "keyframes_added", "window_resets", "store_restored", "store_corrupt",
+                     "store_write_errors", "observe_errors", "reid_queries", "reid_errors"):
+            self._set(name, 0)
+        self.store = WindowStore(self.state_file, fsync=self.cfg.store.fsync)
+        self._set("state_file", str(self.state_file))
+        stale = self.store.remove_stale_temps()
+        if stale:
+            ctx.log.info("removed %d temp file(s) a previous run left mid-write", stale)
+        loaded = self.store.load()
+        if loaded.status == "ok" and loaded.state is not None:
+            self._count("store_restored")
+            ctx.log.info("restored %d keyframe(s) for %r from %s", len(loaded.state.keyframes),
+                         loaded.state.prompt, self.state_file)
+        elif loaded.status == "corrupt":
+            self._count("store_corrupt")
+            self._set("store_quarantined", str(loaded.quarantined_to or ""))
+            ctx.log.error("window file %s unusable (%s); moved to %s; starting empty", self.state_file,
+                          loaded.reason, loaded.quarantined_to or "<could not move>")
+        self.core = make_core(self.impl, self.cfg, loaded.state)
+        self._set("keyframes", len(self.core.window))
+        self.targets = ctx.bus.subscribe("perception/target", depth=self.cfg.node.inbox_depth)
+        self.goals = ctx.bus.subscribe("goal", depth=8)
+        self.headings = ctx.bus.publisher("memory/heading")
+        self._queryable = ctx.bus.session.declare_queryable(keys.reid(ctx.robot), self._on_reid)
+
+    def teardown(self) -> None:
+        if self._queryable is not None:
+            try:
+                self._queryable.undeclare()
+            except Exception:
+                pass
+            self._queryable = None
+
+    # --- per step -------------------------------------------------------------------------------
+
+    def step(self) -> None:
+        assert self.core is not None
+        for goal in self.goals.drain():
+            if isinstance(goal, Goal):
+                self._on_goal(goal)
+        for obs in self.targets.drain():
+            if isinstance(obs, TargetObservation):
+                self.headings.put(self._on_observation(obs))
+
+    def _on_goal(self, goal: Goal) -> None:
+        core = self.core
+        before = (core.prompt, core.episode_id)
+        reset = core.set_goal(goal.prompt, goal.episode_id)
+        if reset:
+            self._count("window_resets")
+            self.ctx.log.info("window cleared: %s", reset)
+        if (core.prompt, core.episode_id) != before:
+            self._persist()
+
+    def _on_observation(self, obs: TargetObservation) -> Heading:
+        t0 = time.perf_counter()
+        self._count("observations")
+        try:
+            out = self.core.observe(obs)
+        except Exception as exc:  # answer the frame anyway: a lockstep planner waits for it
+            self._count("observe_errors")
+            self._rlog.warning("observe", "observation seq %d failed: %r", obs.seq, exc)
+            return Heading(stamp=obs.stamp, frame_id=obs.frame_id, seq=obs.seq, source="none", impl=self.impl)
+        if out.reset:
+            self._count("window_resets")
+            self.ctx.log.info("window cleared: %s", out.reset)
+        if out.admitted:
+            self._count("keyframes_added")
+            self.ctx.log.debug("keyframe from seq %d: %s", obs.seq, out.reason)
+        if out.dirty:
+            self._persist()
+            self._set("keyframes", len(self.core.window))
+        self.ctx.health.latency((time.perf_counter() - t0) * 1000.0)
+        return out.heading
+
+    def _persist(self) -> None:
+        try:
+            self.store.save(self.core.state())
+        except Exception as exc:  # disk full, read-only, ...: keep serving from memory
+            self._count("store_write_errors")
+            self._rlog.warning("store", "could not persist the window to %s: %r", self.state_file, exc)
+
+    # --- re-identification queryable (its own thread: quick work only) --------------------------
+
+    def _on_reid(self, query: zenoh.Query) -> None:
+        try:
+            payload = query.payload
+            if payload is None:
+                raise DecodeError("query carries no payload", "ReidRequest")
+            request = decode(payload.to_bytes(), ReidRequest)
+            reply = self.core.reid(request)
+            query.reply(query.key_expr, encode(reply))
+            self._count("reid_queries")
+        except DecodeError as exc:
+            self._reject(query, exc.reason)
+        except ReidError as exc:
+            self._reject(query, str(exc))
+        except Exception as exc:
+            self._reject(query, f"internal error: {exc!r}")
+
+    def _reject(self, query: zenoh.Query, reason: str) -> None:
+        self._count("reid_errors")
+        self.ctx.health.decode_error("memory/reid", reason)
+        self._rlog.warning("reid", "rejected a re-ID query: %s", reason)
+        try:
+            query.reply_err(reason.encode())
+        except Exception as exc:
+            self.ctx.log.debug("reply_err failed: %r", exc)
+
+
+class FusedMemoryNode(MemoryNode):
+    impl: ClassVar[str] = "fused"
+
+
+class LatestMemoryNode(MemoryNode):
+    impl: ClassVar[str] = "latest"
+
+
+class FixedHeadingMemoryNode(MemoryNode):
+    impl: ClassVar[str] = "fixed-heading"
+
+
+NODES: dict[str, type[MemoryNode]] = {n.impl: n for n in (FusedMemoryNode, LatestMemoryNode, FixedHeadingMemoryNode)}

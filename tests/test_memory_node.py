@@ -1,0 +1,175 @@
+"""The memory node over real Zenoh (in-process router + client sessions on loopback): headings in
+lockstep and in bursts, the re-ID queryable (verdicts and reply_err), presence under each impl
+name, restore from disk, and a corrupt window file at start-up."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from test_memory_support import DESC_DIM, obs, unit_desc
+
+from services.memory.config import MemoryConfig
+from services.memory.node import NODES, FixedHeadingMemoryNode, FusedMemoryNode
+from shared import keys
+from shared.bus import Bus
+from shared.codec import decode, encode
+from shared.health import HealthCounters
+from shared.messages import Health, ReidReply, ReidRequest
+from shared.testing import wait_for
+
+CFG = MemoryConfig()
+ROBOT = "test"
+
+
+class Driver:
+    """The test's side of the bus: publishes perception/target, collects memory/heading."""
+
+    def __init__(self, graph) -> None:
+        self.session = graph.session()
+        self.bus = Bus(self.session, ROBOT, HealthCounters("driver", "test"))
+        self.headings = self.bus.subscribe("memory/heading", depth=4096)
+        self.pub = self.bus.publisher("perception/target")
+        self.got: list = []
+
+    def ready(self) -> bool:
+        return self.pub.has_subscribers()
+
+    def collect(self) -> list:
+        self.got.extend(self.headings.drain())
+        return self.got
+
+    def step(self, o, timeout: float = 5.0):
+        """Lockstep: publish one observation and wait for the heading that answers it."""
+        self.pub.put(o)
+        assert wait_for(lambda: any(h.seq == o.seq for h in self.collect()), timeout), f"no heading for {o.seq}"
+        return next(h for h in self.got if h.seq == o.seq)
+
+    def reid(self, payload: bytes | None):
+        kw = {} if payload is None else {"payload": payload}
+        replies = list(self.session.get(keys.reid(ROBOT), timeout=5.0, **kw))
+        assert len(replies) == 1
+        return replies[0]
+
+
+def start(graph, tmp_path, node_cls=FusedMemoryNode):
+    node = node_cls(CFG, tmp_path)
+    t = graph.start(node, robot=ROBOT)
+    return node, t
+
+
+def test_headings_answer_every_observation_in_order(graph, tmp_path):
+    drv = Driver(graph)
+    node, _ = start(graph, tmp_path)
+    assert wait_for(drv.ready)
+    h = drv.step(obs(0, 1.0, math.radians(30)))
+    assert h.source == "live" and h.impl == "fused" and math.degrees(h.bearing_world) == pytest.approx(30.0)
+    for k in range(1, 60):  # a burst, no waiting: all must come back, in order
+        drv.pub.put(obs(k, 1.0 + 0.1 * k, math.radians(30), visibility="occluded" if k > 30 else "visible"))
+    assert wait_for(lambda: len(drv.collect()) == 60, 10.0)
+    assert [x.seq for x in drv.got] == list(range(60))
+    assert drv.got[-1].source == "fused" and drv.got[-1].keyframe_count >= 2
+    assert node.ctx.health.extra["observations"] == 60
+
+
+def test_reid_queryable_over_zenoh(graph, tmp_path):
+    drv = Driver(graph)
+    node, _ = start(graph, tmp_path)
+    assert wait_for(drv.ready)
+    stored = unit_desc(5)
+    drv.step(obs(0, 1.0, 0.5, descriptor=stored))
+    req = ReidRequest(embeddings=np.stack([stored, unit_desc(6), stored]), prompt_scores=[0.3, 0.3, 0.01])
+    r = drv.reid(encode(req))
+    assert r.ok is not None
+    rep = decode(r.ok.payload.to_bytes(), ReidReply)
+    assert [v.is_target for v in rep.verdicts] == [True, False, False]
+    assert rep.keyframe_count == 1 and "prompt score" in rep.verdicts[2].reason
+
+    bad = {
+        "junk": b"\x00junk",
+        "no payload": None,
+        "wrong type": encode(obs(9, 1.0, 0.0)),
+        "wrong size": encode(ReidRequest(embeddings=np.ones((1, DESC_DIM + 3), np.float32), prompt_scores=[0.5])),
+    }
+    for name, payload in bad.items():
+        r = drv.reid(payload)
+        assert r.ok is None and r.err is not None, name
+        assert r.err.payload.to_bytes(), name  # the reason travels back
+    assert b"size" in drv.reid(bad["wrong size"]).err.payload.to_bytes()
+    assert node.ctx.health.extra["reid_errors"] == 5
+    assert node.ctx.health.decode_errors == 5
+    assert drv.reid(encode(req)).ok is not None  # and it still serves
+    assert node.ctx.health.extra["reid_queries"] == 2
+
+
+def test_fixed_heading_answers_every_candidate_not_target(graph, tmp_path):
+    drv = Driver(graph)
+    start(graph, tmp_path, FixedHeadingMemoryNode)
+    assert wait_for(drv.ready)
+    stored = unit_desc(5)
+    assert drv.step(obs(0, 1.0, 0.5, descriptor=stored)).impl == "fixed-heading"
+    rep = decode(drv.reid(encode(ReidRequest(embeddings=stored[None], prompt_scores=[0.9]))).ok.payload.to_bytes(),
+                 ReidReply)
+    assert not rep.verdicts[0].is_target
+
+
+@pytest.mark.parametrize("impl", sorted(NODES))
+def test_each_impl_is_present_under_its_own_name(graph, tmp_path, impl):
+    s = graph.session()
+    start(graph, tmp_path, NODES[impl])
+
+    def present():
+        got = [str(r.ok.key_expr) for r in s.liveliness().get(keys.alive_pattern(ROBOT, "memory"), timeout=2.0)
+               if r.ok is not None]
+        return got == [keys.alive(ROBOT, "memory", impl)]
+
+    assert wait_for(present, 10.0)
+
+
+def test_restart_restores_the_window(graph, tmp_path):
+    drv = Driver(graph)
+    _, t = start(graph, tmp_path)
+    assert wait_for(drv.ready)
+    for k in range(6):
+        drv.step(obs(k, 1.0 + k, math.radians(10 * k), position=(2.0 * k, 0.0, 0.0)))
+    before = drv.step(obs(6, 8.0, 0.0, visibility="occluded"))
+    t.stop()
+    assert wait_for(lambda: not drv.ready(), 5.0)
+    start(graph, tmp_path)
+    assert wait_for(drv.ready)
+    after = drv.step(obs(7, 8.0, 0.0, visibility="occluded"))
+    assert after.keyframe_count == before.keyframe_count == 6
+    assert after.bearing_world == pytest.approx(before.bearing_world, abs=1e-12)
+    assert after.source == "fused"
+
+
+def test_corrupt_window_file_is_quarantined_and_reported(graph, tmp_path):
+    (tmp_path / f"window-{ROBOT}.msgpack").write_bytes(b"\x93\xa5trash")
+    drv = Driver(graph)
+    start(graph, tmp_path)
+    assert wait_for(drv.ready)
+    assert drv.step(obs(0, 1.0, 0.2, visibility="occluded")).source == "none"
+    replies = list(drv.session.get(keys.health(ROBOT, "memory", "fused"), timeout=5.0))
+    health = decode(replies[0].ok.payload.to_bytes(), Health)
+    assert health.extra["store_corrupt"] == 1
+    quarantined = list(tmp_path.glob(f"window-{ROBOT}.msgpack.corrupt-*"))
+    assert len(quarantined) == 1 and quarantined[0].read_bytes() == b"\x93\xa5trash"
+    assert drv.step(obs(1, 2.0, 0.2)).source == "live"  # serving, and saving again
+    assert (tmp_path / f"window-{ROBOT}.msgpack").exists()
+
+
+def test_garbage_input_and_an_unwritable_state_dir_never_stop_the_service(graph, tmp_path):
+    blocker = tmp_path / "not-a-dir"
+    blocker.write_text("a file where the state directory should be")
+    drv = Driver(graph)
+    node, t = start(graph, blocker)
+    assert wait_for(drv.ready)
+    raw = drv.session.declare_publisher(keys.stream(ROBOT, "perception/target"))
+    raw.put(b"\x93\xa5garbage")
+    h = drv.step(obs(0, 1.0, 0.4))  # a keyframe: persisting it fails, the heading still comes
+    assert h.source == "live" and h.keyframe_count == 1
+    assert drv.step(obs(1, 2.0, 0.4, visibility="occluded")).source == "fused"
+    assert node.ctx.health.decode_errors >= 1
+    assert node.ctx.health.extra["store_write_errors"] >= 1
+    assert t.error is None and t.thread.is_alive()
