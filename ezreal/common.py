@@ -18,10 +18,16 @@ def add_bus_arguments(parser: argparse.ArgumentParser, default_profile: str = "r
                    help="Zenoh endpoint to listen on (repeatable; overrides the profile)")
     g.add_argument("--mode", choices=["peer", "client", "router"], default=None,
                    help="Zenoh session mode (overrides the profile)")
+    from ezreal import tls
+
+    tls.add_arguments(g)
 
 
 def zenoh_overrides(args: argparse.Namespace) -> dict:
-    return {"connect": args.connect, "listen": args.listen, "mode": args.mode}
+    from ezreal import tls
+
+    return {"connect": args.connect, "listen": args.listen, "mode": args.mode,
+            "settings": tls.settings_from_args(args)}
 
 
 def add_config_arguments(parser: argparse.ArgumentParser) -> None:

@@ -1,7 +1,8 @@
 """Episode bookkeeping: record what crossed the bus during a simulated episode and score it.
 
 Scoring follows the paper's protocol (method §10b):
-- SR: the episode succeeds when the robot ENDS within `success_radius_m` of the target (ground truth).
+- SR: the episode succeeds when the robot ENDS within `success_radius_m` of the target (ground
+  truth), measured to the target's footprint: a library 40 m wide is reached at its wall.
 - Invisibility event: the ground-truth target is hidden (fewer than `min_visible_px` pixels) for at
   least `min_event_s`, after the robot had already observed it. It lasts until the target is
   visible again in ground truth.
@@ -41,9 +42,10 @@ class Step:
     y: float
     yaw: float
     target: tuple[float, float, float]
-    distance: float
+    distance: float          # to the target's footprint centre
     visible_px: int
     collisions: int
+    surface_distance: float | None = None   # to the nearest point of the target's footprint
 
 
 @dataclass
@@ -53,6 +55,7 @@ class EpisodeLog:
     steps: list[Step] = field(default_factory=list)
     perception: dict[int, tuple[str, float]] = field(default_factory=dict)   # seq -> (visibility, bearing)
     heading: dict[int, tuple[str, int]] = field(default_factory=dict)         # seq -> (source, keyframes)
+    keyframes: list[tuple[float, float]] = field(default_factory=list)       # newest-keyframe positions
     states: dict[int, str] = field(default_factory=dict)                      # seq -> behaviour state
     transitions: list[dict] = field(default_factory=list)
     end_reason: str = ""
@@ -85,6 +88,10 @@ class EpisodeRecorder:
     def on_heading(self, h: m.Heading) -> None:
         with self._lock:
             self.log.heading[h.seq] = (h.source, h.keyframe_count)
+            if h.newest_keyframe_pose is not None:
+                xy = (round(h.newest_keyframe_pose.position[0], 3), round(h.newest_keyframe_pose.position[1], 3))
+                if not self.log.keyframes or self.log.keyframes[-1] != xy:
+                    self.log.keyframes.append(xy)
 
     def on_state(self, st: m.PlannerState) -> None:
         with self._lock:
@@ -153,17 +160,15 @@ def score(log: EpisodeLog, cfg: ScoringConfig) -> dict:
     final = steps[-1]
     events = invisibility_events(log, cfg)
     recovered = [e for e in events if e["recovered"]]
-    keyframe_steps = []
-    last_kf = 0
-    for s in steps:
-        kf = log.heading.get(s.seq, ("", last_kf))[1]
-        if kf > last_kf:
-            keyframe_steps.append([s.x, s.y])
-        last_kf = max(last_kf, kf)
+
+    def reach(s: Step) -> float:
+        return s.surface_distance if s.surface_distance is not None else s.distance
+
     return {
-        "success": final.distance <= cfg.success_radius_m,
-        "final_distance_m": final.distance,
-        "start_distance_m": steps[0].distance,
+        "success": reach(final) <= cfg.success_radius_m,
+        "final_distance_m": reach(final),
+        "final_centre_distance_m": final.distance,
+        "start_distance_m": reach(steps[0]),
         "path_length_m": _path_length(steps, 0, len(steps) - 1),
         "sim_time_s": final.t - steps[0].t,
         "steps": len(steps),
@@ -176,7 +181,7 @@ def score(log: EpisodeLog, cfg: ScoringConfig) -> dict:
         "rsr": (len(recovered) / len(events)) if events else None,
         "rpl_m": (sum(e["recovery_path_m"] for e in recovered) / len(recovered)) if recovered else None,
         "state_transitions": log.transitions,
-        "keyframe_positions": keyframe_steps,
+        "keyframe_positions": [list(k) for k in log.keyframes],
         "scoring": cfg.model_dump(),
     }
 

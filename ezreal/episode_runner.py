@@ -18,6 +18,7 @@ import zenoh
 
 from ezreal.episode import EpisodeRecorder, ScoringConfig, score, steps_as_dicts
 from ezreal.launch import Launcher
+from ezreal.world_view import distance_to_polygons, target_polygons
 from shared import keys
 from shared import messages as m
 from shared.bus import Bus
@@ -66,20 +67,20 @@ def _alive(session: zenoh.Session) -> set[str]:
     return found
 
 
-def resolve_target(spec: EpisodeSpec) -> tuple[str, str]:
-    """(target kind, prompt) of the episode's world: the prompt defaults to the kind's first one."""
+def resolve_target(spec: EpisodeSpec):
+    """(world, target kind, prompt): the prompt defaults to the kind's first one."""
     from services.base_driver.sim import TARGET_KINDS, generate_world
 
     world = generate_world(spec.seed, spec.scenario, spec.target_kind)
     kind = world.target_kind
-    return kind, spec.prompt or TARGET_KINDS[kind].prompts[0]
+    return world, kind, spec.prompt or TARGET_KINDS[kind].prompts[0]
 
 
 def run_episode(spec: EpisodeSpec, out: Path, progress: Callable[[str], None] | None = None,
                 scoring: ScoringConfig | None = None) -> dict:
     """Run the episode, write out/result.json, return the result. Raises SystemFault on a crash."""
     out.mkdir(parents=True, exist_ok=True)
-    kind, prompt = resolve_target(spec)
+    world, kind, prompt = resolve_target(spec)
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     common = ["--robot", ROBOT, "--profile", "sim", "--connect", endpoint, "--clock", "sim"]
@@ -110,8 +111,9 @@ def run_episode(spec: EpisodeSpec, out: Path, progress: Callable[[str], None] | 
                 time.sleep(0.2)
             goal = m.Goal(prompt=prompt, episode_id=f"{spec.scenario}-{spec.seed}", target_kind=kind)
             goal_pub.put(goal)
+            seg = ["--publish-segmentation"] if spec.encoder == "oracle" else []
             launcher.start("base_driver", ["run", "base_driver", *common, *cfg_args, "--driver", "sim", "--lockstep",
-                                           "--seed", str(spec.seed), "--scenario", spec.scenario,
+                                           "--seed", str(spec.seed), "--scenario", spec.scenario, *seg,
                                            "--target", kind, "--max-sim-time", str(spec.max_sim_time_s)])
             start = time.monotonic()
             last_goal = 0.0
@@ -135,8 +137,14 @@ def run_episode(spec: EpisodeSpec, out: Path, progress: Callable[[str], None] | 
                 recorder.log.end_reason = f"sim time limit {spec.max_sim_time_s:.0f} s"
             time.sleep(0.3)  # let the last messages land
             bus.close()
+            recorder_health = bus.health.snapshot(0.0)
+    polygons = target_polygons(world)
+    for st in recorder.log.steps:
+        st.surface_distance = distance_to_polygons(st.x, st.y, polygons)
     result = score(recorder.log, scoring or ScoringConfig())
-    result.update(prompt=prompt, target_kind=kind, encoder=spec.encoder, memory_impl=spec.memory_impl,
+    result.update(recorder_decode_errors=recorder_health.decode_errors,
+                  recorder_errors=recorder_health.extra.get("decode_errors_by_reason", {}),
+                  prompt=prompt, target_kind=kind, encoder=spec.encoder, memory_impl=spec.memory_impl,
                   planner_args=spec.planner_args, perception_args=spec.perception_args)
     (out / "result.json").write_text(json.dumps(result, indent=2))
     (out / "steps.json").write_text(json.dumps(steps_as_dicts(recorder.log)))

@@ -47,6 +47,46 @@ def footprints(world) -> list[tuple[np.ndarray, str]]:
     return out
 
 
+def target_polygons(world) -> list[np.ndarray]:
+    """Footprints of the episode target's own parts (not distractors in its colours)."""
+    from services.base_driver.sim import TARGET_KINDS
+
+    label = TARGET_KINDS[world.target_kind].label
+    return [poly for (poly, _), p in zip(footprints_with_labels(world), world.primitives, strict=True)
+            if p.label == label]
+
+
+def footprints_with_labels(world) -> list[tuple[np.ndarray, str]]:
+    """Like footprints(), one entry per primitive in order (ground and sky included)."""
+    out = []
+    for p in world.primitives:
+        if p.fromto is not None:
+            x0, y0, _, x1, y1, _ = p.fromto
+            out.append((_segment(x0, y0, x1, y1, p.size[0]), str(p.label)))
+        elif p.type == "box":
+            out.append((_box(p.pos[0], p.pos[1], p.size[0], p.size[1], p.yaw), str(p.label)))
+        else:
+            out.append((_circle(p.pos[0], p.pos[1], p.size[0]), str(p.label)))
+    return out
+
+
+def distance_to_polygons(x: float, y: float, polygons: list[np.ndarray]) -> float:
+    """2D distance from (x, y) to the nearest polygon (0 inside one): "within 5 m of the target"
+    means within 5 m of its footprint, so a 40 m library counts from its walls, not its centre."""
+    best = math.inf
+    pt = np.array([x, y])
+    for poly in polygons:
+        a = poly
+        b = np.roll(poly, -1, axis=0)
+        ab = b - a
+        t = np.clip(((pt - a) * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-12), 0.0, 1.0)
+        d = np.linalg.norm(a + t[:, None] * ab - pt, axis=1).min()
+        cross = ab[:, 0] * (pt[1] - a[:, 1]) - ab[:, 1] * (pt[0] - a[:, 0])
+        inside = (cross >= 0).all() or (cross <= 0).all()  # convex footprints only
+        best = min(best, 0.0 if inside else float(d))
+    return best
+
+
 def write_trajectory_png(out: Path, spec, result: dict) -> Path:
     """Re-generate the episode's world from its seed and draw the recorded run over it."""
     import json

@@ -44,11 +44,13 @@ def zenoh_config(
     mode: str | None = None,
     connect: list[str] | None = None,
     listen: list[str] | None = None,
+    settings: dict[str, object] | None = None,
 ) -> zenoh.Config:
     """Load a Zenoh profile. Precedence: arguments > EZREAL_ZENOH_* environment > file.
 
     EZREAL_ZENOH_CONFIG replaces the profile file; EZREAL_ZENOH_MODE, EZREAL_ZENOH_CONNECT and
-    EZREAL_ZENOH_LISTEN (comma-separated endpoints) override single settings.
+    EZREAL_ZENOH_LISTEN (comma-separated endpoints) override single settings. `settings` maps
+    config key paths to values (e.g. the TLS certificate paths from ezreal.tls).
     """
     file = Path(path or os.environ.get("EZREAL_ZENOH_CONFIG") or ZENOH_DIR / f"{profile}.json5")
     if not file.exists():
@@ -75,6 +77,8 @@ def zenoh_config(
             conf.insert_json5("connect/endpoints", json.dumps(connect))
         if listen is not None:
             conf.insert_json5("listen/endpoints", json.dumps(listen))
+        for key, value in (settings or {}).items():
+            conf.insert_json5(key, json.dumps(value))
         # Never scout the LAN: a test or a second robot must not join this graph by accident.
         conf.insert_json5("scouting/multicast/enabled", "false")
     except ConfigError:

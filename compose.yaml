@@ -1,0 +1,111 @@
+# EZREAL on the robot: the router and the four services, one container each, from ./Dockerfile.
+#
+#   ezreal certs generate --out ./certs --hosts <robot LAN IP>      # once; copy ./certs to the workstation
+#   docker compose up -d                                            # robot, perception on the robot
+#   docker compose up -d router base_driver memory planner          # robot, perception remote
+#   docker compose --profile remote-perception up -d perception-remote   # on the GPU workstation
+#
+# Every container uses the host network (the router's TLS listener is the robot's LAN address; the
+# base driver needs can0), and every session is mutual TLS with the certificate of its role; the
+# router's access control (config/zenoh/router-remote.json5) decides what each may publish.
+# docs/deployment.md has the topology, the certificates and the measured link figures.
+# tests/test_deploy_compose.py checks every `command` below against the real CLI parser.
+
+name: ezreal
+
+x-ezreal: &ezreal
+  image: ezreal:latest
+  build:
+    context: .
+    dockerfile: Dockerfile
+  network_mode: host
+  init: true
+  restart: unless-stopped
+  stop_signal: SIGTERM
+  stop_grace_period: 10s
+  environment:
+    EZREAL_ROBOT: ${EZREAL_ROBOT:-scout}
+    EZREAL_TLS_DIR: /certs
+    EZREAL_LOG: ${EZREAL_LOG:-INFO}
+  volumes:
+    - ${EZREAL_CERTS:-./certs}:/certs:ro
+
+services:
+  router:
+    <<: *ezreal
+    command: ["ezreal", "router", "--profile", "router-remote"]
+
+  base_driver:
+    <<: *ezreal
+    # The real Scout-Mini over SocketCAN. can0 is a network interface of the host, reachable through
+    # the host network (CAN_RAW sockets need no capability); NET_ADMIN lets the container set its bit
+    # rate and bring it up (`ip link set can0 type can bitrate 500000 && ip link set can0 up`).
+    # A USB serial adapter (slcan) would also need `devices: ["/dev/ttyACM0:/dev/ttyACM0"]`.
+    command: ["ezreal", "run", "base_driver", "--profile", "robot-remote", "--driver", "scout",
+              "--can-interface", "socketcan", "--can-channel", "can0", "--can-bitrate", "500000"]
+    cap_add: [NET_ADMIN]
+    depends_on: [router]
+
+  perception:
+    <<: *ezreal
+    command: ["ezreal", "run", "perception", "--profile", "robot-remote"]
+    depends_on: [router]
+
+  memory:
+    <<: *ezreal
+    command: ["ezreal", "run", "memory", "--profile", "robot-remote", "--state-dir", "/var/lib/ezreal/memory"]
+    volumes:
+      - ${EZREAL_CERTS:-./certs}:/certs:ro
+      - memory-state:/var/lib/ezreal/memory
+    depends_on: [router]
+
+  planner:
+    <<: *ezreal
+    command: ["ezreal", "run", "planner", "--profile", "robot-remote"]
+    depends_on: [router]
+
+  # Perception on a GPU workstation: a zenoh client of the robot's router over mutual TLS, fed the
+  # JPEG copy of the camera. Start it on the workstation, and leave `perception` off on the robot.
+  perception-remote:
+    <<: *ezreal
+    profiles: ["remote-perception"]
+    image: ezreal:gpu
+    build:
+      context: .
+      dockerfile: Dockerfile
+      args:
+        TORCH_INDEX_URL: ${EZREAL_TORCH_INDEX_URL:-https://download.pytorch.org/whl/cu128}
+    command: ["ezreal", "run", "perception", "--profile", "workstation",
+              "--connect", "tls/${EZREAL_ROBOT_HOST:-ezreal-robot}:7448",
+              "--encoder", "hf:openai/clip-vit-base-patch32"]
+    environment:
+      EZREAL_ROBOT: ${EZREAL_ROBOT:-scout}
+      EZREAL_TLS_DIR: /certs
+      EZREAL_LOG: ${EZREAL_LOG:-INFO}
+      # The workstation's remote-link settings (docs/deployment.md, "JPEG on the link").
+      EZREAL_SET: ${EZREAL_REMOTE_PERCEPTION_SET:-}
+      HF_HUB_OFFLINE: "1"
+    volumes:
+      - ${EZREAL_CERTS:-./certs}:/certs:ro
+      # CLIP weights, downloaded beforehand (nothing is fetched at run time).
+      - ${EZREAL_HF_CACHE:-~/.cache/huggingface}:/root/.cache/huggingface:ro
+    deploy:
+      resources:
+        reservations:
+          devices:
+            - driver: nvidia
+              count: 1
+              capabilities: [gpu]
+
+  # One-shot: `docker compose --profile setup run --rm certs --hosts <robot LAN IP>`
+  certs:
+    <<: *ezreal
+    profiles: ["setup"]
+    restart: "no"
+    entrypoint: ["ezreal", "certs", "generate", "--out", "/certs"]
+    command: ["--hosts", "${EZREAL_ROBOT_HOST:-ezreal-robot}"]
+    volumes:
+      - ${EZREAL_CERTS:-./certs}:/certs
+
+volumes:
+  memory-state:

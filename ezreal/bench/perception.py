@@ -1,0 +1,155 @@
+"""`ezreal bench perception`: cost of the full 126-tile pyramid per encoder at 640x480.
+
+Per encoder: ms/frame (median), frames/s, tiles/s, and the share of the frame spent outside the
+model forward (cutting, resizing, normalising, scoring, fusion, direction, visibility). Beside each
+image encoder, the same frame's tiles through the reference implementation's per-tile path (PIL
+crop + resize + per-tile float normalisation) for comparison with the batched OpenCV path.
+
+Entries: `compact` (the shipped weights), `oracle` (segmentation counting), and `hf-vit-b32`: a
+locally built, randomly initialised checkpoint with ViT-B/32's shape (no download; built once into
+--hf-dir). Speed does not depend on the weights. --json prints one object keyed by encoder name,
+each with at least `frames_per_s` and `non_model_share` (0..1).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("perception", help="perception pyramid cost per encoder (ms/frame, tiles/s)",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--frames", type=int, default=30, help="timed frames for compact and oracle (default %(default)s)")
+    p.add_argument("--hf-frames", type=int, default=2,
+                   help="timed frames for the ViT-B/32-shaped hf entry; 0 skips it (default %(default)s)")
+    p.add_argument("--hf-dir", default=os.path.join(tempfile.gettempdir(), "ezreal-clip-vit-b32-random"),
+                   help="where the random ViT-B/32-shaped checkpoint is built once (default %(default)s)")
+    p.add_argument("--encoders", default="compact,oracle,hf-vit-b32",
+                   help="comma-separated subset of compact, oracle, hf-vit-b32 (default %(default)s)")
+    p.add_argument("--threads", type=int, default=1, help="torch/OpenCV threads (default %(default)s: one core)")
+    p.add_argument("--width", type=int, default=640)
+    p.add_argument("--height", type=int, default=480)
+    p.set_defaults(func=run)
+
+
+def _frame(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(0)
+    yy, xx = np.mgrid[0:h, 0:w]
+    img = np.stack([(xx * 255 // w), (yy * 255 // h), ((xx + yy) * 127 // (w + h))], -1).astype(np.int16)
+    img = np.clip(img + rng.integers(-20, 20, img.shape), 0, 255).astype(np.uint8)
+    labels = np.zeros((h, w), np.uint8)
+    labels[h // 4:h // 2, w // 8:w // 5] = 7
+    return img, labels
+
+
+def _time_encoder(pipe: Any, img: np.ndarray, aux: Any, frames: int, warmup: int) -> dict[str, float]:
+    from shared.geometry import CameraIntrinsics
+
+    K = CameraIntrinsics.from_vfov(img.shape[1], img.shape[0], 60.0)
+    prompt = "a red water tower"
+    for _ in range(warmup):
+        pipe.run(img, prompt, K, aux)
+    tot, fwd, pre = [], [], []
+    for _ in range(frames):
+        t0 = time.perf_counter()
+        res = pipe.run(img, prompt, K, aux)
+        tot.append((time.perf_counter() - t0) * 1e3)
+        fwd.append(res.timing.get("forward_ms", 0.0))
+        pre.append(res.timing.get("preprocess_ms", 0.0))
+    ms = statistics.median(tot)
+    n_tiles = pipe.spec.n_tiles
+    share = statistics.median([(t - f) / t for t, f in zip(tot, fwd, strict=True)])
+    return {"ms_per_frame": ms, "frames_per_s": 1e3 / ms, "tiles_per_s": n_tiles * 1e3 / ms,
+            "forward_ms": statistics.median(fwd), "preprocess_ms": statistics.median(pre),
+            "non_model_share": share, "frames": frames, "tiles": n_tiles}
+
+
+def _pil_path(enc: Any, img: np.ndarray, boxes: np.ndarray, size: int, repeats: int) -> dict[str, float]:
+    """Per-tile PIL preprocessing of the same tiles (the reference approach) vs the batched path."""
+    from services.perception.encoders.preprocessing import pil_reference
+
+    pil = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        pil_reference(img, boxes, size, enc.mean if hasattr(enc, "mean") else (0.5,) * 3,
+                      enc.std if hasattr(enc, "std") else (0.25,) * 3)
+        pil.append((time.perf_counter() - t0) * 1e3)
+    return {"pil_preprocess_ms": statistics.median(pil)}
+
+
+def run(args: argparse.Namespace) -> int:
+    import cv2
+    import torch
+
+    from services.perception.config import load
+    from services.perception.encoders import make_encoder
+    from services.perception.encoders.base import FrameAux
+    from services.perception.pipeline import Options, Pipeline
+    from shared.config import load_config
+
+    torch.set_num_threads(args.threads)
+    cv2.setNumThreads(args.threads)
+    pc = load(load_config())
+    img, labels = _frame(args.height, args.width)
+    wanted = [e.strip() for e in args.encoders.split(",") if e.strip()]
+    out: dict[str, Any] = {}
+    log = (lambda *a: None) if args.json else print
+    for name in wanted:
+        aux = None
+        if name == "compact":
+            enc = make_encoder("compact", pc)
+            size, frames, warm = enc.input_size, args.frames, 3
+        elif name == "oracle":
+            enc = make_encoder("oracle", pc)
+            aux = FrameAux(labels=labels, classes=["sky"] * 7 + ["water_tower"], target_kind="water_tower")
+            size, frames, warm = None, args.frames, 3
+        elif name == "hf-vit-b32":
+            if args.hf_frames <= 0:
+                continue
+            from services.perception.encoders.hf import HFEncoder
+            from services.perception.encoders.hf_local import VIT_B32, build_random_clip
+
+            folder = Path(args.hf_dir)
+            if not (folder / "config.json").is_file():
+                log(f"building a random ViT-B/32-shaped CLIP checkpoint in {folder} (once) ...")
+                build_random_clip(folder, VIT_B32)
+            enc = HFEncoder(str(folder))
+            size, frames, warm = enc.image_size, args.hf_frames, 0
+        else:
+            raise SystemExit(f"unknown encoder entry {name!r}")
+        kind = "hf" if name.startswith("hf") else name
+        pipe = Pipeline(enc, Options.from_config(pc, kind))
+        log(f"{name}: timing {frames} frame(s) at {args.width}x{args.height}, {pipe.spec.n_tiles} tiles ...")
+        rec = _time_encoder(pipe, img, aux, frames, warm)
+        if size is not None:
+            boxes, _ = pipe.spec.flat_boxes(args.height, args.width)
+            rec.update(_pil_path(enc, img, boxes, size, repeats=3 if name == "hf-vit-b32" else 10))
+            rec["pil_ms_per_frame"] = rec["ms_per_frame"] - rec["preprocess_ms"] + rec["pil_preprocess_ms"]
+            rec["pil_non_model_share"] = 1.0 - rec["forward_ms"] / rec["pil_ms_per_frame"]
+        rec["encoder"] = enc.name
+        rec["threads"] = args.threads
+        out[name] = rec
+    if args.json:
+        print(json.dumps(out))
+        return 0
+    print(f"\n{'encoder':<12} {'ms/frame':>9} {'frames/s':>9} {'tiles/s':>9} {'forward ms':>11} {'non-model':>10}"
+          f" {'prep ms':>8} {'PIL prep ms':>12} {'PIL non-model':>14}")
+    for name, r in out.items():
+        pil = ""
+        if "pil_preprocess_ms" in r:
+            pil = f"{r['pil_preprocess_ms']:12.1f} {100 * r['pil_non_model_share']:13.1f}%"
+        print(f"{name:<12} {r['ms_per_frame']:9.1f} {r['frames_per_s']:9.2f} {r['tiles_per_s']:9.0f}"
+              f" {r['forward_ms']:11.1f} {100 * r['non_model_share']:9.1f}% {r['preprocess_ms']:8.1f} {pil}")
+    print(f"(threads={args.threads}; 'non-model' = share of the frame outside the model forward; "
+          "PIL = the same tiles through per-tile PIL resize + normalise)")
+    return 0
