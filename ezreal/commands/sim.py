@@ -81,7 +81,11 @@ def _snapshot(args: argparse.Namespace) -> int:
         print(f"ezreal sim snapshot: unknown target {args.target!r}; kinds: {', '.join(TARGET_KINDS)}")
         return 2
     cfg = load_sim_config(load_config(args.config, args.overrides))
-    spec = snapshot_world(args.seed, args.target, args.distance, args.bearing, cfg)
+    try:
+        spec = snapshot_world(args.seed, args.target, args.distance, args.bearing, cfg)
+    except ValueError as exc:
+        print(f"ezreal sim snapshot: {exc}")
+        return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     with Simulator(spec, cfg) as sim:

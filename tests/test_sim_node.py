@@ -1,0 +1,178 @@
+"""The simulated driver as a real process on a real Zenoh graph: cmd_vel in, odom out."""
+
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from services.base_driver.sim import CLASS_NAMES, TARGET_KINDS
+from shared import messages as m
+from shared.bus import Bus
+from shared.health import HealthCounters
+from shared.testing import wait_for
+
+REPO = Path(__file__).resolve().parent.parent
+ROBOT = "simtest"
+
+
+def start_driver(graph, tmp_path: Path, *extra: str, sets: str = "") -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "ezreal.cli", "run", "base_driver", "--driver", "sim", "--seed", "1",
+           "--scenario", "open", "--target", "statue", "--robot", ROBOT, "--profile", "test",
+           "--connect", graph.endpoint, *extra]
+    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"), LP_NUM_THREADS="1",
+               EZREAL_SET=";".join(x for x in ("sim.node.truth_pixels=false", sets) if x))
+    log = open(tmp_path / "driver.log", "w")  # noqa: SIM115 - closed with the process
+    return subprocess.Popen(cmd, cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT)
+
+
+def stop_driver(proc: subprocess.Popen, tmp_path: Path) -> str:
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+    return (tmp_path / "driver.log").read_text()
+
+
+class Recorder:
+    """Collects every message of some streams, from the subscriber threads."""
+
+    def __init__(self, bus: Bus, streams: list[str]) -> None:
+        self.lock = threading.Lock()
+        self.msgs: dict[str, list] = {s: [] for s in streams}
+        for s in streams:
+            bus.subscribe(s, depth=4, on_message=lambda msg, s=s: self._add(s, msg))
+
+    def _add(self, stream: str, msg) -> None:
+        with self.lock:
+            self.msgs[stream].append(msg)
+
+    def get(self, stream: str) -> list:
+        with self.lock:
+            return list(self.msgs[stream])
+
+
+def xy(odom: m.Odometry) -> tuple[float, float]:
+    return odom.pose.position[0], odom.pose.position[1]
+
+
+@pytest.mark.timeout(90)
+def test_wall_clock_driver_integrates_cmd_vel_and_times_out(graph, tmp_path):
+    bus = Bus(graph.session(), ROBOT, HealthCounters("test", "x"))
+    rec = Recorder(bus, ["odom", "camera/info", "clock", "episode/events", "base/status", "camera/rgb"])
+    cmd = bus.publisher("cmd_vel")
+    proc = start_driver(graph, tmp_path)
+    log = ""
+    try:
+        assert wait_for(lambda: len(rec.get("odom")) >= 3, timeout=45), "no odom from the driver"
+        start = rec.get("odom")[-1]
+        x0, y0 = xy(start)
+        yaw0 = start.pose.to_se3().yaw
+        t_end = time.monotonic() + 3.0
+        while time.monotonic() < t_end:                       # 0.5 m/s at 20 Hz for 3 s
+            cmd.put(m.Twist(linear=0.5, angular=0.0, stamp=time.time(), source="test"))
+            time.sleep(0.05)
+        moving = rec.get("odom")[-1]
+        x1, y1 = xy(moving)
+        d = math.hypot(x1 - x0, y1 - y0)
+        assert 0.9 < d < 1.7, f"moved {d:.2f} m for 0.5 m/s x 3 s"          # v t minus the 0.5 s ramp
+        assert abs(math.remainder(math.atan2(y1 - y0, x1 - x0) - yaw0, 2 * math.pi)) < 0.05  # straight ahead
+        assert moving.linear == pytest.approx(0.5, abs=0.05) and moving.frame_id == "odom"
+        # no cmd_vel: the 500 ms watchdog stops the robot
+        assert wait_for(lambda: rec.get("odom")[-1].linear == 0.0, timeout=3.0), "robot did not stop"
+        stopped = xy(rec.get("odom")[-1])
+        time.sleep(1.0)
+        assert math.hypot(*(a - b for a, b in zip(xy(rec.get("odom")[-1]), stopped, strict=True))) < 1e-6
+        assert math.hypot(stopped[0] - x1, stopped[1] - y1) < 0.6          # coasting < 0.5 s + decel
+        # the other streams
+        info = rec.get("camera/info")[0]
+        assert (info.width, info.height) == (640, 480) and info.K[0] == pytest.approx(415.69, abs=0.05)
+        steps = [c.step for c in rec.get("clock")]
+        assert steps == sorted(steps) and not rec.get("clock")[-1].lockstep
+        ev = rec.get("episode/events")[-1]
+        assert ev.target_distance > 50 and ev.scenario == "open" and ev.seed == 1
+        assert rec.get("base/status")[0].driver == "sim"
+        img = rec.get("camera/rgb")[-1]
+        assert (img.width, img.height) == (640, 480)
+    finally:
+        log = stop_driver(proc, tmp_path)
+        bus.close()
+    assert proc.returncode == 0, log
+
+
+@pytest.mark.timeout(90)
+def test_lockstep_advances_one_frame_per_cmd_vel(graph, tmp_path):
+    bus = Bus(graph.session(), ROBOT, HealthCounters("test", "x"))
+    rec = Recorder(bus, ["odom", "clock", "episode/events", "goal", "camera/segmentation"])
+    cmd = bus.publisher("cmd_vel")
+    proc = start_driver(graph, tmp_path, "--lockstep", "--max-sim-time", "0.6", "--goal-prompt", "auto",
+                        "--publish-segmentation")
+    log = ""
+    try:
+        assert wait_for(lambda: rec.get("odom"), timeout=45), "no odom from the driver"
+        assert rec.get("odom")[0].seq == 0
+        positions = [xy(rec.get("odom")[0])]
+        for k in range(6):
+            if k == 2:  # a stale command (an old frame's) must not advance the world
+                cmd.put(m.Twist(linear=1.0, seq=k - 1))
+                time.sleep(0.3)
+                assert max(o.seq for o in rec.get("odom")) == k
+            cmd.put(m.Twist(linear=1.0, angular=0.0, seq=k))
+            assert wait_for(lambda k=k: max(o.seq for o in rec.get("odom")) >= k + 1, timeout=10)
+            time.sleep(0.15)  # nothing more may come without the next command
+            seqs = [o.seq for o in rec.get("odom")]
+            assert max(seqs) == k + 1, seqs
+            positions.append(xy([o for o in rec.get("odom") if o.seq == k + 1][-1]))
+        odom = {o.seq: o for o in rec.get("odom")}
+        assert odom[3].stamp == pytest.approx(0.3)                          # stamps are sim time
+        clocks = {c.step: c.stamp for c in rec.get("clock")}
+        assert clocks[6] == pytest.approx(0.6) and rec.get("clock")[-1].lockstep
+        # 0.1 s per command under the 1 m/s^2 ramp: 0.005, 0.02, 0.045 ... m from the start
+        d = math.hypot(positions[-1][0] - positions[0][0], positions[-1][1] - positions[0][1])
+        assert d == pytest.approx(0.5 * 1.0 * 0.6 ** 2, abs=1e-3)
+        assert wait_for(lambda: any(e.kind == "end" for e in rec.get("episode/events")), timeout=5)
+        assert rec.get("episode/events")[0].kind == "start"
+        goal = rec.get("goal")[0]
+        assert goal.target_kind == "statue" and goal.prompt in TARGET_KINDS["statue"].prompts
+        seg = rec.get("camera/segmentation")[-1]
+        assert seg.classes == CLASS_NAMES and seg.labels.shape == (480, 640)
+        assert (seg.labels == TARGET_KINDS["statue"].label).any()
+        proc.wait(15)                                                       # exits at the end
+    finally:
+        log = stop_driver(proc, tmp_path)
+        bus.close()
+    assert proc.returncode == 0, log
+
+
+@pytest.mark.timeout(90)
+def test_lockstep_without_commands_republishes_then_times_out(graph, tmp_path):
+    bus = Bus(graph.session(), ROBOT, HealthCounters("test", "x"))
+    rec = Recorder(bus, ["odom"])
+    proc = start_driver(graph, tmp_path, "--lockstep",
+                        sets="sim.node.lockstep_timeout_s=1.5;sim.node.lockstep_republish_s=0.3")
+    log = ""
+    try:
+        assert wait_for(lambda: rec.get("odom"), timeout=45), "no odom from the driver"
+        t0 = time.monotonic()
+        # frame 0 is re-sent while the driver waits for its command ...
+        assert wait_for(lambda: sum(o.seq == 0 for o in rec.get("odom")) >= 3, timeout=5)
+        assert max(o.seq for o in rec.get("odom")) == 0
+        # ... until the lockstep timeout applies zero velocity and moves on
+        assert wait_for(lambda: max(o.seq for o in rec.get("odom")) >= 1, timeout=5)
+        assert time.monotonic() - t0 > 0.8
+        first = {o.seq: o for o in rec.get("odom")}
+        assert xy(first[1]) == xy(first[0]) and first[1].linear == 0.0
+    finally:
+        log = stop_driver(proc, tmp_path)
+        bus.close()
+    assert proc.returncode == 0, log
+    assert "applying zero velocity" in log
