@@ -31,6 +31,7 @@ class Stream:
 
 _CATALOGUE = [
     Stream("camera/rgb", m.Image, QoS.STREAM, "RGB frames from the robot camera"),
+    Stream("camera/rgb_jpeg", m.Image, QoS.STREAM, "JPEG copy of camera/rgb for consumers across a network"),
     Stream("camera/depth", m.DepthImage, QoS.STREAM, "metric depth aligned with camera/rgb"),
     Stream("camera/segmentation", m.Segmentation, QoS.STREAM, "sim ground-truth class per pixel"),
     Stream("camera/info", m.CameraInfo, QoS.STATE, "intrinsics K and camera extrinsics"),

@@ -136,6 +136,7 @@ class NodeConfig(_Strict):
     max_sim_time_s: float = Field(0.0, ge=0.0)
     exit_on_end: bool = True
     truth_pixels: bool = True
+    jpeg_quality: int = Field(80, ge=1, le=100)
     battery_voltage: float = Field(26.4, ge=0.0)
 
 

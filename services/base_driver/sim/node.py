@@ -78,8 +78,8 @@ class SimDriverNode(Node):
     def setup(self, ctx: NodeContext) -> None:
         self.ctx = ctx
         b = ctx.bus
-        self.pub = {s: b.publisher(s) for s in ("camera/rgb", "camera/depth", "camera/info", "odom", "clock",
-                                                 "episode/events", "base/status")}
+        self.pub = {s: b.publisher(s) for s in ("camera/rgb", "camera/rgb_jpeg", "camera/depth", "camera/info",
+                                                 "odom", "clock", "episode/events", "base/status")}
         if self.publish_segmentation:
             self.pub["camera/segmentation"] = b.publisher("camera/segmentation")
         if self.goal_prompt:
@@ -197,6 +197,9 @@ class SimDriverNode(Node):
             ("camera/rgb", m.Image.from_array(frame.rgb, seq=k, stamp=stamp)),
             ("camera/depth", m.DepthImage(seq=k, stamp=stamp, frame_id="camera_optical", depth=frame.depth)),
         ]
+        if self.pub["camera/rgb_jpeg"].has_subscribers():  # the remote link: JPEG only when asked for
+            self._out.append(("camera/rgb_jpeg", m.Image.from_array(
+                frame.rgb, seq=k, stamp=stamp, jpeg_quality=self.cfg.node.jpeg_quality)))
         if self.publish_segmentation:
             self._out.append(("camera/segmentation", m.Segmentation(
                 seq=k, stamp=stamp, frame_id="camera_optical", labels=frame.labels, classes=CLASS_NAMES)))
