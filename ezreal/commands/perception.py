@@ -76,7 +76,7 @@ def _calibrate(args: argparse.Namespace) -> int:
     from services.perception.encoders import make_encoder
     from services.perception.encoders.base import FrameAux
     from services.perception.pipeline import Options, Pipeline
-    from services.perception.train_compact import DataParams, frame_plan, render
+    from services.perception.train_compact import DataParams, frame_plan, min_distances, render
     from shared.config import load_config
 
     pc = load(load_config(args.config, args.overrides))
@@ -91,7 +91,8 @@ def _calibrate(args: argparse.Namespace) -> int:
     dp = DataParams(n_frames=args.frames, seed=args.seed + CALIBRATION_SEED_OFFSET, negative_every=2)
     samples, skipped = [], 0
     t0 = time.time()
-    for item in frame_plan(dp, False, sorted(TARGET_KINDS), hfov):
+    kinds = sorted(TARGET_KINDS)
+    for item in frame_plan(dp, False, kinds, hfov, min_distances(kinds)):
         fr = render(item)
         px = int(fr["truth"].get("target_visible_px", 0))
         if 0 < px < args.min_visible_px:

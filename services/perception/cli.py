@@ -1,0 +1,59 @@
+"""Perception: tile pyramid + CLIP-style encoder -> target direction, visibility (method §1-4).
+
+`ezreal run perception [--encoder compact|oracle|hf:FOLDER] [--impl pyramid|whole-image]
+[--refined-direction] [--no-amplification] [--no-fusion]` runs the node; the same options drive
+`ezreal perceive` on single images.
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from services.perception.config import PerceptionConfig, load
+from shared.runner import Node
+
+
+def add_pipeline_arguments(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
+    """Options shared by the node and `ezreal perceive`; each overrides one config value."""
+    parser.add_argument("--encoder", default=None,
+                        help="compact (offline default), oracle (sim segmentation) or hf:<folder-or-cached-name> "
+                             "(default: perception.encoder)")
+    parser.add_argument("--impl", choices=["pyramid", "whole-image"], default=None,
+                        help="pyramid = the method; whole-image = the no-pyramid ablation, coarse tiles only "
+                             "(default: perception.impl)")
+    parser.add_argument("--refined-direction", action="store_true", default=None,
+                        help="extension: direction from the saliency-weighted centroid of the fine tiles "
+                             "under the anchor instead of its centre")
+    parser.add_argument("--no-amplification", action="store_true",
+                        help="ablation: beta = 1 in the fusion")
+    parser.add_argument("--no-fusion", action="store_true",
+                        help="ablation: no hierarchical fusion, the anchor comes from the raw coarse scores")
+
+
+def apply_arguments(pc: PerceptionConfig, args: argparse.Namespace) -> PerceptionConfig:
+    """A copy of the config with the command-line choices applied."""
+    upd: dict[str, Any] = {}
+    if getattr(args, "encoder", None):
+        upd["encoder"] = args.encoder
+    if getattr(args, "impl", None):
+        upd["impl"] = args.impl
+    pc = pc.model_copy(update=upd)
+    fusion = pc.fusion.model_copy(update={
+        "amplification": pc.fusion.amplification and not getattr(args, "no_amplification", False),
+        "hierarchical": pc.fusion.hierarchical and not getattr(args, "no_fusion", False),
+    })
+    direction = pc.direction.model_copy(
+        update={"refined": True} if getattr(args, "refined_direction", None) else {})
+    return pc.model_copy(update={"fusion": fusion, "direction": direction})
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_pipeline_arguments(parser.add_argument_group("perception"))
+
+
+def build_node(args: argparse.Namespace, cfg: dict) -> Node:
+    from services.perception.node import PerceptionNode
+
+    pc = apply_arguments(load(cfg), args)
+    return PerceptionNode(pc, pc.encoder, pc.impl)

@@ -1,0 +1,169 @@
+"""`compact`: the project's small CLIP-style dual encoder, the offline default.
+
+Why it exists: no CLIP weights can be downloaded here, and even ViT-B/32 costs ~16 s per 126-tile
+frame on this CPU. This model keeps CLIP's shape (an image tower and a text tower mapping into one
+unit-sphere embedding space, compared by cosine with a learned logit scale, trained contrastively
+against captions) at a size that runs the full pyramid at >= 20 frames/s on one core:
+
+- image tower: a 6-layer CNN (three stride-2 stages, BatchNorm + ReLU, global average pool,
+  linear projection) on 32x32 px tiles (input size stored in the checkpoint);
+- text tower: a bag of words (mean of word embeddings over a vocabulary built from the training
+  captions) + linear projection. Words outside the vocabulary are ignored; a prompt with no known
+  word is rejected, since its scores would be meaningless.
+
+It is trained by services/perception/train_compact.py on the simulator's own renderings (tiles
+labelled from segmentation). Zero-shot in the sense the system needs: any caption built from the
+vocabulary works, but it knows only the simulator's world.
+"""
+
+from __future__ import annotations
+
+import re
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from services.perception.encoders.base import Encoder, FrameAux, l2_normalize
+from services.perception.encoders.preprocessing import Normalizer, TileBatcher
+
+FORMAT = "ezreal-compact-v1"
+_WORD = re.compile(r"[a-z0-9]+")
+
+
+def words(text: str) -> list[str]:
+    return _WORD.findall(text.lower())
+
+
+def _block(cin: int, cout: int, stride: int) -> nn.Sequential:
+    return nn.Sequential(nn.Conv2d(cin, cout, 3, stride, 1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True))
+
+
+class CompactCLIP(nn.Module):
+    """Image tower (CNN) + text tower (bag of words), both ending in `dim`-d unit vectors."""
+
+    def __init__(self, vocab_size: int, dim: int = 64, channels: tuple[int, int, int] = (24, 48, 96),
+                 word_dim: int = 64) -> None:
+        super().__init__()
+        a, b, c = channels
+        self.image = nn.Sequential(
+            _block(3, a, 2), _block(a, a, 1), _block(a, b, 2), _block(b, b, 1), _block(b, c, 2), _block(c, c, 1),
+            nn.AdaptiveAvgPool2d(1), nn.Flatten(), nn.Linear(c, dim),
+        )
+        self.words = nn.EmbeddingBag(vocab_size, word_dim, mode="mean")
+        self.text = nn.Sequential(nn.Linear(word_dim, word_dim), nn.ReLU(inplace=True), nn.Linear(word_dim, dim))
+        self.logit_scale = nn.Parameter(torch.tensor(float(np.log(10.0))))
+
+    def encode_image(self, x: torch.Tensor) -> torch.Tensor:
+        return nn.functional.normalize(self.image(x), dim=-1)
+
+    def encode_text(self, ids: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
+        return nn.functional.normalize(self.text(self.words(ids, offsets)), dim=-1)
+
+
+def fold_batchnorm(model: CompactCLIP) -> CompactCLIP:
+    """Inference copy of the image tower with each BatchNorm folded into its conv (w' = w g / s,
+    b' = beta - mu g / s): the same function, a third fewer ops per tile."""
+    layers: list[nn.Module] = []
+    for m in model.image:
+        if isinstance(m, nn.Sequential) and len(m) == 3 and isinstance(m[1], nn.BatchNorm2d):
+            conv, bn = m[0], m[1]
+            scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+            fused = nn.Conv2d(conv.in_channels, conv.out_channels, conv.kernel_size, conv.stride, conv.padding,
+                              bias=True)
+            with torch.no_grad():
+                fused.weight.copy_(conv.weight * scale.view(-1, 1, 1, 1))
+                fused.bias.copy_(bn.bias - bn.running_mean * scale)
+            layers.append(nn.Sequential(fused, nn.ReLU(inplace=True)))
+        else:
+            layers.append(m)
+    model.image = nn.Sequential(*layers)
+    return model.eval()
+
+
+class Vocabulary:
+    def __init__(self, tokens: list[str]) -> None:
+        self.tokens = list(tokens)
+        self.index = {w: i for i, w in enumerate(self.tokens)}
+
+    @staticmethod
+    def build(captions: list[str]) -> Vocabulary:
+        return Vocabulary(sorted({w for c in captions for w in words(c)}))
+
+    def encode(self, texts: list[str]) -> tuple[torch.Tensor, torch.Tensor, list[int]]:
+        """EmbeddingBag inputs; also the indices of texts that had no known word."""
+        ids, offsets, unknown = [], [], []
+        for i, t in enumerate(texts):
+            offsets.append(len(ids))
+            known = [self.index[w] for w in words(t) if w in self.index]
+            if not known:
+                unknown.append(i)
+                known = [0]
+            ids.extend(known)
+        return torch.tensor(ids, dtype=torch.long), torch.tensor(offsets, dtype=torch.long), unknown
+
+
+def save_checkpoint(path: str | Path, model: CompactCLIP, vocab: Vocabulary, meta: dict[str, Any]) -> None:
+    torch.save({"format": FORMAT, "state_dict": model.state_dict(), "vocab": vocab.tokens, **meta}, str(path))
+
+
+def load_checkpoint(path: str | Path) -> tuple[CompactCLIP, Vocabulary, dict[str, Any]]:
+    p = Path(path)
+    if not p.is_file():
+        raise RuntimeError(
+            f"compact weights {p} not found: train them with `ezreal perception train` "
+            "(or point perception.compact.weights at a checkpoint)"
+        )
+    ck = torch.load(str(p), map_location="cpu", weights_only=True)
+    if ck.get("format") != FORMAT:
+        raise RuntimeError(f"{p} is not an {FORMAT} checkpoint")
+    vocab = Vocabulary(ck["vocab"])
+    arch = ck["arch"]
+    model = CompactCLIP(len(vocab.tokens), dim=arch["dim"], channels=tuple(arch["channels"]),
+                        word_dim=arch["word_dim"])
+    model.load_state_dict(ck["state_dict"])
+    return model.eval(), vocab, ck
+
+
+class CompactEncoder(Encoder):
+    def __init__(self, weights: str | Path, *, score_mode: str = "softmax") -> None:
+        super().__init__()
+        self.model, self.vocab, meta = load_checkpoint(weights)
+        self.model = fold_batchnorm(self.model)
+        self.meta = {k: v for k, v in meta.items() if k not in ("state_dict", "vocab")}
+        self.name = "compact"
+        self.score_mode = score_mode
+        self.input_size = int(meta["arch"]["input_size"])
+        self.background = list(meta["background_captions"])
+        self.logit_scale = float(self.model.logit_scale.exp().item())
+        self.batcher = TileBatcher(self.input_size)
+        self.normalize = Normalizer(meta["mean"], meta["std"])
+        self.dim = int(meta["arch"]["dim"])
+
+    def encode_tiles(self, image: np.ndarray, boxes: np.ndarray, aux: FrameAux | None = None) -> np.ndarray:
+        t0 = time.perf_counter()
+        x = self.normalize(self.batcher.cut(image, boxes))
+        t1 = time.perf_counter()
+        with torch.inference_mode():
+            e = self.model.encode_image(x)
+        t2 = time.perf_counter()
+        self.timing = {"preprocess_ms": (t1 - t0) * 1e3, "forward_ms": (t2 - t1) * 1e3}
+        return e.numpy().astype(np.float32)
+
+    def _encode_texts(self, texts: list[str]) -> np.ndarray:
+        ids, offsets, unknown = self.vocab.encode(texts)
+        if unknown:
+            bad = [texts[i] for i in unknown]
+            raise ValueError(
+                f"compact encoder: no word of {bad} is in its vocabulary "
+                f"({len(self.vocab.tokens)} words, e.g. {', '.join(self.vocab.tokens[:12])}...)"
+            )
+        with torch.inference_mode():
+            return l2_normalize(self.model.encode_text(ids, offsets).numpy())
+
+    def describe(self) -> dict[str, Any]:
+        return {"name": self.name, "score_mode": self.score_mode, "input_size": self.input_size,
+                "vocab": len(self.vocab.tokens), "train": self.meta.get("train", {})}

@@ -1,0 +1,86 @@
+"""`hf:<name-or-folder>`: a Hugging Face CLIP checkpoint through transformers (no torchvision).
+
+Real deployments use openai/clip-vit-base-patch32, as the paper's authors did. The checkpoint is a
+local folder (config.json + weights + tokenizer files: vocab.json, merges.txt) or a hub name that is
+already in the local cache: nothing is ever downloaded (local_files_only), so an offline robot fails
+at start-up with a clear message instead of hanging on the network.
+
+Image path: all tiles of all levels are cut and resized with OpenCV into one uint8 batch and
+normalised by one fused torch multiply-add (preprocessing.py), then encoded in ONE batched forward
+(vision tower + projection), L2-normalised. Tiles are squashed to the model's square input, as the
+reference does (PIL resize to 224x224), not centre-cropped, so no pixel of a tile is lost.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from services.perception.encoders.base import Encoder, FrameAux, l2_normalize
+from services.perception.encoders.preprocessing import Normalizer, TileBatcher
+
+# CLIP's published normalisation; used when the checkpoint has no preprocessor_config.json.
+CLIP_MEAN = (0.48145466, 0.4578275, 0.40821073)
+CLIP_STD = (0.26862954, 0.26130258, 0.27577711)
+
+
+class HFEncoder(Encoder):
+    def __init__(self, name_or_path: str, *, score_mode: str = "cosine", background: list[str] | None = None,
+                 batch_size: int = 0, local_files_only: bool = True) -> None:
+        super().__init__()
+        from transformers import CLIPModel, CLIPTokenizer
+
+        self.name = f"hf:{name_or_path}"
+        self.score_mode = score_mode
+        self.background = list(background or [])
+        self.batch_size = batch_size
+        try:
+            self.model = CLIPModel.from_pretrained(name_or_path, local_files_only=local_files_only).eval()
+            self.tokenizer = CLIPTokenizer.from_pretrained(name_or_path, local_files_only=local_files_only)
+        except OSError as exc:
+            raise RuntimeError(
+                f"cannot load CLIP checkpoint {name_or_path!r} offline: give a local folder holding "
+                f"config.json, the weights, vocab.json and merges.txt ({exc})"
+            ) from None
+        self.image_size = int(self.model.config.vision_config.image_size)
+        self.logit_scale = float(self.model.logit_scale.exp().item())
+        mean, std = CLIP_MEAN, CLIP_STD
+        pp = Path(name_or_path) / "preprocessor_config.json"
+        if pp.is_file():
+            meta = json.loads(pp.read_text())
+            mean = tuple(meta.get("image_mean", mean))
+            std = tuple(meta.get("image_std", std))
+        self.mean, self.std = mean, std
+        self.batcher = TileBatcher(self.image_size)
+        self.normalize = Normalizer(mean, std)
+        self.dim = int(self.model.config.projection_dim)
+
+    def preprocess(self, image: np.ndarray, boxes: np.ndarray) -> torch.Tensor:
+        return self.normalize(self.batcher.cut(image, boxes))
+
+    @torch.inference_mode()
+    def forward(self, pixels: torch.Tensor) -> torch.Tensor:
+        out = self.model.vision_model(pixel_values=pixels)
+        return self.model.visual_projection(out.pooler_output)
+
+    def encode_tiles(self, image: np.ndarray, boxes: np.ndarray, aux: FrameAux | None = None) -> np.ndarray:
+        t0 = time.perf_counter()
+        x = self.preprocess(image, boxes)
+        t1 = time.perf_counter()
+        if self.batch_size and self.batch_size < len(x):
+            feats = torch.cat([self.forward(x[i:i + self.batch_size]) for i in range(0, len(x), self.batch_size)])
+        else:
+            feats = self.forward(x)
+        t2 = time.perf_counter()
+        self.timing = {"preprocess_ms": (t1 - t0) * 1e3, "forward_ms": (t2 - t1) * 1e3}
+        return l2_normalize(feats.numpy())
+
+    @torch.inference_mode()
+    def _encode_texts(self, texts: list[str]) -> np.ndarray:
+        tok = self.tokenizer(texts, padding=True, truncation=True, return_tensors="pt")
+        out = self.model.text_model(input_ids=tok["input_ids"], attention_mask=tok["attention_mask"])
+        return l2_normalize(self.model.text_projection(out.pooler_output).numpy())

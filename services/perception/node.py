@@ -1,0 +1,228 @@
+"""The thin Zenoh node binding the pure pipeline to the bus (role "perception").
+
+In:  camera/rgb (latest only), camera/info, goal, odom, camera/depth, camera/segmentation (oracle).
+Out: perception/saliency (every level, raw and fused) and perception/target (TargetObservation).
+
+- Latest frame only: the image inbox is read with take(), so a slow encoder skips stale frames
+  instead of working through a queue of them.
+- Odometry, depth and segmentation are matched to the image by seq (the simulator publishes them
+  with the image's seq); they are kept in small dicts by seq. The node waits up to
+  node.aux_wait_ms for a missing one, then falls back to the newest (odom) or goes without (depth),
+  and counts it.
+- Every image that arrives while a goal is set gets exactly one perception/target (lockstep: the
+  simulator waits for the planner, which waits for perception). A frame that cannot be processed
+  (e.g. a prompt the compact encoder has no word for) yields an "occluded" observation, logged and
+  counted, never silence. With no goal yet the frame is only counted.
+- Encoder weights load lazily in setup(), with torch/OpenCV threads from the config.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import OrderedDict
+from typing import Any
+
+import numpy as np
+
+from services.perception.config import PerceptionConfig
+from services.perception.encoders import make_encoder
+from services.perception.encoders.base import FrameAux
+from services.perception.pipeline import Options, Pipeline, Result, depth_at
+from shared import messages as m
+from shared.geometry import SE3, CameraIntrinsics, camera_pose_in_base, world_ray, yaw_of
+from shared.log import RateLimitedLog
+from shared.runner import Node, NodeContext
+
+log = logging.getLogger("ezreal.perception")
+
+
+class _BySeq:
+    """Thread-safe seq -> message dict of bounded size (subscriber threads write, the loop reads)."""
+
+    def __init__(self, size: int) -> None:
+        self._d: OrderedDict[int, Any] = OrderedDict()
+        self._size = size
+        self._lock = threading.Lock()
+        self.newest: Any = None
+
+    def put(self, msg: Any) -> None:
+        with self._lock:
+            self._d[int(msg.seq)] = msg
+            self._d.move_to_end(int(msg.seq))
+            while len(self._d) > self._size:
+                self._d.popitem(last=False)
+            self.newest = msg
+
+    def get(self, seq: int) -> Any:
+        with self._lock:
+            return self._d.get(seq)
+
+
+class PerceptionNode(Node):
+    role = "perception"
+    impl = "pyramid"
+    period_s = 0.05
+
+    def __init__(self, pc: PerceptionConfig, encoder_name: str | None = None, impl: str | None = None) -> None:
+        self.pc = pc
+        self.encoder_name = encoder_name or pc.encoder
+        self.impl = impl or pc.impl
+        self.options = Options.from_config(pc, self.encoder_name, impl=self.impl)
+        self.pipeline: Pipeline | None = None
+
+    # --- setup ---------------------------------------------------------------------------------
+    def setup(self, ctx: NodeContext) -> None:
+        self.ctx = ctx
+        import cv2
+        import torch
+
+        torch.set_num_threads(self.pc.torch_threads)
+        cv2.setNumThreads(self.pc.torch_threads)
+        self.pipeline = Pipeline(make_encoder(self.encoder_name, self.pc), self.options)
+        bus = ctx.bus
+        n = self.pc.node.seq_buffer
+        self.odom, self.depth, self.seg = _BySeq(n), _BySeq(n), _BySeq(n)
+        self.rgb = bus.subscribe("camera/rgb", depth=1)
+        self.info = bus.subscribe("camera/info", depth=1)
+        self.goal = bus.subscribe("goal", depth=1)
+        bus.subscribe("odom", depth=1, on_message=self.odom.put)
+        bus.subscribe("camera/depth", depth=1, on_message=self.depth.put)
+        self.needs_seg = self.encoder_name == "oracle"
+        if self.needs_seg:
+            bus.subscribe("camera/segmentation", depth=1, on_message=self.seg.put)
+        self.pub_target = bus.publisher("perception/target")
+        self.pub_saliency = bus.publisher("perception/saliency") if self.pc.node.publish_saliency else None
+        self.counts = {"frames": 0, "frames_without_goal": 0, "odom_fallback": 0, "no_odom": 0,
+                       "no_depth_for_seq": 0, "no_seg_for_seq": 0, "failed_frames": 0, "default_intrinsics": 0}
+        self._rlog = RateLimitedLog(ctx.log)
+        ctx.health.extra.update(encoder=self.encoder_name, impl=self.impl, counts=self.counts)
+
+    # --- step ----------------------------------------------------------------------------------
+    def step(self) -> None:
+        img = self.rgb.take()
+        if img is None:
+            return
+        t0 = time.perf_counter()
+        goal: m.Goal | None = self.goal.latest()
+        if goal is None:
+            self.counts["frames_without_goal"] += 1
+            return
+        self.counts["frames"] += 1
+        seq = int(img.seq)
+        odom, depth, seg = self._wait_aux(seq)
+        rgb = img.to_array()
+        K, T_base_cam = self._camera(rgb.shape[1], rgb.shape[0])
+        T_world_base, frame_id = self._pose(odom)
+        aux = FrameAux(labels=seg.labels if seg is not None else None,
+                       classes=list(seg.classes) if seg is not None else [], target_kind=goal.target_kind)
+        try:
+            res = self.pipeline.run(rgb, goal.prompt, K, aux)
+        except Exception as exc:
+            self.counts["failed_frames"] += 1
+            self._rlog.warning("pipeline", "frame %d: perception failed (%r); publishing 'occluded'", seq, exc)
+            self.pub_target.put(self._blind(img, goal, K, T_base_cam, T_world_base, frame_id, t0))
+            return
+        d, bearing_world = self._world(K, T_base_cam, T_world_base, res.anchor_pixel)
+        dep = None
+        if depth is not None:
+            dep = self._depth(depth.depth, res, rgb.shape[1], rgb.shape[0])
+        latency = (time.perf_counter() - t0) * 1e3
+        try:
+            obs = self._observation(img, goal, res, d, bearing_world, T_world_base, frame_id, dep, latency)
+        except ValueError as exc:  # e.g. a non-finite statistic: never go silent in lockstep
+            self.counts["failed_frames"] += 1
+            self._rlog.warning("message", "frame %d: bad observation (%r); publishing 'occluded'", seq, exc)
+            self.pub_target.put(self._blind(img, goal, K, T_base_cam, T_world_base, frame_id, t0))
+            return
+        self.pub_target.put(obs)
+        if self.pub_saliency is not None:
+            self.pub_saliency.put(saliency_message(res, seq, img.stamp, goal.prompt))
+        self.ctx.health.latency(latency)
+        self.ctx.health.extra["last_timing_ms"] = {k: round(v, 2) for k, v in res.timing.items()}
+
+    def _observation(self, img: m.Image, goal: m.Goal, res: Result, d: np.ndarray, bearing_world: float,
+                     T_world_base: SE3, frame_id: str, dep: float | None, latency: float) -> m.TargetObservation:
+        seq = int(img.seq)
+        return m.TargetObservation(
+            stamp=img.stamp, frame_id=frame_id, seq=seq, prompt=goal.prompt, visibility=res.visibility,
+            direction_world=tuple(float(c) for c in d), bearing_world=bearing_world,
+            bearing_camera=res.bearing_camera, anchor=res.anchor,
+            anchor_pixel=tuple(float(c) for c in res.anchor_pixel), anchor_score=res.anchor_score,
+            level_stats=[m.LevelStats(level=s.level, mu=s.mu, sigma=s.sigma, r=s.r, max=s.max, passed=s.passed)
+                         for s in res.stats],
+            descriptor=res.descriptor, encoder=self.pipeline.encoder.name, robot_pose=m.Pose.from_se3(T_world_base),
+            latency_ms=latency, depth_at_anchor=dep, fills_view=res.fills_view,
+        )
+
+    # --- helpers -------------------------------------------------------------------------------
+    def _wait_aux(self, seq: int) -> tuple[Any, Any, Any]:
+        deadline = time.monotonic() + self.pc.node.aux_wait_ms / 1e3
+        while True:
+            odom, depth, seg = self.odom.get(seq), self.depth.get(seq), self.seg.get(seq)
+            missing = ((odom is None and self.odom.newest is not None)
+                       or (depth is None and self.depth.newest is not None)
+                       or (self.needs_seg and seg is None))
+            if not missing or time.monotonic() >= deadline or self.ctx.stop.is_set():
+                break
+            time.sleep(0.002)
+        if odom is None:
+            odom = self.odom.newest
+            self.counts["odom_fallback" if odom is not None else "no_odom"] += 1
+        if depth is None and self.depth.newest is not None:
+            self.counts["no_depth_for_seq"] += 1
+        if seg is None and self.needs_seg:
+            self.counts["no_seg_for_seq"] += 1
+        return odom, depth, seg
+
+    def _camera(self, width: int, height: int) -> tuple[CameraIntrinsics, SE3]:
+        info: m.CameraInfo | None = self.info.latest()
+        if info is not None:
+            K = CameraIntrinsics.from_matrix(np.asarray(info.K), info.width, info.height)
+            if (info.width, info.height) != (width, height):  # same camera, resized stream
+                sx, sy = width / info.width, height / info.height
+                K = CameraIntrinsics(width, height, K.fx * sx, K.fy * sy, K.cx * sx, K.cy * sy)
+            return K, info.T_base_camera.to_se3()
+        self.counts["default_intrinsics"] += 1
+        return (CameraIntrinsics.from_vfov(width, height, self.pc.direction.default_vfov_deg),
+                camera_pose_in_base((0.0, 0.0, 0.0)))
+
+    def _pose(self, odom: m.Odometry | None) -> tuple[SE3, str]:
+        if odom is None:
+            return SE3.identity(), "odom"
+        return odom.pose.to_se3(), odom.frame_id or "odom"
+
+    @staticmethod
+    def _world(K: CameraIntrinsics, T_base_cam: SE3, T_world_base: SE3, pixel: tuple[float, float]
+               ) -> tuple[np.ndarray, float]:
+        d = world_ray(K, T_base_cam, T_world_base, pixel[0], pixel[1])
+        return d, yaw_of(d)
+
+    def _depth(self, depth: np.ndarray, res: Result, width: int, height: int) -> float | None:
+        box = np.asarray(res.best_fine_box, dtype=np.float64)
+        if depth.shape != (height, width):
+            sx, sy = depth.shape[1] / width, depth.shape[0] / height
+            box = np.round(box * np.array([sx, sy, sx, sy]))
+        dc = self.pc.depth
+        return depth_at(depth, box.astype(int), dc.max_m, dc.percentile, dc.min_valid_fraction)
+
+    def _blind(self, img: m.Image, goal: m.Goal, K: CameraIntrinsics, T_base_cam: SE3, T_world_base: SE3,
+               frame_id: str, t0: float) -> m.TargetObservation:
+        u, v = K.width / 2.0, K.height / 2.0
+        d, bw = self._world(K, T_base_cam, T_world_base, (u, v))
+        return m.TargetObservation(
+            stamp=img.stamp, frame_id=frame_id, seq=img.seq, prompt=goal.prompt, visibility="occluded",
+            direction_world=tuple(float(c) for c in d), bearing_world=bw, bearing_camera=0.0, anchor=(0, 0),
+            anchor_pixel=(u, v), anchor_score=0.0, level_stats=[], descriptor=np.zeros(0, np.float32),
+            encoder=self.encoder_name, robot_pose=m.Pose.from_se3(T_world_base),
+            latency_ms=(time.perf_counter() - t0) * 1e3,
+        )
+
+
+def saliency_message(res: Result, seq: int, stamp: float, prompt: str) -> m.Saliency:
+    levels = []
+    for i, ((r, c), raw, fused) in enumerate(zip(res.levels, res.raw, res.fused, strict=True)):
+        levels.append(m.LevelSaliency(rows=r, cols=c, raw=raw.astype(np.float32),
+                                      fused=None if i == 0 else fused.astype(np.float32)))
+    return m.Saliency(stamp=stamp, seq=seq, prompt=prompt, levels=levels)

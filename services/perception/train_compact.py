@@ -1,0 +1,373 @@
+"""Train the compact encoder on the simulator's own renderings: `ezreal perception train`.
+
+Reproducible from one command and a seed. Steps:
+
+1. Data (generate_frames): `n_frames` snapshot worlds (services.base_driver.sim.snapshot_world),
+   target kinds cycled, distance drawn log-uniformly in [d_min, d_max] (10-150 m), camera bearing
+   uniform across the FOV, with the sim's own distractors (target colours on other shapes). Every
+   `negative_every`-th frame turns the target out of view (bearing 70-180 deg) so the model also
+   sees frames without it. Distances below the simulator's closest snapshot distance for a kind
+   (footprint radius + robot length + 1 m) are clamped to it. Held-out frames use seeds offset
+   by `holdout_seed_offset`, never trained on.
+2. Tiles (tiles_of_frame): every tile of the 8x12 / 4x6 / 2x3 pyramid, plus `random_boxes` random
+   boxes per frame (sizes between a fine and a coarse tile) for robustness to alignment, each
+   resized to the model's input exactly as the encoder does at run time (TileBatcher). A tile's
+   label is its pixel class histogram from segmentation, with target-kind pixels boosted x
+   `target_boost` (a tile a quarter covered by the target counts as the target): small far targets
+   still dominate their fine tiles' labels.
+3. Loss (CLIP-style contrastive): per batch one caption is drawn per class (the target kinds'
+   prompt lists, background captions "a building", "a tree", "the sky", "grass"...); logits =
+   scale * <image, caption>; soft cross-entropy against the label distribution. Every caption of a
+   class is pulled to the same images, so the class's prompts cluster in text space.
+4. Report (weights/): compact.pt, training.csv (loss per epoch), loss.png, heldout.json (tile
+   accuracy, bearing error per distance through the full pipeline, data parameters and seeds).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import random
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from services.perception.encoders.compact import CompactCLIP, Vocabulary, save_checkpoint
+from services.perception.encoders.preprocessing import Normalizer, TileBatcher
+from services.perception.pyramid import PyramidSpec
+
+# Captions of the non-target classes (names as in the simulator's CLASS_NAMES). The first caption of
+# every class is its background caption for softmax scoring.
+CLASS_CAPTIONS: dict[str, list[str]] = {
+    "sky": ["the sky", "sky", "a blue sky", "the empty sky above the horizon"],
+    "ground": ["grass", "the ground", "a grass field", "flat green ground"],
+    "building": ["a building", "a house", "an office building", "a grey block building"],
+    "billboard": ["a billboard", "an advertising billboard", "a sign board", "a large sign"],
+    "vegetation": ["a tree", "trees", "a shrub", "green bushes"],
+    "distractor": ["a small object", "a pole", "a kiosk", "a small red thing"],
+    "robot": ["a robot", "the robot"],
+}
+MEAN = (0.5, 0.5, 0.5)
+STD = (0.25, 0.25, 0.25)
+
+
+@dataclass
+class DataParams:
+    n_frames: int = 360
+    n_holdout: int = 48
+    seed: int = 0
+    holdout_seed_offset: int = 100_000
+    d_min: float = 10.0
+    d_max: float = 150.0
+    bearing_margin_deg: float = 4.0
+    negative_every: int = 6
+    random_boxes: int = 48
+    target_boost: float = 4.0
+    levels: list[tuple[int, int]] = field(default_factory=lambda: [(8, 12), (4, 6), (2, 3)])
+
+
+@dataclass
+class TrainParams:
+    epochs: int = 12
+    batch: int = 256
+    lr: float = 3e-3
+    weight_decay: float = 1e-4
+    input_size: int = 32
+    dim: int = 64
+    channels: tuple[int, int, int] = (24, 48, 96)
+    word_dim: int = 64
+    seed: int = 0
+    threads: int = 1
+
+
+# --- data ---------------------------------------------------------------------------------------
+
+
+def min_distances(kinds: list[str]) -> dict[str, float]:
+    """The closest a snapshot may stand to each kind (the simulator's rule in snapshot_world:
+    footprint radius + robot length + 1 m); nearer draws are clamped to it."""
+    from services.base_driver.sim import TARGET_KINDS, SimConfig
+
+    length = SimConfig().robot.length_m
+    return {k: math.ceil((TARGET_KINDS[k].radius_m + length + 1.0) * 100) / 100 for k in kinds}
+
+
+def frame_plan(p: DataParams, holdout: bool, kinds: list[str], hfov_deg: float,
+               min_distance: dict[str, float] | None = None) -> list[dict[str, Any]]:
+    """Deterministic list of (seed, kind, distance, bearing) to render."""
+    n = p.n_holdout if holdout else p.n_frames
+    base = p.seed + (p.holdout_seed_offset if holdout else 0)
+    rng = random.Random(f"ezreal-compact-data/{base}/{holdout}")
+    half = hfov_deg / 2.0 - p.bearing_margin_deg
+    plan = []
+    for i in range(n):
+        kind = kinds[i % len(kinds)]
+        d = math.exp(rng.uniform(math.log(p.d_min), math.log(p.d_max)))
+        d = max(d, (min_distance or {}).get(kind, 0.0))
+        negative = p.negative_every > 0 and i % p.negative_every == p.negative_every - 1
+        b = rng.uniform(70.0, 180.0) * rng.choice((-1, 1)) if negative else rng.uniform(-half, half)
+        plan.append({"seed": base + i, "kind": kind, "distance": round(d, 2), "bearing": round(b, 2),
+                     "negative": negative})
+    return plan
+
+
+def render(item: dict[str, Any]) -> dict[str, Any]:
+    """Render one planned snapshot: rgb, labels, depth, truth, intrinsics."""
+    from services.base_driver.sim import SimConfig, Simulator, snapshot_world
+
+    cfg = SimConfig()
+    spec = snapshot_world(item["seed"], item["kind"], item["distance"], item["bearing"], cfg=cfg)
+    sim = Simulator(spec, cfg)
+    try:
+        fr = sim.render(segmentation=True)
+        truth = sim.truth(fr.labels)
+        truth = truth if isinstance(truth, dict) else asdict(truth)
+        return {"rgb": fr.rgb.copy(), "labels": fr.labels.copy(), "truth": truth, "K": sim.intrinsics, **item}
+    finally:
+        sim.close()
+
+
+def label_histograms(labels: np.ndarray, boxes: np.ndarray, n_classes: int) -> np.ndarray:
+    out = np.zeros((len(boxes), n_classes), np.float32)
+    for i, (x0, y0, x1, y1) in enumerate(boxes):
+        h = np.bincount(labels[y0:y1, x0:x1].ravel(), minlength=n_classes)[:n_classes].astype(np.float32)
+        out[i] = h / max(h.sum(), 1.0)
+    return out
+
+
+def boosted(hist: np.ndarray, target_classes: list[int], boost: float) -> np.ndarray:
+    """Target-kind mass x boost (capped at 1 in total), the rest rescaled to fill the remainder."""
+    h = hist.copy()
+    t = np.zeros(h.shape[1], bool)
+    t[target_classes] = True
+    tm = np.minimum(h[:, t] * boost, 1.0)
+    s = tm.sum(axis=1, keepdims=True)
+    tm = np.where(s > 1.0, tm / np.maximum(s, 1e-9), tm)
+    rest = h[:, ~t]
+    rs = rest.sum(axis=1, keepdims=True)
+    left = 1.0 - tm.sum(axis=1, keepdims=True)
+    h[:, t] = tm
+    h[:, ~t] = np.where(rs > 0, rest / np.maximum(rs, 1e-9) * left, 0.0)
+    z = h.sum(axis=1, keepdims=True)
+    return h / np.maximum(z, 1e-9)
+
+
+def tiles_of_frame(rgb: np.ndarray, labels: np.ndarray, p: DataParams, input_size: int, n_classes: int,
+                   rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    h, w = rgb.shape[:2]
+    boxes, _ = PyramidSpec(tuple(tuple(lv) for lv in p.levels)).flat_boxes(h, w)
+    (rf, cf), (rc, cc) = p.levels[0], p.levels[-1]
+    if p.random_boxes:
+        bw = rng.integers(w // cf, w // cc + 1, p.random_boxes)
+        bh = rng.integers(h // rf, h // rc + 1, p.random_boxes)
+        x0 = (rng.random(p.random_boxes) * (w - bw)).astype(np.int64)
+        y0 = (rng.random(p.random_boxes) * (h - bh)).astype(np.int64)
+        boxes = np.concatenate([boxes, np.stack([x0, y0, x0 + bw, y0 + bh], 1)])
+    tiles = TileBatcher(input_size).cut(rgb, boxes).copy()
+    return tiles, label_histograms(labels, boxes, n_classes)
+
+
+def captions_by_class(class_names: list[str], target_kinds: dict[str, Any]) -> list[list[str]]:
+    out = []
+    for name in class_names:
+        if name in target_kinds:
+            out.append(list(target_kinds[name].prompts))
+        else:
+            out.append(CLASS_CAPTIONS.get(name, [name.replace("_", " ")]))
+    return out
+
+
+# --- training -----------------------------------------------------------------------------------
+
+
+def train(tiles: np.ndarray, labels: np.ndarray, captions: list[list[str]], tp: TrainParams,
+          log: Any = print) -> tuple[CompactCLIP, Vocabulary, list[dict[str, float]]]:
+    import torch
+
+    torch.manual_seed(tp.seed)
+    torch.set_num_threads(tp.threads)
+    rng = np.random.default_rng(tp.seed)
+    vocab = Vocabulary.build([c for cs in captions for c in cs])
+    model = CompactCLIP(len(vocab.tokens), tp.dim, tuple(tp.channels), tp.word_dim)
+    opt = torch.optim.AdamW(model.parameters(), lr=tp.lr, weight_decay=tp.weight_decay)
+    steps = tp.epochs * math.ceil(len(tiles) / tp.batch)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=tp.lr, total_steps=steps, pct_start=0.15)
+    norm = Normalizer(MEAN, STD)
+    # One tokenised copy of every caption; each step picks one caption per class.
+    enc = [[vocab.encode([c])[:2] for c in cs] for cs in captions]
+    y_all = torch.from_numpy(labels)
+    history = []
+    for epoch in range(tp.epochs):
+        model.train()
+        order = rng.permutation(len(tiles))
+        tot, n, correct = 0.0, 0, 0
+        t0 = time.time()
+        for i in range(0, len(order), tp.batch):
+            idx = order[i:i + tp.batch]
+            batch = tiles[idx]
+            if rng.random() < 0.5:
+                batch = batch[:, :, ::-1]
+            x = norm(np.ascontiguousarray(batch))
+            x = x * (1.0 + 0.1 * torch.randn(len(x), 3, 1, 1)) + 0.1 * torch.randn(len(x), 3, 1, 1)
+            picks = [cs[rng.integers(len(cs))] for cs in enc]
+            ids = torch.cat([p[0] for p in picks])
+            offs = torch.tensor(np.cumsum([0] + [len(p[0]) for p in picks[:-1]]), dtype=torch.long)
+            img = model.encode_image(x)
+            txt = model.encode_text(ids, offs)
+            logits = model.logit_scale.exp().clamp(max=100.0) * img @ txt.T
+            y = y_all[idx]
+            loss = -(y * torch.log_softmax(logits, dim=1)).sum(1).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            sched.step()
+            tot += loss.item() * len(idx)
+            n += len(idx)
+            correct += int((logits.argmax(1) == y.argmax(1)).sum())
+        rec = {"epoch": epoch + 1, "loss": tot / n, "train_acc": correct / n, "seconds": time.time() - t0,
+               "logit_scale": model.logit_scale.exp().item()}
+        history.append(rec)
+        log(f"epoch {epoch + 1}/{tp.epochs}: loss {rec['loss']:.4f} acc {rec['train_acc']:.3f} "
+            f"({rec['seconds']:.1f} s)")
+    return model.eval(), vocab, history
+
+
+def write_loss_plot(history: list[dict[str, float]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.2))
+    ax.plot([h["epoch"] for h in history], [h["loss"] for h in history], marker="o")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("contrastive loss (soft CE)")
+    ax.set_title("compact encoder training")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def run(out_dir: Path, dp: DataParams, tp: TrainParams, cache: Path | None = None, log: Any = print
+        ) -> dict[str, Any]:
+    """Generate (or load cached) data, train, evaluate on held-out frames, write weights + report."""
+    import torch
+
+    from services.base_driver.sim import CLASS_NAMES, TARGET_KINDS, SimConfig
+
+    torch.set_num_threads(tp.threads)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    kinds = sorted(TARGET_KINDS)
+    n_classes = len(CLASS_NAMES)
+    cam = SimConfig().camera
+    hfov = math.degrees(2 * math.atan(math.tan(math.radians(cam.effective_vfov_deg) / 2) * cam.width / cam.height))
+    t0 = time.time()
+    tiles, hists = None, None
+    key = json.dumps({"data": asdict(dp), "input": tp.input_size, "min_distance": min_distances(kinds)},
+                     sort_keys=True)
+    if cache is not None and (cache / "train.npz").is_file() and (cache / "key.json").read_text() == key:
+        z = np.load(cache / "train.npz")
+        tiles, hists = z["tiles"], z["hists"]
+        log(f"loaded {len(tiles)} cached tiles from {cache}")
+    if tiles is None:
+        rng = np.random.default_rng(dp.seed)
+        all_t, all_h = [], []
+        for j, item in enumerate(frame_plan(dp, False, kinds, hfov, min_distances(kinds))):
+            fr = render(item)
+            t, h = tiles_of_frame(fr["rgb"], fr["labels"], dp, tp.input_size, n_classes, rng)
+            all_t.append(t)
+            all_h.append(h)
+            if (j + 1) % 50 == 0:
+                log(f"rendered {j + 1}/{dp.n_frames} training frames ({time.time() - t0:.0f} s)")
+        tiles, hists = np.concatenate(all_t), np.concatenate(all_h)
+        if cache is not None:
+            cache.mkdir(parents=True, exist_ok=True)
+            np.savez(cache / "train.npz", tiles=tiles, hists=hists)
+            (cache / "key.json").write_text(key)
+    t_data = time.time() - t0
+    targets = [CLASS_NAMES.index(k) for k in kinds]
+    labels = boosted(hists, targets, dp.target_boost)
+    captions = captions_by_class(CLASS_NAMES, TARGET_KINDS)
+    t1 = time.time()
+    model, vocab, history = train(tiles, labels, captions, tp, log)
+    t_train = time.time() - t1
+    meta = {
+        "arch": {"input_size": tp.input_size, "dim": tp.dim, "channels": list(tp.channels), "word_dim": tp.word_dim},
+        "mean": list(MEAN), "std": list(STD), "class_names": list(CLASS_NAMES), "captions": captions,
+        "background_captions": [cs[0] for cs in captions if cs],
+        "train": {"data": asdict(dp), "train": asdict(tp), "tiles": len(tiles)},
+    }
+    weights = out_dir / "compact.pt"
+    save_checkpoint(weights, model, vocab, meta)
+    with open(out_dir / "training.csv", "w", newline="") as f:
+        wr = csv.DictWriter(f, fieldnames=list(history[0]))
+        wr.writeheader()
+        wr.writerows(history)
+    write_loss_plot(history, out_dir / "loss.png")
+    report = evaluate(weights, dp, kinds, hfov, log)
+    report.update(data_seconds=round(t_data, 1), train_seconds=round(t_train, 1), tiles=len(tiles),
+                  data=asdict(dp), train=asdict(tp), final_loss=history[-1]["loss"],
+                  weights_bytes=weights.stat().st_size,
+                  command=f"ezreal perception train --seed {dp.seed} --frames {dp.n_frames} --epochs {tp.epochs}")
+    (out_dir / "heldout.json").write_text(json.dumps(report, indent=2))
+    return report
+
+
+def evaluate(weights: Path, dp: DataParams, kinds: list[str], hfov: float, log: Any = print) -> dict[str, Any]:
+    """Held-out frames (unseen seeds): fine-tile class accuracy and the pipeline's bearing error."""
+    from services.base_driver.sim import CLASS_NAMES
+    from services.perception.encoders.compact import CompactEncoder
+    from services.perception.pipeline import Options, Pipeline
+
+    enc = CompactEncoder(weights)
+    pipe = Pipeline(enc, Options(levels=tuple(tuple(lv) for lv in dp.levels),
+                                 thresholds=((math.inf, math.inf),) * len(dp.levels)))
+    tile_deg = hfov / dp.levels[-1][1]
+    rows, acc_n, acc_ok, tgt_n, tgt_ok = [], 0, 0, 0, 0
+    spec = PyramidSpec(tuple(tuple(lv) for lv in dp.levels))
+    for item in frame_plan(dp, True, kinds, hfov, min_distances(kinds)):
+        fr = render(item)
+        boxes, sl = spec.flat_boxes(*fr["rgb"].shape[:2])
+        fine = boxes[sl[0]]
+        hist = label_histograms(fr["labels"], fine, len(CLASS_NAMES))
+        emb = enc.encode_tiles(fr["rgb"], fine)
+        txt = np.stack([enc.encode_text(c) for c in enc.background])
+        pred = (emb @ txt.T).argmax(1)
+        truth_cls = hist.argmax(1)
+        acc_n += len(pred)
+        acc_ok += int((pred == truth_cls).sum())
+        is_t = np.isin(truth_cls, [CLASS_NAMES.index(k) for k in kinds])
+        tgt_n += int(is_t.sum())
+        tgt_ok += int((pred[is_t] == truth_cls[is_t]).sum())
+        if item["negative"]:
+            continue
+        prompt = enc.meta["captions"][CLASS_NAMES.index(item["kind"])][0]
+        res = pipe.run(fr["rgb"], prompt, fr["K"])
+        tb = fr["truth"].get("target_bearing_camera")
+        if tb is None:
+            continue
+        err = abs(math.degrees(res.bearing_camera) - math.degrees(tb))
+        rows.append({"distance": item["distance"], "kind": item["kind"], "err_deg": err,
+                     "visible_px": int(fr["truth"].get("target_visible_px", 0))})
+    bins = [(10, 20), (20, 40), (40, 70), (70, 110), (110, 151)]
+    by_d = {}
+    for lo, hi in bins:
+        e = [r["err_deg"] for r in rows if lo <= r["distance"] < hi]
+        if e:
+            by_d[f"{lo}-{hi}m"] = {"n": len(e), "mean_err_deg": float(np.mean(e)),
+                                   "within_one_coarse_tile": float(np.mean([x <= tile_deg for x in e]))}
+    report = {
+        "heldout_frames": dp.n_holdout, "fine_tile_accuracy": acc_ok / max(acc_n, 1),
+        "target_tile_recall": tgt_ok / max(tgt_n, 1), "target_tiles": tgt_n,
+        "bearing_by_distance": by_d, "coarse_tile_deg": tile_deg,
+        "mean_err_deg": float(np.mean([r["err_deg"] for r in rows])) if rows else None,
+        "frames": rows,
+    }
+    log(f"held-out: fine-tile accuracy {report['fine_tile_accuracy']:.3f}, target-tile recall "
+        f"{report['target_tile_recall']:.3f}, mean bearing error {report['mean_err_deg']}")
+    return report
