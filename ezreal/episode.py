@@ -88,7 +88,7 @@ class EpisodeRecorder:
     def on_heading(self, h: m.Heading) -> None:
         with self._lock:
             self.log.heading[h.seq] = (h.source, h.keyframe_count)
-            if h.newest_keyframe_pose is not None:
+            if h.newest_keyframe_pose is not None and h.keyframe_count > 0:
                 xy = (round(h.newest_keyframe_pose.position[0], 3), round(h.newest_keyframe_pose.position[1], 3))
                 if not self.log.keyframes or self.log.keyframes[-1] != xy:
                     self.log.keyframes.append(xy)

@@ -67,13 +67,24 @@ def _alive(session: zenoh.Session) -> set[str]:
     return found
 
 
+def episode_world(spec: EpisodeSpec, kind: str | None = None):
+    """The world exactly as the simulated driver builds it: same seed, scenario, target kind (always
+    passed explicitly: a forced kind draws a different layout than a seed-chosen one) and config."""
+    from services.base_driver.sim import SimConfig, generate_world
+    from shared.config import load_config, section
+
+    cfg = section(load_config(spec.config, spec.overrides), "sim", SimConfig)
+    if kind is None:
+        kind = generate_world(spec.seed, spec.scenario, spec.target_kind, cfg).target_kind
+    return generate_world(spec.seed, spec.scenario, kind, cfg)
+
+
 def resolve_target(spec: EpisodeSpec):
     """(world, target kind, prompt): the prompt defaults to the kind's first one."""
-    from services.base_driver.sim import TARGET_KINDS, generate_world
+    from services.base_driver.sim import TARGET_KINDS
 
-    world = generate_world(spec.seed, spec.scenario, spec.target_kind)
-    kind = world.target_kind
-    return world, kind, spec.prompt or TARGET_KINDS[kind].prompts[0]
+    world = episode_world(spec)
+    return world, world.target_kind, spec.prompt or TARGET_KINDS[world.target_kind].prompts[0]
 
 
 def run_episode(spec: EpisodeSpec, out: Path, progress: Callable[[str], None] | None = None,

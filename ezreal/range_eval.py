@@ -179,9 +179,9 @@ def snapshot_distance_m(distance_m: float, target_radius_m: float, measure: str 
 def aggregate(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     """Rows (one per view x encoder x variant) -> one cell per (encoder, variant, distance).
 
-    A cell holds e_avg with its 95 % normal interval, the detection rate (Wilson interval), and the
-    mean error over detected views only (so a low e_avg can be told apart from "always detected but
-    imprecise" versus "precise when it fires").
+    A cell holds e_avg with its 95 % normal interval (clipped to [0, 180]), the detection rate
+    (Wilson interval), and the mean error over detected views only (so a low e_avg can be told
+    apart from "always detected but imprecise" versus "precise when it fires").
     """
     keys: dict[tuple[str, str, float], list[dict[str, Any]]] = {}
     for r in rows:
@@ -192,11 +192,20 @@ def aggregate(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         det = [r for r in rs if r["detected"]]
         cells.append({
             "encoder": enc, "variant": var, "distance_m": dist, "n": len(rs),
-            "e_avg": e_avg(pen), "e_avg_ci": mean_ci(pen),
+            "e_avg": e_avg(pen), "e_avg_ci": _clipped(mean_ci(pen)),
             "detection_rate": wilson(len(det), len(rs)),
             "error_detected_deg": e_avg(float(r["abs_error_deg"]) for r in det),
         })
     return cells
+
+
+def _clipped(ci: tuple[float | None, float | None, float | None]) -> tuple[float | None, ...]:
+    """A normal interval clipped to e_avg's range [0, 180]: with few views and the 180 penalty the
+    raw interval spills past both ends, which no mean of values in [0, 180] can reach."""
+    m, lo, hi = ci
+    if m is None or lo is None or hi is None:
+        return ci
+    return m, max(0.0, lo), min(PENALTY_DEG, hi)
 
 
 def best_variant(cells: Sequence[dict[str, Any]], encoder: str, distance: float) -> str | None:

@@ -92,10 +92,10 @@ def write_trajectory_png(out: Path, spec, result: dict) -> Path:
     import json
 
     from ezreal.episode import EpisodeLog, Step
+    from ezreal.episode_runner import episode_world
     from ezreal.trajectory_plot import plot_trajectory
-    from services.base_driver.sim import generate_world
 
-    world = generate_world(spec.seed, spec.scenario, result.get("target_kind"))
+    world = episode_world(spec, result.get("target_kind"))
     log = EpisodeLog()
     log.steps = [Step(**{**s, "target": tuple(s["target"])}) for s in json.loads((out / "steps.json").read_text())]
     for tr in result.get("state_transitions", []):

@@ -432,7 +432,7 @@ def markdown(cells: Sequence[dict[str, Any]], rows: Sequence[dict[str, Any]], en
            f"Views per target kind and distance: {meta['views']}; target kinds: "
            f"{', '.join(meta['targets'])}; {meta['n_views']} rendered views; wall time {meta['wall_s']:.0f} s.", "",
            "Cell = ours (paper). e_avg = mean over views of |bearing error| if detected (visibility visible or "
-           "partial), 180 if not. Paper: CLIP on its own sim/real images (method §10a); it has no refined variant.",
+           "partial), 180 if not. Paper: its CLIP pipeline on its own images (method §10a); it has no refined variant.",
            "", f"| encoder | variant | {dh} | mean |", sep]
     for enc in encoders:
         for var in variants:
@@ -448,7 +448,8 @@ def markdown(cells: Sequence[dict[str, Any]], rows: Sequence[dict[str, Any]], en
             out.append(f"| {enc} | {rev.VARIANT_LABELS.get(var, var)} | {' | '.join(txt)} | {_f(mean)} |")
         best = [rev.best_variant(cells, enc, d) or "–" for d in distances]
         out.append(f"| {enc} | *lowest e_avg* | {' | '.join(best)} | |")
-    out += ["", "95 % intervals of e_avg (normal approximation over views):", "",
+    out += ["", "95 % intervals of e_avg (normal approximation over views, clipped to [0, 180]; "
+            "rough below ~10 views):", "",
             f"| encoder | variant | {dh} |", "|---" * (len(distances) + 2) + "|"]
     for enc in encoders:
         for var in variants:
@@ -478,6 +479,10 @@ def markdown(cells: Sequence[dict[str, Any]], rows: Sequence[dict[str, Any]], en
                        and r["target"] == t and r["distance_m"] == d]
                 txt.append(_f(rev.e_avg(pen)))
             out.append(f"| {enc} | {t} | {' | '.join(txt)} |")
+    out += ["", "Visibility thresholds used, (w_r, w_sigma) per level, finest first (config "
+            "perception.visibility.thresholds): "
+            + "; ".join(f"{e} {[tuple(round(v, 4) for v in t) for t in th]}"
+                        for e, th in meta.get("thresholds", {}).items())]
     cost = meta["cost"]
     out += ["", "Cost (this machine): render "
             f"{_f(cost.get('render_s_per_view', 0) * 1e3, 0)} ms/view (incl. world generation), "
@@ -629,7 +634,10 @@ def _run(args: argparse.Namespace) -> int:
         return 2
     settings = _settings(args, encoders, variants)
     try:
-        _, sim_cfg = _configs(settings)
+        pc, sim_cfg = _configs(settings)
+        from services.perception.pipeline import Options
+
+        thresholds = {e: [list(t) for t in Options.from_config(pc, e).thresholds] for e in encoders}
     except ValueError as exc:  # ConfigError: the user's to read, not a traceback
         err(str(exc))
         return 2
@@ -659,7 +667,7 @@ def _run(args: argparse.Namespace) -> int:
     wall = time.monotonic() - t_start
     meta = {"command": _command_line(args, targets, distances, encoders, variants),
             "views": args.views, "targets": targets, "n_views": len(views), "wall_s": wall, "cost": cost,
-            "commit": _git_commit()}
+            "commit": _git_commit(), "thresholds": thresholds}
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "range.md").write_text(markdown(cells, rows, encoders, variants, distances, meta))
     write_csv(rows, args.out / "range.csv")
@@ -667,7 +675,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps({**figures(cells, encoders, variants, distances), "views": len(views),
                           "views_per_cell": args.views, "targets": targets, "distances_m": distances,
-                          "cost": cost, "wall_s": round(wall, 2), "commit": meta["commit"],
+                          "cost": cost, "wall_s": round(wall, 2), "commit": meta["commit"], "thresholds": thresholds,
                           "command": meta["command"], "out": str(args.out)}))
     else:
         print((args.out / "range.md").read_text())

@@ -1,0 +1,346 @@
+"""The behaviour state machine: one state per method step (§7–8), every transition with its reason.
+
+    IDLE ──first observation──> PURSUE (visible) | MAINTAIN (occluded)
+    PURSUE ──occluded longer than occluded_grace_s──> MAINTAIN   (not while merely out of view)
+    MAINTAIN ──visible again──> PURSUE
+    MAINTAIN ──at the committed frontier (or its timeout)──> ACTIVE_SEARCH
+    ACTIVE_SEARCH ──visible AND re-identified by memory──> PURSUE
+    ACTIVE_SEARCH ──scan of +-30 deg done, < K frontiers searched──> MAINTAIN (next frontier)
+    ACTIVE_SEARCH ──scan done, K frontiers searched──> FALLBACK (newest keyframe pose, then 360 deg)
+    FALLBACK ──visible AND re-identified──> PURSUE
+    FALLBACK ──look-around done──> MAINTAIN (search counter reset)
+    PURSUE ──own estimate within the success radius──> ARRIVED          (terminal)
+    any ──time budget spent──> TIMEOUT                                   (terminal)
+
+Pure: inputs are the observation, memory's heading, the pose and the time; the output is a
+`Directive` (what kind of motion the navigation core should produce). The core tells the FSM which
+frontier it chose (`commit_goal`) and when a goal proved unreachable (`goal_failed`).
+
+Decisions the method leaves open (all in config, section planner.fsm):
+- "partial" visibility counts as visible (`partial_is_visible`): partial evidence still gives a live
+  bearing that is better than a fused one.
+- a target whose last bearing lies outside the camera's field of view (the robot turned away to get
+  round an obstacle) is out of view, not occluded: PURSUE keeps that bearing for up to
+  `out_of_view_max_s` instead of starting the occlusion machinery (which would turn the robot back,
+  see the target, turn away again: a limit cycle seen in simulation).
+- a frontier counts as reached within `frontier_reach_m`, or once the robot has driven the distance
+  it was away when committed (EZREAL's travel-distance lock): outdoors the frontier recedes as the
+  robot drives, so the distance test alone would never fire.
+- re-identification gates re-acquisition in ACTIVE_SEARCH and FALLBACK (where the method puts it),
+  and in MAINTAIN only with `reid_in_maintain`; with `accept_without_reid`, an unanswered re-ID query
+  (memory down, timeout) accepts the visible observation rather than ignoring the target forever.
+- the scan visits heading+30, heading-30, then the heading (around memory's fused heading, where the
+  target should be), dwelling `scan_dwell_s` at each so perception gets a still view.
+- ablations: `visibility_detection=False` treats every observation as visible (always trust the
+  current direction); `active_search=False` skips ACTIVE_SEARCH/FALLBACK and keeps following the
+  fused heading from frontier to frontier.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+from services.planner.config import FsmParams
+from shared.geometry import SE2, wrap_angle
+
+State = Literal["IDLE", "PURSUE", "MAINTAIN", "ACTIVE_SEARCH", "FALLBACK", "ARRIVED", "TIMEOUT"]
+Mode = Literal["stop", "bearing", "frontier", "scan", "goto", "spin"]
+TERMINAL = ("ARRIVED", "TIMEOUT")
+
+
+@dataclass(frozen=True)
+class TargetView:
+    """What the FSM uses of a perception/target message."""
+
+    visibility: str  # "visible" | "partial" | "occluded"
+    bearing: float
+    depth_at_anchor: float | None = None
+    fills_view: bool = False
+
+
+@dataclass(frozen=True)
+class HeadingView:
+    """What the FSM uses of a memory/heading message."""
+
+    bearing: float
+    source: str = "fused"  # "live" | "fused" | "none"
+    keyframe_xy: tuple[float, float] | None = None
+
+
+@dataclass(frozen=True)
+class FsmInput:
+    now: float
+    pose: SE2
+    target: TargetView | None = None
+    heading: HeadingView | None = None
+    reid: bool | None = None  # memory's verdict on this frame's candidate; None = not asked / no answer
+    hfov: float | None = None  # camera horizontal field of view (rad); None = unknown
+
+
+@dataclass(frozen=True)
+class Directive:
+    mode: Mode
+    bearing: float | None = None  # heading to make progress along (bearing / frontier modes)
+    goal: tuple[float, float] | None = None  # committed frontier or keyframe position
+    yaw: float | None = None  # scan: the yaw to turn to
+    spin_sign: float = 1.0
+
+
+@dataclass(frozen=True)
+class Transition:
+    t: float
+    src: State
+    dst: State
+    reason: str
+
+
+@dataclass
+class _Goal:
+    xy: tuple[float, float]
+    since: float
+    odometer0: float
+    distance0: float
+
+
+@dataclass
+class BehaviourFSM:
+    p: FsmParams
+    state: State = "IDLE"
+    reason: str = "waiting for the first target observation"
+    since: float = 0.0
+    transitions: list[Transition] = field(default_factory=list)
+    visited: list[tuple[float, float]] = field(default_factory=list)
+    frontiers_searched: int = 0
+    start_time: float | None = None
+    goal: _Goal | None = None
+    _last_visible: float = -math.inf
+    _live_bearing: float | None = None
+    _arrive_count: int = 0
+    _odometer: float = 0.0
+    _last_pose: SE2 | None = None
+    _scan: list[float] = field(default_factory=list)
+    _scan_i: int = 0
+    _dwell_since: float | None = None
+    _fallback_xy: tuple[float, float] | None = None
+    _spin_accum: float = 0.0
+    _spin_yaw: float | None = None
+    _phase_since: float = 0.0
+
+    # --- queries ----------------------------------------------------------------------------
+
+    def is_visible(self, t: TargetView | None) -> bool:
+        if t is None:
+            return False
+        if not self.p.visibility_detection:
+            return True
+        return t.visibility == "visible" or (t.visibility == "partial" and self.p.partial_is_visible)
+
+    def needs_reid(self, t: TargetView | None) -> bool:
+        """Should the node ask memory to re-identify this frame's candidate before update()?"""
+        if not (self.p.visibility_detection and self.p.active_search) or not self.is_visible(t):
+            return False
+        return self.state in ("ACTIVE_SEARCH", "FALLBACK") or (self.state == "MAINTAIN" and self.p.reid_in_maintain)
+
+    @property
+    def committed(self) -> tuple[float, float] | None:
+        return self.goal.xy if self.goal else None
+
+    # --- feedback from the navigation core ----------------------------------------------------
+
+    def commit_goal(self, xy: tuple[float, float], now: float, pose: SE2) -> None:
+        self.goal = _Goal(xy=(float(xy[0]), float(xy[1])), since=now, odometer0=self._odometer,
+                          distance0=math.hypot(xy[0] - pose.x, xy[1] - pose.y))
+
+    def goal_failed(self) -> None:
+        """The committed frontier is unreachable: never pick it again, choose another."""
+        if self.goal is not None:
+            self.visited.append(self.goal.xy)
+            self.goal = None
+
+    # --- the machine --------------------------------------------------------------------------
+
+    def _go(self, dst: State, reason: str, now: float) -> None:
+        self.transitions.append(Transition(now, self.state, dst, reason))
+        self.state, self.reason, self.since = dst, reason, now
+        self._phase_since = now
+        self.goal = None  # MAINTAIN picks a fresh frontier for the current heading
+        self._arrive_count = 0
+
+    def _out_of_view(self, inp: FsmInput) -> bool:
+        """Is the last live bearing outside the camera's field of view? Then not seeing the target
+        says nothing about occlusion (the robot turned away, e.g. to go around an obstacle)."""
+        if inp.hfov is None or self._live_bearing is None:
+            return False
+        off = abs(float(wrap_angle(self._live_bearing - inp.pose.yaw)))
+        return off > inp.hfov / 2 - math.radians(self.p.fov_margin_deg)
+
+    def _smooth_bearing(self, bearing: float, now: float) -> float:
+        """Exponential smoothing of the live bearing on the unit circle (time constant
+        bearing_smoothing_s). The anchor is a coarse tile, so the raw bearing jumps by a tile width
+        (about 25 deg for 2x3 tiles over 75 deg) as the robot turns; the average of those jumps is a
+        better heading than any one of them. Restarts from the raw value after a gap."""
+        tau = self.p.bearing_smoothing_s
+        prev = self._live_bearing
+        if tau <= 0 or prev is None or now - self._last_visible > max(self.p.occluded_grace_s, 2 * tau):
+            return bearing
+        a = 1.0 - math.exp(-max(now - self._last_visible, 0.0) / tau)
+        x = (1 - a) * math.cos(prev) + a * math.cos(bearing)
+        y = (1 - a) * math.sin(prev) + a * math.sin(bearing)
+        return math.atan2(y, x) if x * x + y * y > 1e-12 else bearing
+
+    def _heading(self, inp: FsmInput) -> float:
+        h = inp.heading
+        if h is not None and h.source != "none":
+            return h.bearing
+        if self._live_bearing is not None:
+            return self._live_bearing
+        return inp.pose.yaw
+
+    def _reacquired(self, visible: bool, inp: FsmInput, gated: bool) -> bool:
+        if not visible:
+            return False
+        if not gated:
+            return True
+        return inp.reid is True or (inp.reid is None and self.p.accept_without_reid)
+
+    def _start_scan(self, inp: FsmInput, reason: str) -> None:
+        h = self._heading(inp)
+        a = math.radians(self.p.scan_half_angle_deg)
+        self._scan = [float(wrap_angle(h + a)), float(wrap_angle(h - a)), float(wrap_angle(h))]
+        self._scan_i, self._dwell_since = 0, None
+        self._go("ACTIVE_SEARCH", reason, inp.now)
+
+    def _after_search(self, inp: FsmInput, why: str) -> None:
+        self.frontiers_searched += 1
+        self.visited.append((inp.pose.x, inp.pose.y))
+        n, k = self.frontiers_searched, self.p.fallback_after_frontiers
+        kf = inp.heading.keyframe_xy if inp.heading is not None else None
+        if n >= k:
+            self._fallback_xy = kf
+            self._spin_accum, self._spin_yaw = 0.0, None
+            where = f"newest keyframe at ({kf[0]:.1f}, {kf[1]:.1f})" if kf else "here (no keyframe pose)"
+            self._go("FALLBACK", f"{why}; {n} frontiers searched without re-identification: return to {where} "
+                     "and look around 360 deg", inp.now)
+        else:
+            self._go("MAINTAIN", f"{why}; {n}/{k} frontiers searched, next frontier along the fused heading", inp.now)
+
+    def update(self, inp: FsmInput) -> Directive:
+        p, now, pose = self.p, inp.now, inp.pose
+        if self._last_pose is not None:
+            self._odometer += math.hypot(pose.x - self._last_pose.x, pose.y - self._last_pose.y)
+        self._last_pose = pose
+        if self.state in TERMINAL:
+            return Directive("stop")
+        if self.start_time is None:
+            if inp.target is None:
+                return Directive("stop")
+            self.start_time = now
+        if now - self.start_time > p.max_time_s:
+            self._go("TIMEOUT", f"time budget of {p.max_time_s:.0f} s spent", now)
+            return Directive("stop")
+        visible = self.is_visible(inp.target)
+        if visible:
+            assert inp.target is not None
+            self._live_bearing = self._smooth_bearing(inp.target.bearing, now)
+            self._last_visible = now
+        gated = p.visibility_detection and p.active_search
+
+        s = self.state
+        if s == "IDLE":
+            if visible:
+                self._go("PURSUE", "target visible at the start", now)
+            else:
+                self._go("MAINTAIN", "target not visible at the start: following memory's heading", now)
+        elif s == "PURSUE":
+            if not visible and now - self._last_visible > p.occluded_grace_s:
+                if self._out_of_view(inp) and now - self._last_visible <= p.out_of_view_max_s:
+                    self.reason = "target out of the camera's view (not occluded): keeping its last bearing"
+                else:
+                    self._go("MAINTAIN", f"target occluded for more than {p.occluded_grace_s:.1f} s: "
+                             "following the fused heading", now)
+        elif s == "MAINTAIN":
+            if self._reacquired(visible, inp, gated and p.reid_in_maintain):
+                self._go("PURSUE", "target visible again" + (" and re-identified" if inp.reid else ""), now)
+            elif self.goal is not None:
+                g = self.goal
+                dist = math.hypot(g.xy[0] - pose.x, g.xy[1] - pose.y)
+                travelled = self._odometer - g.odometer0
+                why = None
+                if dist <= p.frontier_reach_m:
+                    why = f"reached the frontier ({dist:.1f} m)"
+                elif travelled >= g.distance0 and g.distance0 > p.frontier_reach_m:
+                    why = f"drove the frontier's distance ({travelled:.1f} m)"
+                elif now - g.since > p.frontier_timeout_s:
+                    why = f"frontier not reached within {p.frontier_timeout_s:.0f} s"
+                if why is not None:
+                    if p.active_search and p.visibility_detection:
+                        self._start_scan(inp, f"{why}: scanning +-{p.scan_half_angle_deg:.0f} deg")
+                    else:
+                        self.visited.append(g.xy)
+                        self.goal = None
+                        self.reason = f"{why}: next frontier along the fused heading (no active search)"
+        elif s == "ACTIVE_SEARCH":
+            if self._reacquired(visible, inp, gated):
+                self._go("PURSUE", "target re-identified during active search", now)
+            elif now - self._phase_since > p.scan_timeout_s:
+                self._after_search(inp, f"scan timed out after {p.scan_timeout_s:.0f} s")
+            else:
+                yaw = self._scan[self._scan_i]
+                if abs(float(wrap_angle(yaw - pose.yaw))) <= math.radians(p.scan_yaw_tolerance_deg):
+                    if self._dwell_since is None:
+                        self._dwell_since = now
+                    if now - self._dwell_since >= p.scan_dwell_s:
+                        self._scan_i += 1
+                        self._dwell_since = None
+                        if self._scan_i >= len(self._scan):
+                            self._after_search(inp, "scan finished without re-identifying the target")
+        elif s == "FALLBACK":
+            if self._reacquired(visible, inp, gated):
+                self._go("PURSUE", "target re-identified during the fallback", now)
+            elif self._fallback_xy is not None:
+                d = math.hypot(self._fallback_xy[0] - pose.x, self._fallback_xy[1] - pose.y)
+                if d <= p.keyframe_reach_m or now - self._phase_since > p.fallback_goto_timeout_s:
+                    self._fallback_xy = None
+                    self._phase_since = now
+                    self._spin_yaw = pose.yaw
+                    self.reason = "at the newest keyframe pose: looking around 360 deg" if d <= p.keyframe_reach_m \
+                        else "keyframe pose not reached in time: looking around 360 deg here"
+            else:
+                if self._spin_yaw is None:
+                    self._spin_yaw = pose.yaw
+                self._spin_accum += abs(float(wrap_angle(pose.yaw - self._spin_yaw)))
+                self._spin_yaw = pose.yaw
+                if self._spin_accum >= 2 * math.pi or now - self._phase_since > p.spin_timeout_s:
+                    self.frontiers_searched = 0
+                    self._go("MAINTAIN", "look-around finished without the target: resuming along the fused "
+                             "heading", now)
+
+        if self.state == "PURSUE" and visible:
+            t = inp.target
+            assert t is not None
+            near = t.depth_at_anchor is not None and t.depth_at_anchor < p.success_radius_m - p.arrival_margin_m
+            if near or t.fills_view:
+                self._arrive_count += 1
+                if self._arrive_count >= p.arrival_confirm_frames:
+                    what = "target fills the view" if t.fills_view else f"depth at anchor {t.depth_at_anchor:.1f} m"
+                    self._go("ARRIVED", f"{what} (< {p.success_radius_m - p.arrival_margin_m:.1f} m)", now)
+            else:
+                self._arrive_count = 0
+        return self.directive(inp)
+
+    def directive(self, inp: FsmInput) -> Directive:
+        s = self.state
+        if s == "PURSUE":
+            b = self._live_bearing if self._live_bearing is not None else self._heading(inp)
+            return Directive("bearing", bearing=b)
+        if s == "MAINTAIN":
+            return Directive("frontier", bearing=self._heading(inp), goal=self.committed)
+        if s == "ACTIVE_SEARCH":
+            return Directive("scan", yaw=self._scan[min(self._scan_i, len(self._scan) - 1)])
+        if s == "FALLBACK":
+            if self._fallback_xy is not None:
+                return Directive("goto", goal=self._fallback_xy)
+            return Directive("spin", spin_sign=1.0)
+        return Directive("stop")

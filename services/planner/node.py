@@ -1,0 +1,328 @@
+"""The planner's thin Zenoh node: buffers inputs, runs one PlannerCore cycle, publishes the results.
+
+Inputs: odom, camera/depth, camera/info, perception/target, memory/heading, goal.
+Outputs: cmd_vel (Twist, seq = the camera frame it answers, source "planner"), planner/state (on every
+change and at state_rate_hz), planner/grid (a window around the robot at grid_rate_hz).
+Query: memory's re-ID queryable (keys.reid) when the FSM wants a candidate confirmed.
+
+Two timing modes, the same core:
+- lockstep (`--clock sim`): the simulated driver publishes depth k and odom k and waits for the
+  cmd_vel with seq k. The node answers frame k exactly once, as soon as depth k, odom k, target k and
+  heading k are all in; if some are still missing `lockstep_input_timeout_s` (wall seconds) after
+  depth k arrived, it answers with what it has (the newest older target/heading) and counts it in
+  health. A newer complete frame supersedes older incomplete ones. A re-sent frame k (the driver
+  republishes while it waits) gets the same command again; an older seq means a restarted driver.
+  The cycle's time is the frame's stamp (simulated), so an episode depends on its seed, not on this
+  machine's speed.
+- wall clock: it runs at control_rate_hz on the newest inputs; the command carries the seq of the
+  newest depth frame. A stale odom (older than odom_timeout_s) gives a zero command.
+Per-seq buffers hold at most `seq_buffer` frames; older ones are dropped.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from typing import Any
+
+import numpy as np
+
+from services.planner.config import PlannerConfig
+from services.planner.core import CycleOutput, PlannerCore
+from services.planner.fsm import FsmInput, HeadingView, TargetView
+from shared import keys
+from shared import messages as m
+from shared.codec import decode, encode
+from shared.geometry import SE3, CameraIntrinsics
+from shared.runner import Node, NodeContext
+
+INPUTS = ("depth", "odom", "target", "heading")
+
+
+def target_view(obs: m.TargetObservation | None) -> TargetView | None:
+    if obs is None:
+        return None
+    return TargetView(visibility=obs.visibility, bearing=obs.bearing_world, depth_at_anchor=obs.depth_at_anchor,
+                      fills_view=obs.fills_view)
+
+
+def heading_view(h: m.Heading | None) -> HeadingView | None:
+    if h is None:
+        return None
+    kf = h.newest_keyframe_pose
+    return HeadingView(bearing=h.bearing_world, source=h.source,
+                       keyframe_xy=(kf.position[0], kf.position[1]) if kf is not None else None)
+
+
+class PlannerNode(Node):
+    role = "planner"
+    impl = "default"
+
+    def __init__(self, cfg: PlannerConfig) -> None:
+        self.cfg = cfg
+        self.core = PlannerCore(cfg)
+        self.period_s = 1.0 / cfg.node.control_rate_hz
+        self._lock = threading.Lock()
+        self._bufs: dict[str, dict[int, Any]] = {k: {} for k in INPUTS}
+        self._arrival: dict[int, float] = {}
+        self._latest: dict[str, Any] = {k: None for k in INPUTS}
+        self._answered = -1
+        self._last_cycle = -math.inf
+        self._last_grid = -math.inf
+        self._last_state = -math.inf
+        self._last_state_key: tuple | None = None
+        self._episode: str | None = None
+        self._resend = False
+        self._restart = False
+        self._last_cmd: m.Twist | None = None
+        self.lockstep = False
+        self.stats = {"cycles": 0, "lockstep_timeouts": 0, "lockstep_missing": {}, "skipped_frames": 0,
+                      "stale_odom_stops": 0, "no_camera_info": 0, "reid_queries": 0, "reid_unanswered": 0,
+                      "reid_rejected": 0, "stuck_recoveries": 0, "seq_restarts": 0, "resent_commands": 0,
+                      "cycle_ms": 0.0}
+
+    # --- wiring -------------------------------------------------------------------------------
+
+    def setup(self, ctx: NodeContext) -> None:
+        self.ctx = ctx
+        self.lockstep = ctx.clock.kind == "sim"
+        if self.lockstep:
+            self.period_s = min(0.02, self.cfg.node.lockstep_input_timeout_s / 4)
+        bus = ctx.bus
+        for stream, name in (("camera/depth", "depth"), ("odom", "odom"), ("perception/target", "target"),
+                             ("memory/heading", "heading")):
+            bus.subscribe(stream, depth=1, on_message=self._store(name))
+        self.info = bus.subscribe("camera/info", depth=1)
+        self.goal = bus.subscribe("goal", depth=4)
+        self.pub_cmd = bus.publisher("cmd_vel")
+        self.pub_state = bus.publisher("planner/state")
+        self.pub_grid = bus.publisher("planner/grid")
+
+    def _store(self, name: str):
+        keep = self.cfg.node.seq_buffer
+
+        def on_message(msg: Any) -> None:
+            seq = int(getattr(msg, "seq", 0) or 0)
+            with self._lock:
+                if name == "depth" and seq == self._answered and self.lockstep:
+                    # The driver re-sent the frame we answered (it republishes while it waits): our
+                    # command was lost or late. Send the same command again; never recompute it.
+                    self._resend = True
+                    return
+                if name == "depth" and seq < self._answered:
+                    # An older frame than the one answered: the camera's sequence restarted (a new
+                    # driver, a new episode). Drop the old episode's frames (those numbered above
+                    # this one; odom k may already be in), answer from this one on, reset the core.
+                    for buf in self._bufs.values():
+                        for s in [s for s in buf if s > seq]:
+                            del buf[s]
+                    self._arrival = {s: a for s, a in self._arrival.items() if s <= seq}
+                    self._answered = -1
+                    self._restart = True
+                    self.stats["seq_restarts"] += 1
+                self._latest[name] = msg
+                buf = self._bufs[name]
+                buf[seq] = msg
+                if name == "depth":
+                    self._arrival.setdefault(seq, time.monotonic())
+                while len(buf) > keep:
+                    old = min(buf)
+                    del buf[old]
+                    if name == "depth":
+                        self._arrival.pop(old, None)
+        return on_message
+
+    # --- the loop -----------------------------------------------------------------------------
+
+    def step(self) -> None:
+        self._check_goal()
+        if self.lockstep:
+            self._step_lockstep()
+        else:
+            self._step_wall()
+        self.ctx.health.extra.update({k: (dict(v) if isinstance(v, dict) else v) for k, v in self.stats.items()})
+        self.ctx.health.extra["state"] = self.core.fsm.state
+
+    def _check_goal(self) -> None:
+        for g in self.goal.drain():
+            key = g.episode_id or g.prompt
+            if self._episode is not None and key != self._episode:
+                self.ctx.log.info("new goal %r (episode %s): resetting map and behaviour", g.prompt, g.episode_id)
+                self.core.reset()
+            self._episode = key
+
+    def _step_lockstep(self) -> None:
+        with self._lock:
+            resend, self._resend = self._resend, False
+            restart, self._restart = self._restart, False
+        if restart:
+            self.ctx.log.info("camera sequence restarted: new episode, resetting map and behaviour")
+            self.core.reset()
+        if resend and self._last_cmd is not None:
+            self.stats["resent_commands"] += 1
+            self.pub_cmd.put(self._last_cmd)
+        with self._lock:
+            pending = sorted(k for k in self._bufs["depth"] if k > self._answered)
+            if not pending:
+                return
+            complete = [k for k in pending if all(k in self._bufs[n] for n in INPUTS)]
+            if complete:
+                k = complete[-1]
+                timed_out = False
+            else:
+                k = pending[0]
+                if time.monotonic() - self._arrival.get(k, time.monotonic()) < self.cfg.node.lockstep_input_timeout_s:
+                    return
+                timed_out = True
+            got = {n: self._bufs[n].get(k) for n in INPUTS}
+            for n in ("odom", "target", "heading"):  # fall back to the newest older message
+                if got[n] is None:
+                    older = [s for s in self._bufs[n] if s < k]
+                    got[n] = self._bufs[n][max(older)] if older else None
+            skipped = sum(1 for s in pending if s < k)
+            absent = [n for n in INPUTS if k not in self._bufs[n]]
+            for buf in self._bufs.values():
+                for s in [s for s in buf if s < k]:
+                    if buf is self._bufs["depth"]:
+                        self._arrival.pop(s, None)
+                    del buf[s]
+            self._answered = k
+        self.stats["skipped_frames"] += skipped
+        if timed_out:
+            self.stats["lockstep_timeouts"] += 1
+            missing = self.stats["lockstep_missing"]
+            for n in absent:
+                missing[n] = missing.get(n, 0) + 1
+        depth: m.DepthImage = got["depth"]
+        # The frame's own (simulated) time: deterministic, and it restarts with a restarted driver,
+        # which the monotonic SimClock does not. A driver that does not stamp falls back to the clock.
+        now = depth.stamp if depth.stamp > 0 else self.ctx.clock.now()
+        odom: m.Odometry | None = got["odom"]
+        fresh = odom is not None and abs(now - odom.stamp) <= self.cfg.node.odom_timeout_s
+        self._cycle(k, now, depth, odom if fresh else None, got["target"], got["heading"])
+
+    def _step_wall(self) -> None:
+        mono = time.monotonic()
+        if mono - self._last_cycle < self.period_s * 0.95:
+            return
+        self._last_cycle = mono
+        now = self.ctx.clock.now()
+        with self._lock:
+            depth = self._latest["depth"]
+            new_depth = depth is not None and depth.seq > self._answered
+            odom = self._latest["odom"]
+            odom_for_depth = self._bufs["odom"][depth.seq] if new_depth and depth.seq in self._bufs["odom"] else odom
+            target, heading = self._latest["target"], self._latest["heading"]
+        fresh = odom is not None and now - odom.stamp <= self.cfg.node.odom_timeout_s
+        if not fresh:
+            self.stats["stale_odom_stops"] += 1
+            self.core.follower.reset()
+            self.pub_cmd.put(m.Twist(stamp=now, frame_id="base_link", linear=0.0, angular=0.0,
+                                     seq=depth.seq if depth is not None else None, source="planner"))
+            return
+        if new_depth:
+            with self._lock:
+                self._answered = depth.seq
+            self._integrate(depth, odom_for_depth)
+        seq = depth.seq if depth is not None else 0
+        self._cycle(seq, now, None, odom, target, heading)
+
+    # --- one cycle ----------------------------------------------------------------------------
+
+    def _integrate(self, depth: m.DepthImage, odom: m.Odometry | None) -> None:
+        info = self.info.latest()
+        if info is None or odom is None:
+            return
+        K = CameraIntrinsics.from_matrix(np.array(info.K).reshape(3, 3), info.width, info.height)
+        self.core.integrate(depth.depth, K, info.T_base_camera.to_se3(), odom.pose.to_se3())
+
+    def _hfov(self) -> float | None:
+        info = self.info.latest()
+        if info is None:
+            return None
+        return CameraIntrinsics.from_matrix(np.array(info.K).reshape(3, 3), info.width, info.height).hfov
+
+    def _reid(self, obs: m.TargetObservation) -> bool | None:
+        """Ask memory whether this frame's anchor tile is the target seen in the keyframes."""
+        if obs.descriptor.size == 0:
+            return None
+        self.stats["reid_queries"] += 1
+        req = m.ReidRequest(embeddings=obs.descriptor.reshape(1, -1), prompt_scores=[obs.anchor_score])
+        try:
+            replies = self.ctx.bus.session.get(keys.reid(self.ctx.robot), payload=encode(req),
+                                               timeout=self.cfg.node.reid_timeout_s)
+            for reply in replies:
+                if reply.ok is None:
+                    continue
+                rep = decode(reply.ok.payload.to_bytes(), m.ReidReply)
+                if rep.verdicts:
+                    ok = bool(rep.verdicts[0].is_target)
+                    self.stats["reid_rejected"] += not ok
+                    return ok
+        except Exception as exc:  # memory down or a bad reply: no verdict, never a dead node
+            self.ctx.log.debug("re-ID query failed: %r", exc)
+        self.stats["reid_unanswered"] += 1
+        return None
+
+    def _cycle(self, seq: int, now: float, depth: m.DepthImage | None, odom: m.Odometry | None,
+               target: m.TargetObservation | None, heading: m.Heading | None) -> None:
+        t0 = time.perf_counter()
+        if odom is None or self.info.latest() is None:
+            # No fresh pose, or no camera model yet (so no obstacle map): never move blind.
+            self.stats["stale_odom_stops" if odom is None else "no_camera_info"] += 1
+            self.core.follower.reset()
+            self._send(m.Twist(stamp=now, frame_id="base_link", seq=seq, source="planner"))
+            return
+        if depth is not None:
+            self._integrate(depth, odom)
+        pose3: SE3 = odom.pose.to_se3()
+        pose = pose3.to_se2()
+        tv = target_view(target)
+        reid = self._reid(target) if (target is not None and self.core.fsm.needs_reid(tv)) else None
+        out = self.core.step(FsmInput(now=now, pose=pose, target=tv, heading=heading_view(heading), reid=reid,
+                                      hfov=self._hfov()))
+        self._send(m.Twist(stamp=now, frame_id="base_link", linear=float(out.linear),
+                           angular=float(out.angular), seq=seq, source="planner"))
+        for tr in out.transitions:
+            self.ctx.log.info("%s -> %s at t=%.1f: %s", tr.src, tr.dst, tr.t, tr.reason)
+        self.stats["cycles"] += 1
+        self.stats["stuck_recoveries"] = self.core.stuck.recoveries
+        self._publish_state(seq, now, out)
+        self._publish_grid(seq, now, (pose.x, pose.y))
+        ms = (time.perf_counter() - t0) * 1e3
+        self.stats["cycle_ms"] = round(ms, 2)
+        self.ctx.health.latency(ms)
+
+    def _send(self, cmd: m.Twist) -> None:
+        self._last_cmd = cmd
+        self.pub_cmd.put(cmd)
+
+    def _publish_state(self, seq: int, now: float, out: CycleOutput) -> None:
+        fsm = self.core.fsm
+        key = (out.state, out.reason, out.frontier, fsm.frontiers_searched)
+        if key == self._last_state_key and now - self._last_state < 1.0 / self.cfg.node.state_rate_hz:
+            return
+        self._last_state_key, self._last_state = key, now
+        path = None
+        if out.path is not None and len(out.path) >= 2:
+            n = self.cfg.node.publish_path_points
+            idx = np.unique(np.linspace(0, len(out.path) - 1, min(n, len(out.path))).round().astype(int))
+            path = out.path[idx].astype(np.float32)
+        self.pub_state.put(m.PlannerState(
+            stamp=now, frame_id="odom", seq=seq, state=out.state, reason=out.reason[:300],
+            frontier=out.frontier, goal=out.goal, path=path, frontiers_searched=fsm.frontiers_searched))
+
+    def _publish_grid(self, seq: int, now: float, xy: tuple[float, float]) -> None:
+        if now - self._last_grid < 1.0 / self.cfg.node.grid_rate_hz or self.core.map.origin is None:
+            return
+        self._last_grid = now
+        win = self.core.map.window(xy, self.cfg.node.grid_publish_window_m)
+        self.pub_grid.put(m.OccupancyGrid(stamp=now, frame_id="odom", seq=seq, resolution=win.resolution,
+                                          origin=win.origin, cells=win.to_int8()))
+
+    def teardown(self) -> None:
+        try:
+            self.pub_cmd.put(m.Twist(stamp=self.ctx.clock.now(), frame_id="base_link", source="planner"))
+        except Exception:
+            pass

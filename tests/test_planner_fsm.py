@@ -1,0 +1,306 @@
+"""Every transition of the behaviour state machine (services/planner/fsm.py), table-driven."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from services.planner.config import FsmParams
+from services.planner.fsm import BehaviourFSM, FsmInput, HeadingView, TargetView
+from shared.geometry import SE2
+
+KF = (-5.0, 0.0)
+
+
+def inp(t, x=0.0, y=0.0, yaw=0.0, vis="occluded", bearing=0.0, depth=None, fills=False, reid=None, kf=KF,
+        heading=0.0, source="fused", target=True):
+    tv = TargetView(vis, bearing, depth, fills) if target else None
+    return FsmInput(now=t, pose=SE2(x, y, yaw), target=tv, heading=HeadingView(heading, source, kf), reid=reid)
+
+
+def fsm(**kw) -> BehaviourFSM:
+    return BehaviourFSM(FsmParams(**kw))
+
+
+def to_search(f: BehaviourFSM, t: float = 0.0) -> float:
+    """IDLE -> MAINTAIN -> (frontier at 5 m reached) -> ACTIVE_SEARCH; returns the time."""
+    f.update(inp(t))
+    assert f.state == "MAINTAIN"
+    f.commit_goal((5.0, 0.0), t, SE2())
+    f.update(inp(t + 1, x=4.0))
+    assert f.state == "ACTIVE_SEARCH"
+    return t + 1
+
+
+def finish_scan(f: BehaviourFSM, t: float, x: float = 4.0) -> float:
+    """Hold each scan view (+30, -30, 0 deg around heading 0) for longer than the dwell."""
+    for yaw in (30.0, -30.0, 0.0):
+        for _ in range(3):
+            t += 0.3
+            f.update(inp(t, x=x, yaw=math.radians(yaw)))
+            if f.state != "ACTIVE_SEARCH":
+                return t
+    return t
+
+
+# (name, steps, expected final state, expected reason fragment)
+def _idle_visible(f):
+    f.update(inp(0, vis="visible"))
+
+
+def _idle_occluded(f):
+    f.update(inp(0))
+
+
+def _idle_no_obs(f):
+    f.update(inp(0, target=False))
+
+
+def _pursue_grace(f):
+    f.update(inp(0, vis="visible"))
+    f.update(inp(0.2))
+
+
+def _pursue_to_maintain(f):
+    f.update(inp(0, vis="visible"))
+    f.update(inp(0.2))
+    f.update(inp(0.5))
+
+
+def _partial_stays_pursue(f):
+    f.update(inp(0, vis="visible"))
+    f.update(inp(1.0, vis="partial"))
+
+
+def _maintain_to_pursue(f):
+    f.update(inp(0))
+    f.update(inp(1, vis="visible"))
+
+
+def _maintain_reach(f):
+    f.update(inp(0))
+    f.commit_goal((5.0, 0.0), 0, SE2())
+    f.update(inp(1, x=4.0))
+
+
+def _maintain_travel_lock(f):
+    f.update(inp(0))
+    f.commit_goal((10.0, 0.0), 0, SE2())
+    for i in range(1, 11):  # drives 10 m sideways: never near the frontier, but its distance is driven
+        f.update(inp(i, y=float(i)))
+
+
+def _maintain_timeout(f):
+    f.update(inp(0))
+    f.commit_goal((10.0, 0.0), 0, SE2())
+    f.update(inp(31.0))
+
+
+def _search_reid_true(f):
+    t = to_search(f)
+    f.update(inp(t + 0.1, x=4.0, vis="visible", reid=True))
+
+
+def _search_reid_false(f):
+    t = to_search(f)
+    f.update(inp(t + 0.1, x=4.0, vis="visible", reid=False))
+
+
+def _search_reid_none_accepted(f):
+    t = to_search(f)
+    f.update(inp(t + 0.1, x=4.0, vis="visible", reid=None))
+
+
+def _search_scan_done(f):
+    finish_scan(f, to_search(f))
+
+
+def _search_timeout(f):
+    t = to_search(f)
+    f.update(inp(t + 16, x=4.0, yaw=2.0))
+
+
+def _search_to_fallback(f):
+    t = 0.0
+    for i in range(3):
+        if i == 0:
+            t = to_search(f, t)
+        else:
+            f.commit_goal((5.0 + 10 * i, 0.0), t, SE2(4.0 + 10 * (i - 1), 0.0))
+            t += 1
+            f.update(inp(t, x=4.0 + 10 * i))
+            assert f.state == "ACTIVE_SEARCH"
+        t = finish_scan(f, t, x=4.0 + 10 * i)
+
+
+def _fallback_to_pursue(f):
+    _search_to_fallback(f)
+    f.update(inp(100, x=20.0, vis="visible", reid=True))
+
+
+def _fallback_done(f):
+    _search_to_fallback(f)
+    assert f.state == "FALLBACK"
+    f.update(inp(100, x=KF[0] + 0.5, y=KF[1]))  # at the keyframe: start the look-around
+    yaw = 0.0
+    for i in range(1, 15):
+        yaw += 0.5
+        f.update(inp(100 + i, x=KF[0] + 0.5, y=KF[1], yaw=float(math.remainder(yaw, 2 * math.pi))))
+
+
+def _arrived_depth(f):
+    f.update(inp(0, vis="visible", depth=3.0))
+    f.update(inp(0.1, vis="visible", depth=3.0))
+
+
+def _arrived_one_frame_only(f):
+    f.update(inp(0, vis="visible", depth=3.0))
+    f.update(inp(0.1, vis="visible", depth=None))
+
+
+def _arrived_fills_view(f):
+    f.update(inp(0, vis="visible", fills=True))
+    f.update(inp(0.1, vis="visible", fills=True))
+
+
+def _arrived_not_in_range(f):
+    f.update(inp(0, vis="visible", depth=4.5))
+    f.update(inp(0.1, vis="visible", depth=4.5))
+
+
+def _timeout(f):
+    f.update(inp(0, vis="visible"))
+    f.update(inp(301, vis="visible"))
+
+
+def _terminal_stays(f):
+    _arrived_depth(f)
+    f.update(inp(1, vis="occluded"))
+
+
+CASES = [
+    ("IDLE->PURSUE", _idle_visible, {}, "PURSUE", "visible at the start"),
+    ("IDLE->MAINTAIN", _idle_occluded, {}, "MAINTAIN", "not visible at the start"),
+    ("IDLE stays without observation", _idle_no_obs, {}, "IDLE", "waiting"),
+    ("PURSUE within grace", _pursue_grace, {}, "PURSUE", "visible"),
+    ("PURSUE->MAINTAIN", _pursue_to_maintain, {}, "MAINTAIN", "occluded"),
+    ("partial counts as visible", _partial_stays_pursue, {}, "PURSUE", "visible"),
+    ("partial not visible if configured", _partial_stays_pursue, {"partial_is_visible": False}, "MAINTAIN",
+     "occluded"),
+    ("MAINTAIN->PURSUE", _maintain_to_pursue, {}, "PURSUE", "visible again"),
+    ("MAINTAIN->ACTIVE_SEARCH at frontier", _maintain_reach, {}, "ACTIVE_SEARCH", "reached the frontier"),
+    ("MAINTAIN->ACTIVE_SEARCH travel lock", _maintain_travel_lock, {}, "ACTIVE_SEARCH", "drove the frontier"),
+    ("MAINTAIN->ACTIVE_SEARCH timeout", _maintain_timeout, {}, "ACTIVE_SEARCH", "not reached within"),
+    ("MAINTAIN re-ID gated", _maintain_to_pursue, {"reid_in_maintain": True, "accept_without_reid": False},
+     "MAINTAIN", "not visible at the start"),
+    ("ACTIVE_SEARCH->PURSUE re-ID", _search_reid_true, {}, "PURSUE", "re-identified during active search"),
+    ("ACTIVE_SEARCH rejects candidate", _search_reid_false, {}, "ACTIVE_SEARCH", "scanning"),
+    ("ACTIVE_SEARCH accepts unanswered", _search_reid_none_accepted, {}, "PURSUE", "re-identified"),
+    ("ACTIVE_SEARCH ignores unanswered", _search_reid_none_accepted, {"accept_without_reid": False},
+     "ACTIVE_SEARCH", "scanning"),
+    ("ACTIVE_SEARCH->MAINTAIN scan done", _search_scan_done, {}, "MAINTAIN", "1/3 frontiers searched"),
+    ("ACTIVE_SEARCH->MAINTAIN scan timeout", _search_timeout, {}, "MAINTAIN", "scan timed out"),
+    ("ACTIVE_SEARCH->FALLBACK", _search_to_fallback, {}, "FALLBACK", "3 frontiers searched"),
+    ("FALLBACK->PURSUE", _fallback_to_pursue, {}, "PURSUE", "re-identified during the fallback"),
+    ("FALLBACK->MAINTAIN", _fallback_done, {}, "MAINTAIN", "look-around finished"),
+    ("PURSUE->ARRIVED depth", _arrived_depth, {}, "ARRIVED", "depth at anchor 3.0"),
+    ("ARRIVED needs confirmation", _arrived_one_frame_only, {}, "PURSUE", "visible"),
+    ("PURSUE->ARRIVED fills view", _arrived_fills_view, {}, "ARRIVED", "fills the view"),
+    ("not ARRIVED outside radius-margin", _arrived_not_in_range, {}, "PURSUE", "visible"),
+    ("any->TIMEOUT", _timeout, {}, "TIMEOUT", "time budget"),
+    ("terminal states stay", _terminal_stays, {}, "ARRIVED", "depth at anchor"),
+    ("no visibility detection: occluded trusted", _pursue_to_maintain, {"visibility_detection": False}, "PURSUE",
+     "visible"),
+    ("no active search: frontier to frontier", _maintain_reach, {"active_search": False}, "MAINTAIN",
+     "no active search"),
+]
+
+
+@pytest.mark.parametrize(("name", "steps", "params", "state", "reason"), CASES, ids=[c[0] for c in CASES])
+def test_transition(name, steps, params, state, reason):
+    f = fsm(**params)
+    steps(f)
+    assert f.state == state, f"{name}: {[(t.src, t.dst, t.reason) for t in f.transitions]}"
+    assert reason in f.reason
+    for tr in f.transitions:  # every transition is recorded with a reason
+        assert tr.reason and tr.src != tr.dst
+
+
+def test_fallback_goes_to_newest_keyframe_then_spins():
+    f = fsm()
+    _search_to_fallback(f)
+    d = f.update(inp(50, x=20.0))
+    assert d.mode == "goto" and d.goal == KF
+    d = f.update(inp(51, x=KF[0], y=KF[1]))
+    assert d.mode == "spin"
+    assert f.frontiers_searched == 3
+
+
+def test_directives_per_state():
+    f = fsm()
+    d = f.update(inp(0, vis="visible", bearing=0.7))
+    assert d.mode == "bearing" and d.bearing == pytest.approx(0.7)
+    d = f.update(inp(1, heading=-0.4))
+    assert d.mode == "frontier" and d.bearing == pytest.approx(-0.4) and d.goal is None
+    f.commit_goal((3.0, 3.0), 1, SE2())
+    assert f.directive(inp(1)).goal == (3.0, 3.0)
+    f2 = fsm()
+    to_search(f2)
+    d = f2.directive(inp(2, x=4.0))
+    assert d.mode == "scan" and d.yaw == pytest.approx(math.radians(30))
+
+
+def test_needs_reid_only_in_search_states():
+    f = fsm()
+    vis = TargetView("visible", 0.0)
+    f.update(inp(0))
+    assert not f.needs_reid(vis)  # MAINTAIN
+    to_search(f)
+    assert f.needs_reid(vis) and not f.needs_reid(TargetView("occluded", 0.0))
+    assert not fsm(active_search=False).needs_reid(vis)
+
+
+def test_goal_failed_marks_visited():
+    f = fsm()
+    f.update(inp(0))
+    f.commit_goal((5.0, 5.0), 0, SE2())
+    f.goal_failed()
+    assert f.committed is None and (5.0, 5.0) in f.visited
+
+
+def test_heading_none_falls_back_to_last_live_bearing():
+    f = fsm()
+    f.update(inp(0, vis="visible", bearing=1.2))
+    d = f.update(inp(1, source="none", heading=-2.0))
+    assert f.state == "MAINTAIN" and d.bearing == pytest.approx(1.2)
+
+
+def test_out_of_view_is_not_occlusion():
+    f = fsm()
+    hfov = math.radians(75)
+    f.update(FsmInput(now=0.0, pose=SE2(), target=TargetView("visible", 0.0), hfov=hfov))
+    # The robot turned 60 deg away (around an obstacle): the target is behind the edge of the image.
+    f.update(FsmInput(now=1.0, pose=SE2(0, 0, math.radians(60)), target=TargetView("occluded", 0.0), hfov=hfov))
+    assert f.state == "PURSUE" and "out of the camera's view" in f.reason
+    d = f.directive(FsmInput(now=1.0, pose=SE2(0, 0, math.radians(60))))
+    assert d.bearing == pytest.approx(0.0)  # still heading for the last live bearing
+    f.update(FsmInput(now=12.0, pose=SE2(0, 0, math.radians(60)), target=TargetView("occluded", 0.0), hfov=hfov))
+    assert f.state == "MAINTAIN"  # not for ever: out_of_view_max_s
+    g = fsm()  # facing the target, not seeing it: occluded
+    g.update(FsmInput(now=0.0, pose=SE2(), target=TargetView("visible", 0.0), hfov=hfov))
+    g.update(FsmInput(now=1.0, pose=SE2(), target=TargetView("occluded", 0.0), hfov=hfov))
+    assert g.state == "MAINTAIN"
+
+
+def test_live_bearing_smoothed():
+    f = fsm(bearing_smoothing_s=0.5)
+    f.update(inp(0.0, vis="visible", bearing=0.0))
+    d = f.update(inp(0.1, vis="visible", bearing=math.radians(25)))
+    assert 0 < d.bearing < math.radians(10)  # one jump of a coarse tile moves the heading a little
+    for i in range(2, 40):
+        d = f.update(inp(0.1 * i, vis="visible", bearing=math.radians(25)))
+    assert d.bearing == pytest.approx(math.radians(25), abs=1e-3)
+    raw = fsm(bearing_smoothing_s=0.0)
+    raw.update(inp(0.0, vis="visible", bearing=0.0))
+    assert raw.update(inp(0.1, vis="visible", bearing=0.5)).bearing == pytest.approx(0.5)

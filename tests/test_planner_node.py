@@ -1,0 +1,227 @@
+"""The planner node over a real in-process Zenoh graph: lockstep answers, stale odom, re-ID query."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from services.planner.config import PlannerConfig
+from services.planner.node import PlannerNode
+from shared import keys
+from shared import messages as m
+from shared.bus import Bus
+from shared.codec import decode, encode
+from shared.geometry import SE2, CameraIntrinsics, camera_pose_in_base
+from shared.health import HealthCounters
+from shared.testing import wait_for
+
+K = CameraIntrinsics.from_vfov(64, 48, 60)
+T_BC = camera_pose_in_base((0.0, 0.0, 0.55))
+
+
+def config(**node) -> PlannerConfig:
+    base = PlannerConfig()
+    return base.model_copy(update={"node": base.node.model_copy(update=node)})
+
+
+def target(seq: int, stamp: float, vis: str = "visible", bearing: float = 0.0) -> m.TargetObservation:
+    return m.TargetObservation(
+        seq=seq, stamp=stamp, prompt="water tower", visibility=vis, direction_world=(1.0, 0.0, 0.0),
+        bearing_world=bearing, bearing_camera=0.0, anchor=(0, 1), anchor_pixel=(32.0, 24.0), anchor_score=0.3,
+        level_stats=[], descriptor=np.ones(8, np.float32) / np.sqrt(8), encoder="test",
+        robot_pose=m.Pose())
+
+
+class Driver:
+    """Plays the simulated driver, perception and memory for the planner under test."""
+
+    def __init__(self, graph) -> None:
+        self.bus = Bus(graph.session(), "test", HealthCounters("driver", "test"))
+        self.pubs = {s: self.bus.publisher(s) for s in ("camera/info", "clock", "odom", "camera/depth",
+                                                          "perception/target", "memory/heading")}
+        self.cmds = self.bus.subscribe("cmd_vel", depth=64)
+        self.states = self.bus.subscribe("planner/state", depth=64)
+        self.grids = self.bus.subscribe("planner/grid", depth=8)
+
+    def connected(self) -> bool:
+        return all(p.has_subscribers() for s, p in self.pubs.items() if s != "clock")
+
+    def info(self) -> None:
+        self.pubs["camera/info"].put(m.CameraInfo(width=K.width, height=K.height, K=tuple(K.K.ravel()),
+                                                  T_base_camera=m.Pose.from_se3(T_BC)))
+
+    def frame(self, k: int, stamp: float, *, pose: SE2 | None = None, perception: bool = True,
+              odom_stamp: float | None = None) -> None:
+        pose = pose or SE2()
+        self.pubs["clock"].put(m.Clock(stamp=stamp, step=k))
+        self.pubs["odom"].put(m.Odometry(seq=k, stamp=stamp if odom_stamp is None else odom_stamp,
+                                         frame_id="odom", pose=m.Pose.from_se3(pose.to_se3())))
+        depth = np.full((K.height, K.width), np.inf, np.float32)
+        depth[K.height // 2 + 2:, :] = 3.0
+        self.pubs["camera/depth"].put(m.DepthImage(seq=k, stamp=stamp, depth=depth))
+        if perception:
+            self.pubs["perception/target"].put(target(k, stamp))
+            self.pubs["memory/heading"].put(m.Heading(seq=k, stamp=stamp, source="live", bearing_world=0.0))
+
+    def wait_cmd(self, seq: int, timeout: float = 10.0) -> list[m.Twist]:
+        got: list[m.Twist] = []
+
+        def ready() -> bool:
+            got.extend(self.cmds.drain())
+            return any(c.seq == seq for c in got)
+
+        assert wait_for(ready, timeout), f"no cmd_vel for seq {seq}; got {[c.seq for c in got]}"
+        return got
+
+
+def test_lockstep_one_command_per_frame(graph):
+    node = PlannerNode(config())
+    graph.start(node, robot="test", clock_kind="sim")
+    d = Driver(graph)
+    assert wait_for(d.connected)
+    d.info()
+    time.sleep(0.2)
+    seen: list[int] = []
+    for k in range(1, 6):
+        d.frame(k, 0.1 * k)
+        cmds = d.wait_cmd(k)
+        assert all(c.source == "planner" for c in cmds)
+        seen += [c.seq for c in cmds]
+    time.sleep(0.3)
+    seen += [c.seq for c in d.cmds.drain()]
+    assert seen == [1, 2, 3, 4, 5]  # exactly one answer per frame, in order
+    assert node.stats["lockstep_timeouts"] == 0
+    assert node.core.fsm.state == "PURSUE"
+    assert wait_for(lambda: d.states.latest() is not None)
+    st = d.states.latest()
+    assert st.state == "PURSUE" and st.seq >= 1
+    assert wait_for(lambda: d.grids.latest() is not None)
+    g = d.grids.latest()
+    assert g.cells.dtype == np.int8 and set(np.unique(g.cells)) <= {-1, 0, 100}
+    assert (g.cells == 0).any()  # the floor in front was seen free
+
+
+def test_lockstep_answers_after_input_timeout(graph):
+    node = PlannerNode(config(lockstep_input_timeout_s=0.3))
+    graph.start(node, robot="test", clock_kind="sim")
+    d = Driver(graph)
+    assert wait_for(d.connected)
+    d.info()
+    time.sleep(0.2)
+    t0 = time.monotonic()
+    d.frame(1, 0.1, perception=False)  # perception and memory silent
+    cmds = d.wait_cmd(1)
+    assert time.monotonic() - t0 >= 0.25
+    assert [c.seq for c in cmds] == [1]
+    assert node.stats["lockstep_timeouts"] == 1
+    assert node.stats["lockstep_missing"] == {"target": 1, "heading": 1}
+    assert cmds[0].linear == 0.0 and cmds[0].angular == 0.0  # nothing to pursue yet
+    # The driver re-sends frame 1 (it republishes while waiting): the same answer again, not a new cycle.
+    d.frame(1, 0.1, perception=False)
+    again = d.wait_cmd(1)
+    assert [c.seq for c in again] == [1] and again[0] == cmds[0]
+    assert node.stats["resent_commands"] == 1 and node.stats["cycles"] == 1
+
+
+def test_lockstep_stale_odom_gives_zero(graph):
+    node = PlannerNode(config())
+    graph.start(node, robot="test", clock_kind="sim")
+    d = Driver(graph)
+    assert wait_for(d.connected)
+    d.frame(1, 0.05)  # before any camera/info: no obstacle map yet, so no motion
+    cmd = next(c for c in d.wait_cmd(1) if c.seq == 1)
+    assert cmd.linear == 0.0 and cmd.angular == 0.0 and node.stats["no_camera_info"] == 1
+    d.info()
+    time.sleep(0.2)
+    for k in range(1, 4):
+        d.frame(k, 0.1 * k)
+        d.wait_cmd(k)
+    d.frame(4, 5.0, odom_stamp=0.4)  # odom 4.6 s older than the frame
+    cmd = next(c for c in d.wait_cmd(4) if c.seq == 4)
+    assert cmd.linear == 0.0 and cmd.angular == 0.0
+    assert node.stats["stale_odom_stops"] == 1
+    # The driver restarts: seq 0 again. The node notices and answers the new frames.
+    d.frame(0, 0.05)
+    d.wait_cmd(0)
+    assert node.stats["seq_restarts"] == 1
+
+
+def test_wall_clock_stale_odom_zero_then_drives(graph):
+    node = PlannerNode(config(control_rate_hz=20.0))
+    graph.start(node, robot="test", clock_kind="wall")
+    d = Driver(graph)
+    assert wait_for(d.connected)
+    d.info()
+    time.sleep(0.2)
+    now = time.time()
+    d.frame(1, now, odom_stamp=now - 10.0)
+    assert wait_for(lambda: node.stats["stale_odom_stops"] > 0)
+    d.cmds.drain()
+    moving = []
+
+    def drives() -> bool:
+        t = time.time()
+        d.frame(2, t)
+        moving.extend(c for c in d.cmds.drain() if c.linear > 0 or c.angular != 0)
+        return bool(moving)
+
+    assert wait_for(drives, 10.0, interval=0.05)
+    assert all(abs(c.linear) <= 1.0 and abs(c.angular) <= 1.0 for c in moving)
+
+
+@pytest.mark.parametrize("verdict", [True, False, None])
+def test_reid_query(graph, verdict):
+    node = PlannerNode(config(reid_timeout_s=0.5))
+    graph.start(node, robot="test", clock_kind="sim")
+    assert wait_for(lambda: hasattr(node, "pub_cmd"))
+    memory = graph.session()
+    queryable = None
+    if verdict is not None:
+        def answer(q):
+            req = decode(q.payload.to_bytes(), m.ReidRequest)
+            assert req.embeddings.shape == (1, 8)
+            rep = m.ReidReply(verdicts=[m.ReidVerdict(consistency=0.9, prompt_score=0.3, is_target=verdict)],
+                              keyframe_count=3)
+            q.reply(q.key_expr, encode(rep))
+
+        queryable = memory.declare_queryable(keys.reid("test"), answer)
+        time.sleep(0.3)
+    assert node._reid(target(1, 0.1)) is verdict
+    assert node.stats["reid_queries"] == 1
+    if queryable is not None:
+        queryable.undeclare()
+
+
+@pytest.mark.parametrize("verdict", [True, False])
+def test_active_search_reacquires_only_on_reid(graph, verdict):
+    """In ACTIVE_SEARCH a visible frame is sent to memory; only a positive verdict resumes PURSUE."""
+    from services.planner.fsm import FsmInput, HeadingView, TargetView
+
+    node = PlannerNode(config(reid_timeout_s=1.0))
+    f = node.core.fsm  # drive the pure FSM into ACTIVE_SEARCH before the node starts
+    f.update(FsmInput(now=0.0, pose=SE2(), target=TargetView("occluded", 0.0), heading=HeadingView(0.0)))
+    f.commit_goal((5.0, 0.0), 0.0, SE2())
+    f.update(FsmInput(now=0.05, pose=SE2(4.0, 0.0), target=TargetView("occluded", 0.0), heading=HeadingView(0.0)))
+    assert f.state == "ACTIVE_SEARCH"
+    memory = graph.session()
+    asked = []
+
+    def answer(q):
+        asked.append(decode(q.payload.to_bytes(), m.ReidRequest))
+        q.reply(q.key_expr, encode(m.ReidReply(
+            verdicts=[m.ReidVerdict(consistency=0.9, prompt_score=0.3, is_target=verdict)], keyframe_count=2)))
+
+    queryable = memory.declare_queryable(keys.reid("test"), answer)
+    graph.start(node, robot="test", clock_kind="sim")
+    d = Driver(graph)
+    assert wait_for(d.connected)
+    d.info()
+    time.sleep(0.3)
+    d.frame(1, 0.1, pose=SE2(4.0, 0.0))
+    d.wait_cmd(1)
+    assert len(asked) == 1 and asked[0].prompt_scores == [pytest.approx(0.3)]
+    assert node.core.fsm.state == ("PURSUE" if verdict else "ACTIVE_SEARCH")
+    assert node.stats["reid_rejected"] == (0 if verdict else 1)
+    queryable.undeclare()
