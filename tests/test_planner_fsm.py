@@ -160,8 +160,14 @@ def _arrived_one_frame_only(f):
 
 
 def _arrived_fills_view(f):
-    f.update(inp(0, vis="visible", fills=True))
-    f.update(inp(0.1, vis="visible", fills=True))
+    f.update(inp(0, vis="visible", fills=True, depth=4.4))
+    f.update(inp(0.1, vis="visible", fills=True, depth=4.4))
+
+
+def _fills_view_far_is_no_arrival(f):
+    # a 40 m library fills the view from 25 m: not an arrival
+    f.update(inp(0, vis="visible", fills=True, depth=25.0))
+    f.update(inp(0.1, vis="visible", fills=True, depth=None))
 
 
 def _arrived_not_in_range(f):
@@ -207,6 +213,7 @@ CASES = [
     ("PURSUE->ARRIVED depth", _arrived_depth, {}, "ARRIVED", "depth at anchor 3.0"),
     ("ARRIVED needs confirmation", _arrived_one_frame_only, {}, "PURSUE", "visible"),
     ("PURSUE->ARRIVED fills view", _arrived_fills_view, {}, "ARRIVED", "fills the view"),
+    ("fills the view far away stays PURSUE", _fills_view_far_is_no_arrival, {}, "PURSUE", ""),
     ("not ARRIVED outside radius-margin", _arrived_not_in_range, {}, "PURSUE", "visible"),
     ("any->TIMEOUT", _timeout, {}, "TIMEOUT", "time budget"),
     ("terminal states stay", _terminal_stays, {}, "ARRIVED", "depth at anchor"),

@@ -81,7 +81,7 @@ class FillsViewConfig(_Strict):
 
 class DepthConfig(_Strict):
     max_m: float = Field(default=30.0, gt=0.0)
-    percentile: float = Field(default=30.0, ge=0.0, le=100.0)
+    percentile: float = Field(default=50.0, ge=0.0, le=100.0)
     min_valid_fraction: float = Field(default=0.2, ge=0.0, le=1.0)
 
 

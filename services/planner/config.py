@@ -108,6 +108,7 @@ class FsmParams(_Strict):
     success_radius_m: float = Field(5.0, gt=0.0)
     arrival_margin_m: float = Field(1.0, ge=0.0)
     arrival_confirm_frames: int = Field(2, ge=1, le=100)
+    fills_view_max_depth_m: float = Field(4.5, gt=0.0)
     max_time_s: float = Field(300.0, gt=0.0)
     partial_is_visible: bool = True
     occluded_grace_s: float = Field(0.3, ge=0.0)

@@ -320,12 +320,18 @@ class BehaviourFSM:
         if self.state == "PURSUE" and visible:
             t = inp.target
             assert t is not None
-            near = t.depth_at_anchor is not None and t.depth_at_anchor < p.success_radius_m - p.arrival_margin_m
-            if near or t.fills_view:
+            depth = t.depth_at_anchor
+            near = depth is not None and depth < p.success_radius_m - p.arrival_margin_m
+            # A big target (a library) fills the view from tens of metres: filling alone is no arrival,
+            # only together with a depth that is at least close.
+            filling = t.fills_view and depth is not None and depth <= p.fills_view_max_depth_m
+            if near or filling:
                 self._arrive_count += 1
                 if self._arrive_count >= p.arrival_confirm_frames:
-                    what = "target fills the view" if t.fills_view else f"depth at anchor {t.depth_at_anchor:.1f} m"
-                    self._go("ARRIVED", f"{what} (< {p.success_radius_m - p.arrival_margin_m:.1f} m)", now)
+                    what = (f"target fills the view at {depth:.1f} m (<= {p.fills_view_max_depth_m:.1f} m)"
+                            if filling and not near
+                            else f"depth at anchor {depth:.1f} m (< {p.success_radius_m - p.arrival_margin_m:.1f} m)")
+                    self._go("ARRIVED", what, now)
             else:
                 self._arrive_count = 0
         return self.directive(inp)
