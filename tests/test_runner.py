@@ -80,7 +80,7 @@ def test_simultaneous_claims_leave_exactly_one(graph):
         except RoleTaken as exc:
             errors.append(exc)
 
-    threads = [threading.Thread(target=run, args=(n, s), daemon=True) for n, s in zip((Echo(), EchoB()), stops)]
+    threads = [threading.Thread(target=run, args=(n, s), daemon=True) for n, s in zip((Echo(), EchoB()), stops, strict=True)]
     for t in threads:
         t.start()
     probe = graph.session()
