@@ -67,12 +67,13 @@ def test_status_lists_alive_services_and_pub_reaches_echo(graph):
     assert [(s["role"], s["impl"]) for s in services] == [("echoer", "a")]
     assert services[0]["health"]["pid"] > 0
 
+    bus = ["--robot", "test", "--profile", "test", "--connect", endpoint]
     echo = subprocess.Popen([sys.executable, "-m", "ezreal.cli", "topic", "echo", "cmd_vel", "--json",
-                             "--count", "1", "--timeout", "30", "--robot", "test", "--profile", "test", "--connect", endpoint],
+                             "--count", "1", "--timeout", "30", *bus],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         pub = _ezreal("topic", "pub", "cmd_vel", '{"linear": 0.25, "angular": -0.1}', "--rate", "10",
-                      "--duration", "1.5", "--wait", "10", "--robot", "test", "--profile", "test", "--connect", endpoint)
+                      "--duration", "1.5", "--wait", "10", *bus)
         assert pub.returncode == 0, pub.stderr
         out, _ = echo.communicate(timeout=30)
     finally:

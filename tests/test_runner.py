@@ -80,7 +80,8 @@ def test_simultaneous_claims_leave_exactly_one(graph):
         except RoleTaken as exc:
             errors.append(exc)
 
-    threads = [threading.Thread(target=run, args=(n, s), daemon=True) for n, s in zip((Echo(), EchoB()), stops, strict=True)]
+    nodes = (Echo(), EchoB())
+    threads = [threading.Thread(target=run, args=(n, s), daemon=True) for n, s in zip(nodes, stops, strict=True)]
     for t in threads:
         t.start()
     probe = graph.session()
