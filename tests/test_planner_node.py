@@ -225,3 +225,45 @@ def test_active_search_reacquires_only_on_reid(graph, verdict):
     assert node.core.fsm.state == ("PURSUE" if verdict else "ACTIVE_SEARCH")
     assert node.stats["reid_rejected"] == (0 if verdict else 1)
     queryable.undeclare()
+
+
+def test_stale_perception_is_not_visible_then_stops_then_resumes(graph):
+    """A cut perception link (remote host): the old target loses its authority (MAINTAIN on the
+    fused heading), a persistent loss stops the robot, and fresh targets bring it back."""
+    node = PlannerNode(config(lockstep_input_timeout_s=0.2, perception_lost_stop_s=1.0, target_max_seq_lag=2,
+                              target_timeout_s=0.25))
+    graph.start(node, robot="test", clock_kind="sim")
+    d = Driver(graph)
+    assert wait_for(d.connected)
+    d.info()
+    time.sleep(0.2)
+    k = 0
+    for _ in range(5):  # perception alive: pursuing
+        k += 1
+        d.frame(k, 0.1 * k)
+        d.wait_cmd(k)
+    assert node.core.fsm.state == "PURSUE"
+    heading_pub = d.pubs["memory/heading"]
+    for _ in range(6):  # link cut: no targets; memory still answers with its fused heading
+        k += 1
+        d.frame(k, 0.1 * k, perception=False)
+        heading_pub.put(m.Heading(seq=k, stamp=0.1 * k, source="fused", bearing_world=0.0, confidence=0.8))
+        d.wait_cmd(k)
+    assert node.stats["stale_targets"] > 0
+    assert node.core.fsm.state != "PURSUE"  # the stale sighting no longer counts as visible
+    stops_before = node.stats["perception_lost_stops"]
+    cmds = []
+    for _ in range(8):  # the loss persists past perception_lost_stop_s (sim time): hold still
+        k += 1
+        d.frame(k, 0.1 * k, perception=False)
+        heading_pub.put(m.Heading(seq=k, stamp=0.1 * k, source="fused", bearing_world=0.0, confidence=0.8))
+        cmds = d.wait_cmd(k)
+    assert node.stats["perception_lost_stops"] > stops_before
+    last = [c for c in cmds if c.seq == k][-1]
+    assert last.linear == 0.0 and last.angular == 0.0
+    for _ in range(3):  # the link is back
+        k += 1
+        d.frame(k, 0.1 * k)
+        cmds = d.wait_cmd(k)
+    assert node.core.fsm.state == "PURSUE"
+    assert [c for c in cmds if c.seq == k][-1].linear > 0.0

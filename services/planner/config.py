@@ -188,6 +188,10 @@ class NodeParams(_Strict):
     seq_buffer: int = Field(8, ge=1, le=256)
     reid_timeout_s: float = Field(0.3, gt=0.0)
     publish_path_points: int = Field(200, ge=2, le=10000)
+    target_timeout_s: float = Field(1.0, gt=0.0)
+    target_max_seq_lag: int = Field(5, ge=0)
+    heading_timeout_s: float = Field(2.0, gt=0.0)
+    perception_lost_stop_s: float = Field(5.0, gt=0.0)
 
 
 class PlannerConfig(_Strict):

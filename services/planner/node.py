@@ -68,6 +68,7 @@ class PlannerNode(Node):
         self._arrival: dict[int, float] = {}
         self._latest: dict[str, Any] = {k: None for k in INPUTS}
         self._answered = -1
+        self._last_fresh_target: float | None = None  # service-clock time of the last fresh target
         self._last_cycle = -math.inf
         self._last_grid = -math.inf
         self._last_state = -math.inf
@@ -80,7 +81,7 @@ class PlannerNode(Node):
         self.stats = {"cycles": 0, "lockstep_timeouts": 0, "lockstep_missing": {}, "skipped_frames": 0,
                       "stale_odom_stops": 0, "no_camera_info": 0, "reid_queries": 0, "reid_unanswered": 0,
                       "reid_rejected": 0, "stuck_recoveries": 0, "seq_restarts": 0, "resent_commands": 0,
-                      "cycle_ms": 0.0}
+                      "stale_targets": 0, "stale_headings": 0, "perception_lost_stops": 0, "cycle_ms": 0.0}
 
     # --- wiring -------------------------------------------------------------------------------
 
@@ -150,6 +151,7 @@ class PlannerNode(Node):
             if self._episode is not None and key != self._episode:
                 self.ctx.log.info("new goal %r (episode %s): resetting map and behaviour", g.prompt, g.episode_id)
                 self.core.reset()
+                self._last_fresh_target = None
             self._episode = key
 
     def _step_lockstep(self) -> None:
@@ -159,6 +161,7 @@ class PlannerNode(Node):
         if restart:
             self.ctx.log.info("camera sequence restarted: new episode, resetting map and behaviour")
             self.core.reset()
+            self._last_fresh_target = None
         if resend and self._last_cmd is not None:
             self.stats["resent_commands"] += 1
             self.pub_cmd.put(self._last_cmd)
@@ -179,7 +182,9 @@ class PlannerNode(Node):
             for n in ("odom", "target", "heading"):  # fall back to the newest older message
                 if got[n] is None:
                     older = [s for s in self._bufs[n] if s < k]
-                    got[n] = self._bufs[n][max(older)] if older else None
+                    latest = self._latest[n]
+                    got[n] = (self._bufs[n][max(older)] if older
+                              else latest if latest is not None and latest.seq < k else None)
             skipped = sum(1 for s in pending if s < k)
             absent = [n for n in INPUTS if k not in self._bufs[n]]
             for buf in self._bufs.values():
@@ -278,6 +283,14 @@ class PlannerNode(Node):
             self._integrate(depth, odom)
         pose3: SE3 = odom.pose.to_se3()
         pose = pose3.to_se2()
+        target, heading, lost_s = self._freshen(seq, now, target, heading)
+        if lost_s is not None:
+            self.core.follower.reset()
+            self._send(m.Twist(stamp=now, frame_id="base_link", seq=seq, source="planner"))
+            reason = f"perception lost for {lost_s:.1f} s: holding still until it is back"
+            self.pub_state.put(m.PlannerState(stamp=now, frame_id="odom", seq=seq, state=self.core.fsm.state,
+                                              reason=reason, frontiers_searched=self.core.fsm.frontiers_searched))
+            return
         tv = target_view(target)
         reid = self._reid(target) if (target is not None and self.core.fsm.needs_reid(tv)) else None
         out = self.core.step(FsmInput(now=now, pose=pose, target=tv, heading=heading_view(heading), reid=reid,
@@ -293,6 +306,31 @@ class PlannerNode(Node):
         ms = (time.perf_counter() - t0) * 1e3
         self.stats["cycle_ms"] = round(ms, 2)
         self.ctx.health.latency(ms)
+
+    def _freshen(self, seq: int, now: float, target: m.TargetObservation | None, heading: m.Heading | None
+                 ) -> tuple[m.TargetObservation | None, m.Heading | None, float | None]:
+        """Stale inputs lose their authority: an old target counts as not visible (the FSM falls back
+        to memory's heading), an old heading as none, and with no fresh perception for
+        perception_lost_stop_s the robot stops (the third value: seconds without perception)."""
+        nc = self.cfg.node
+        fresh = target is not None and (now - target.stamp) <= nc.target_timeout_s and (
+            seq - target.seq) <= nc.target_max_seq_lag
+        if fresh:
+            self._last_fresh_target = now
+        elif target is not None:
+            self.stats["stale_targets"] += 1
+            target = target.model_copy(update={"visibility": "occluded", "depth_at_anchor": None,
+                                               "fills_view": False})
+        if heading is not None and now - heading.stamp > nc.heading_timeout_s:
+            self.stats["stale_headings"] += 1
+            heading = None
+        if self._last_fresh_target is None:
+            self._last_fresh_target = now  # the loss clock starts at the first cycle
+        lost = now - self._last_fresh_target
+        if lost > nc.perception_lost_stop_s:
+            self.stats["perception_lost_stops"] += 1
+            return target, heading, lost
+        return target, heading, None
 
     def _send(self, cmd: m.Twist) -> None:
         self._last_cmd = cmd
