@@ -227,17 +227,23 @@ def supervise(profile: DeployProfile) -> int:
     return 0
 
 
-def _wait_router(profile: DeployProfile, sup: Supervisor, timeout: float = 30.0) -> None:
+def wait_for_port(endpoint: str, timeout: float = 30.0, stop: threading.Event | None = None) -> bool:
+    """Until the router accepts TCP: a Zenoh client opened before that fails at once."""
     import socket
 
-    host, port = profile.router_endpoint.split("/", 1)[1].rsplit(":", 1)
+    host, port = endpoint.split("/", 1)[1].split("#")[0].rsplit(":", 1)
     deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline and not sup.stop.is_set():
+    while time.monotonic() < deadline and not (stop is not None and stop.is_set()):
         try:
             with socket.create_connection((host.strip("[]"), int(port)), timeout=0.5):
-                return
+                return True
         except OSError:
             time.sleep(0.1)
+    return False
+
+
+def _wait_router(profile: DeployProfile, sup: Supervisor, timeout: float = 30.0) -> None:
+    wait_for_port(profile.router_endpoint, timeout, sup.stop)
 
 
 def _answer(sup: Supervisor, session: zenoh.Session, q: zenoh.Query) -> None:

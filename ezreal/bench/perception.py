@@ -37,8 +37,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--encoders", default="compact,oracle,hf-vit-b32",
                    help="comma-separated subset of compact, oracle, hf-vit-b32 (default %(default)s)")
     p.add_argument("--threads", type=int, default=1, help="torch/OpenCV threads (default %(default)s: one core)")
-    p.add_argument("--width", type=int, default=640)
-    p.add_argument("--height", type=int, default=480)
+    p.add_argument("--width", type=int, default=640, help="frame width in pixels (default %(default)s)")
+    p.add_argument("--height", type=int, default=480, help="frame height in pixels (default %(default)s)")
     p.set_defaults(func=run)
 
 

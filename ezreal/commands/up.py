@@ -108,10 +108,15 @@ def _up(args: argparse.Namespace) -> int:
                                 env=service_env(), start_new_session=True)
     import zenoh
 
+    from ezreal.supervisor import wait_for_port
+
     want = {e.role for e in prof.services.values() if e.enabled} | ({"router"} if prof.run_router else set())
     deadline = time.monotonic() + args.timeout
     services: list[dict] = []
-    time.sleep(0.5)
+    if not wait_for_port(prof.router_endpoint, args.timeout):
+        print(f"ezreal up: router at {prof.router_endpoint} not reachable; see {d / 'supervisor.log'}",
+              file=sys.stderr)
+        return 1
     with zenoh.open(session_config("client", [], [prof.router_endpoint])) as session:
         while time.monotonic() < deadline:
             if proc.poll() is not None:
