@@ -150,8 +150,16 @@ def _fallback_done(f):
 
 
 def _arrived_depth(f):
-    f.update(inp(0, vis="visible", depth=3.0))
+    f.update(inp(0, vis="visible", depth=12.0))
     f.update(inp(0.1, vis="visible", depth=3.0))
+    f.update(inp(0.2, vis="visible", depth=3.0))
+
+
+def _close_reading_without_approach(f):
+    # a pole pops up 2.6 m ahead with no depth track before it: not the target
+    f.update(inp(0, vis="visible", depth=None))
+    f.update(inp(0.1, vis="visible", depth=2.6))
+    f.update(inp(0.2, vis="visible", depth=2.6))
 
 
 def _arrived_one_frame_only(f):
@@ -160,8 +168,16 @@ def _arrived_one_frame_only(f):
 
 
 def _arrived_fills_view(f):
+    f.update(inp(0, vis="visible", fills=False, depth=20.0))
     f.update(inp(0, vis="visible", fills=True, depth=4.4))
     f.update(inp(0.1, vis="visible", fills=True, depth=4.4))
+
+
+def _arrival_vetoed_by_reid(f):
+    # a gate right in front on the approach: close, "visible", but memory says it is not the target
+    f.update(inp(0, vis="visible", depth=2.6, reid=False))
+    f.update(inp(0.1, vis="visible", depth=2.6, reid=False))
+    f.update(inp(0.2, vis="visible", depth=2.6, reid=False))
 
 
 def _fills_view_far_is_no_arrival(f):
@@ -214,6 +230,8 @@ CASES = [
     ("ARRIVED needs confirmation", _arrived_one_frame_only, {}, "PURSUE", "visible"),
     ("PURSUE->ARRIVED fills view", _arrived_fills_view, {}, "ARRIVED", "fills the view"),
     ("fills the view far away stays PURSUE", _fills_view_far_is_no_arrival, {}, "PURSUE", ""),
+    ("arrival vetoed by re-ID stays PURSUE", _arrival_vetoed_by_reid, {}, "PURSUE", ""),
+    ("close reading without an approach stays PURSUE", _close_reading_without_approach, {}, "PURSUE", ""),
     ("not ARRIVED outside radius-margin", _arrived_not_in_range, {}, "PURSUE", "visible"),
     ("any->TIMEOUT", _timeout, {}, "TIMEOUT", "time budget"),
     ("terminal states stay", _terminal_stays, {}, "ARRIVED", "depth at anchor"),

@@ -118,6 +118,7 @@ class BehaviourFSM:
     _last_visible: float = -math.inf
     _live_bearing: float | None = None
     _arrive_count: int = 0
+    _depth_track: list[tuple[float, float]] = field(default_factory=list)  # (t, depth at anchor) while visible
     _odometer: float = 0.0
     _last_pose: SE2 | None = None
     _scan: list[float] = field(default_factory=list)
@@ -141,7 +142,21 @@ class BehaviourFSM:
         """Should the node ask memory to re-identify this frame's candidate before update()?"""
         if not (self.p.visibility_detection and self.p.active_search) or not self.is_visible(t):
             return False
+        if self.state == "PURSUE":  # about to declare arrival: is what is right in front the target?
+            return self.p.reid_on_arrival and any(self._arrival_candidate(t))
         return self.state in ("ACTIVE_SEARCH", "FALLBACK") or (self.state == "MAINTAIN" and self.p.reid_in_maintain)
+
+    def _arrival_candidate(self, t: TargetView | None) -> tuple[bool, bool]:
+        """(near by depth, filling the view close up): the robot's own estimate that it is there."""
+        p = self.p
+        if t is None:
+            return False, False
+        depth = t.depth_at_anchor
+        near = depth is not None and depth < p.success_radius_m - p.arrival_margin_m
+        # A big target (a library) fills the view from tens of metres: filling alone is no arrival,
+        # only together with a depth that is at least close.
+        filling = t.fills_view and depth is not None and depth <= p.fills_view_max_depth_m
+        return near, filling
 
     @property
     def committed(self) -> tuple[float, float] | None:
@@ -321,11 +336,21 @@ class BehaviourFSM:
             t = inp.target
             assert t is not None
             depth = t.depth_at_anchor
-            near = depth is not None and depth < p.success_radius_m - p.arrival_margin_m
-            # A big target (a library) fills the view from tens of metres: filling alone is no arrival,
-            # only together with a depth that is at least close.
-            filling = t.fills_view and depth is not None and depth <= p.fills_view_max_depth_m
-            if near or filling:
+            if depth is not None:
+                self._depth_track.append((now, depth))
+            self._depth_track = [(ts, d) for ts, d in self._depth_track if now - ts <= p.arrival_history_s]
+            near, filling = self._arrival_candidate(t)
+            # The target is approached, not stumbled upon: a close reading must end a depth track that
+            # began at least arrival_min_approach_m farther (a pole of a gate jumps in at 3 m).
+            if (near or filling) and depth is not None:
+                tracked = max(d for _, d in self._depth_track) - depth
+                if tracked < p.arrival_min_approach_m:
+                    near = filling = False
+            # Something close in front that memory does not recognise (a gate on the approach) is
+            # not the target: arrival needs the re-identification too, when it is asked for.
+            rejected = inp.reid is False or (inp.reid is None and not p.accept_without_reid
+                                              and self.needs_reid(t))
+            if (near or filling) and not rejected:
                 self._arrive_count += 1
                 if self._arrive_count >= p.arrival_confirm_frames:
                     what = (f"target fills the view at {depth:.1f} m (<= {p.fills_view_max_depth_m:.1f} m)"
