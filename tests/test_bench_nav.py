@@ -1,0 +1,50 @@
+"""`ezreal bench nav --tiny`: the navigation benchmark end to end (real services, lockstep)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from ezreal.bench.nav import aggregate
+from ezreal.stats import mean_ci, wilson
+
+
+def test_wilson_and_mean_ci():
+    p, lo, hi = wilson(8, 10)
+    assert p == 0.8 and 0.44 < lo < 0.5 and 0.94 < hi < 0.97
+    assert wilson(0, 0) == (None, None, None)
+    m, lo, hi = mean_ci([1.0, 2.0, 3.0])
+    assert m == 2.0 and lo < 2.0 < hi
+
+
+def test_aggregate_pools_events_and_skips_faults():
+    rows = [
+        {"method": "full", "scenario": "short", "seed": 1, "fault": None, "success": True, "events": 2,
+         "recovered": 1, "recovery_paths_m": [4.0], "sim_time_s": 50.0, "collisions": 0},
+        {"method": "full", "scenario": "short", "seed": 2, "fault": None, "success": False, "events": 1,
+         "recovered": 1, "recovery_paths_m": [6.0], "sim_time_s": 70.0, "collisions": 1},
+        {"method": "full", "scenario": "short", "seed": 3, "fault": "crash", "success": None, "events": 0,
+         "recovered": 0, "recovery_paths_m": [], "sim_time_s": None, "collisions": None},
+    ]
+    (cell,) = aggregate(rows, ["full"], ["short"])
+    assert cell["episodes"] == 2 and cell["faults"] == 1 and cell["events"] == 3
+    assert cell["rsr"][0] == pytest.approx(2 / 3) and cell["sr"][0] == 0.5 and cell["rpl_m"][0] == 5.0
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+def test_tiny_nav_benchmark_runs_and_resumes(tmp_path):
+    cmd = [sys.executable, "-m", "ezreal.cli", "bench", "nav", "--tiny", "--json", "--out", str(tmp_path)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=800)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    figures = json.loads(proc.stdout)
+    assert figures["episodes"] == 2 and figures["faults"] == 0
+    assert {(c["method"], c["scenario"]) for c in figures["cells"]} == {("full", "short"), ("fixed-heading", "short")}
+    for name in ("nav.md", "nav.csv", "nav.png", "episodes.jsonl"):
+        assert (tmp_path / name).exists()
+    assert len((tmp_path / "episodes.jsonl").read_text().splitlines()) == 2
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=120)  # resumable: nothing to rerun
+    assert again.returncode == 0 and "0 to run" in again.stderr
