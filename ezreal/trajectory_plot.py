@@ -47,7 +47,8 @@ def plot_trajectory(log: EpisodeLog, result: dict, footprints: list[tuple[np.nda
                             linestyle="--", edgecolor="#2ca02c"))
         kfs = np.array(result.get("keyframe_positions") or np.zeros((0, 2)))
         if len(kfs):
-            ax.plot(kfs[:, 0], kfs[:, 1], "x", color="#17becf", markersize=6, label="keyframes")
+            ax.plot(kfs[:, 0], kfs[:, 1], "x", color="#17becf", markersize=3.5, alpha=0.6, zorder=1,
+                    label="keyframes")
         pad = 15.0
         xs = np.concatenate([xy[:, 0], [tx]])
         ys = np.concatenate([xy[:, 1], [ty]])
