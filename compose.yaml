@@ -83,7 +83,7 @@ services:
       EZREAL_TLS_DIR: /certs
       EZREAL_LOG: ${EZREAL_LOG:-INFO}
       # The workstation's remote-link settings (docs/deployment.md, "JPEG on the link").
-      EZREAL_SET: ${EZREAL_REMOTE_PERCEPTION_SET:-}
+      EZREAL_SET: ${EZREAL_REMOTE_PERCEPTION_SET:-perception.node.rgb_stream=camera/rgb_jpeg;perception.node.use_depth=false}
       HF_HUB_OFFLINE: "1"
     volumes:
       - ${EZREAL_CERTS:-./certs}:/certs:ro

@@ -89,6 +89,10 @@ class NodeConfig(_Strict):
     seq_buffer: int = Field(default=32, ge=1, le=1024)
     aux_wait_ms: float = Field(default=200.0, ge=0.0)
     publish_saliency: bool = True
+    # Where frames come from: raw on the robot, the base driver's JPEG copy across a network.
+    rgb_stream: Literal["camera/rgb", "camera/rgb_jpeg"] = "camera/rgb"
+    # Subscribe camera/depth (only for depth_at_anchor); off remotely, where a frame is 1.2 MB.
+    use_depth: bool = True
 
 
 class PerceptionConfig(_Strict):

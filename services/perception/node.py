@@ -1,6 +1,7 @@
 """The thin Zenoh node binding the pure pipeline to the bus (role "perception").
 
-In:  camera/rgb (latest only), camera/info, goal, odom, camera/depth, camera/segmentation (oracle).
+In:  camera/rgb (latest only; node.rgb_stream = "camera/rgb_jpeg" on a remote host), camera/info, goal,
+     odom, camera/depth (unless node.use_depth is false), camera/segmentation (oracle).
 Out: perception/saliency (every level, raw and fused) and perception/target (TargetObservation).
 
 - Latest frame only: the image inbox is read with take(), so a slow encoder skips stale frames
@@ -84,11 +85,12 @@ class PerceptionNode(Node):
         bus = ctx.bus
         n = self.pc.node.seq_buffer
         self.odom, self.depth, self.seg = _BySeq(n), _BySeq(n), _BySeq(n)
-        self.rgb = bus.subscribe("camera/rgb", depth=1)
+        self.rgb = bus.subscribe(self.pc.node.rgb_stream, depth=1)
         self.info = bus.subscribe("camera/info", depth=1)
         self.goal = bus.subscribe("goal", depth=1)
         bus.subscribe("odom", depth=1, on_message=self.odom.put)
-        bus.subscribe("camera/depth", depth=1, on_message=self.depth.put)
+        if self.pc.node.use_depth:  # else depth_at_anchor stays None and nothing waits for depth
+            bus.subscribe("camera/depth", depth=1, on_message=self.depth.put)
         self.needs_seg = self.encoder_name == "oracle"
         if self.needs_seg:
             bus.subscribe("camera/segmentation", depth=1, on_message=self.seg.put)
