@@ -190,6 +190,7 @@ class NodeParams(_Strict):
     lockstep_input_timeout_s: float = Field(10.0, gt=0.0)
     seq_buffer: int = Field(8, ge=1, le=256)
     reid_timeout_s: float = Field(0.3, gt=0.0)
+    lockstep_reid_timeout_s: float = Field(5.0, gt=0.0)
     publish_path_points: int = Field(200, ge=2, le=10000)
     target_timeout_s: float = Field(1.0, gt=0.0)
     target_max_seq_lag: int = Field(5, ge=0)

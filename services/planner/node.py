@@ -255,8 +255,10 @@ class PlannerNode(Node):
         self.stats["reid_queries"] += 1
         req = m.ReidRequest(embeddings=obs.descriptor.reshape(1, -1), prompt_scores=[obs.anchor_score])
         try:
-            replies = self.ctx.bus.session.get(keys.reid(self.ctx.robot), payload=encode(req),
-                                               timeout=self.cfg.node.reid_timeout_s)
+            # In lockstep nothing waits on the wall clock, so the query may take its time: an answer
+            # that depended on machine load would make the episode depend on it too.
+            timeout = self.cfg.node.lockstep_reid_timeout_s if self.lockstep else self.cfg.node.reid_timeout_s
+            replies = self.ctx.bus.session.get(keys.reid(self.ctx.robot), payload=encode(req), timeout=timeout)
             for reply in replies:
                 if reply.ok is None:
                     continue
