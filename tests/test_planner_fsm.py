@@ -150,7 +150,7 @@ def _fallback_done(f):
 
 
 def _arrived_depth(f):
-    f.update(inp(0, vis="visible", depth=12.0))
+    f.update(inp(0, vis="visible", depth=20.0))
     f.update(inp(0.1, vis="visible", depth=3.0))
     f.update(inp(0.2, vis="visible", depth=3.0))
 

@@ -110,7 +110,7 @@ class FsmParams(_Strict):
     arrival_confirm_frames: int = Field(2, ge=1, le=100)
     fills_view_max_depth_m: float = Field(4.5, gt=0.0)
     reid_on_arrival: bool = True
-    arrival_min_approach_m: float = Field(6.0, ge=0.0)
+    arrival_min_approach_m: float = Field(15.0, ge=0.0)
     arrival_history_s: float = Field(30.0, gt=0.0)
     max_time_s: float = Field(300.0, gt=0.0)
     partial_is_visible: bool = True
