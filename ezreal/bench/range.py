@@ -421,6 +421,12 @@ def _f(v: float | None, digits: int = 1) -> str:
     return "–" if v is None else f"{v:.{digits}f}"
 
 
+def _pct(share: float) -> str:
+    """A share in %, with a decimal below 1 % so one hit in 200 does not print as 0."""
+    p = 100.0 * share
+    return f"{p:.1f}" if 0.0 < p < 1.0 else f"{p:.0f}"
+
+
 def markdown(cells: Sequence[dict[str, Any]], rows: Sequence[dict[str, Any]], encoders: Sequence[str],
              variants: Sequence[str], distances: Sequence[float], meta: dict[str, Any]) -> str:
     """The tables of range.md: ours beside the paper's, detection rates, per-target full-method e_avg."""
@@ -466,7 +472,7 @@ def markdown(cells: Sequence[dict[str, Any]], rows: Sequence[dict[str, Any]], en
             txt = []
             for d in distances:
                 c = _cell(cells, enc, var, d)
-                txt.append("–" if not c else f"{100 * c['detection_rate'][0]:.0f} / {_f(c['error_detected_deg'])}")
+                txt.append("–" if not c else f"{_pct(c['detection_rate'][0])} / {_f(c['error_detected_deg'])}")
             out.append(f"| {enc} | {var} | {' | '.join(txt)} |")
     targets = list(dict.fromkeys(r["target"] for r in rows))
     out += ["", "Full method, e_avg per target kind (deg):", "",
