@@ -88,6 +88,7 @@ class DepthConfig(_Strict):
 class NodeConfig(_Strict):
     seq_buffer: int = Field(default=32, ge=1, le=1024)
     aux_wait_ms: float = Field(default=200.0, ge=0.0)
+    lockstep_aux_wait_ms: float = Field(default=5000.0, ge=0.0)
     publish_saliency: bool = True
     # Where frames come from: raw on the robot, the base driver's JPEG copy across a network.
     rgb_stream: Literal["camera/rgb", "camera/rgb_jpeg"] = "camera/rgb"

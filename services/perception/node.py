@@ -160,7 +160,10 @@ class PerceptionNode(Node):
 
     # --- helpers -------------------------------------------------------------------------------
     def _wait_aux(self, seq: int) -> tuple[Any, Any, Any]:
-        deadline = time.monotonic() + self.pc.node.aux_wait_ms / 1e3
+        # In lockstep nothing runs against the wall clock: wait as long as it takes (bounded), since a
+        # frame processed without its own depth/odom would make the episode depend on machine load.
+        wait_ms = self.pc.node.lockstep_aux_wait_ms if self.ctx.clock.kind == "sim" else self.pc.node.aux_wait_ms
+        deadline = time.monotonic() + wait_ms / 1e3
         while True:
             odom, depth, seg = self.odom.get(seq), self.depth.get(seq), self.seg.get(seq)
             missing = ((odom is None and self.odom.newest is not None)
