@@ -126,11 +126,13 @@ def test_lockstep_answers_after_input_timeout(graph):
 
 
 def test_lockstep_stale_odom_gives_zero(graph):
-    node = PlannerNode(config())
+    node = PlannerNode(config(lockstep_input_timeout_s=0.5))
     graph.start(node, robot="test", clock_kind="sim")
     d = Driver(graph)
     assert wait_for(d.connected)
-    d.frame(1, 0.05)  # before any camera/info: no obstacle map yet, so no motion
+    # Before any camera/info the frame waits (info is a lockstep input), then is answered at the
+    # input timeout: no obstacle map yet, so no motion.
+    d.frame(1, 0.05)
     cmd = next(c for c in d.wait_cmd(1) if c.seq == 1)
     assert cmd.linear == 0.0 and cmd.angular == 0.0 and node.stats["no_camera_info"] == 1
     d.info()

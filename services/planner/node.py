@@ -169,7 +169,10 @@ class PlannerNode(Node):
             pending = sorted(k for k in self._bufs["depth"] if k > self._answered)
             if not pending:
                 return
-            complete = [k for k in pending if all(k in self._bufs[n] for n in INPUTS)]
+            # camera/info too: answering frame 0 before the camera model arrived (a zero command)
+            # or after it (a real one) would make the episode depend on message timing.
+            have_info = self.info.latest() is not None
+            complete = [k for k in pending if have_info and all(k in self._bufs[n] for n in INPUTS)]
             if complete:
                 k = complete[-1]
                 timed_out = False
