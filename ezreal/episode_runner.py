@@ -7,7 +7,6 @@ configuration only. This module is what `ezreal demo` and `ezreal bench nav` sha
 from __future__ import annotations
 
 import json
-import socket
 import threading
 import time
 from collections.abc import Callable
@@ -18,6 +17,7 @@ import zenoh
 
 from ezreal.episode import EpisodeRecorder, ScoringConfig, score, steps_as_dicts
 from ezreal.launch import Launcher
+from ezreal.supervisor import wait_for_port
 from ezreal.world_view import distance_to_polygons, target_polygons
 from shared import keys
 from shared import messages as m
@@ -46,17 +46,6 @@ class EpisodeSpec:
     wall_timeout_s: float = 1800.0
     config: str | None = None
     overrides: list[str] = field(default_factory=list)
-
-
-def _wait_port(port: int, timeout: float) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        try:
-            with socket.create_connection(("127.0.0.1", port), timeout=0.5):
-                return
-        except OSError:
-            time.sleep(0.1)
-    raise SystemFault(f"router did not open port {port} within {timeout:.0f} s")
 
 
 def _alive(session: zenoh.Session) -> set[str]:
@@ -100,7 +89,8 @@ def run_episode(spec: EpisodeSpec, out: Path, progress: Callable[[str], None] | 
     ended = threading.Event()
     with Launcher(out / "logs") as launcher:
         launcher.start("router", ["router", "--robot", ROBOT, "--listen", endpoint])
-        _wait_port(port, 30.0)
+        if not wait_for_port(endpoint, 30.0):
+            raise SystemFault(f"router did not open port {port} within 30 s")
         launcher.start("perception", ["run", "perception", *common, *cfg_args, "--encoder", spec.encoder,
                                       *spec.perception_args])
         launcher.start("memory", ["run", "memory", *common, *cfg_args, "--impl", spec.memory_impl,
