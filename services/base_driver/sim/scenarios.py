@@ -186,7 +186,7 @@ def draw_shape(rng: random.Random, want: str, spec: WorldSpec, cfg: SimConfig) -
     h = spec.target_height_m
     kind = "gantry" if want == "short" and rng.random() < sc.gantry_fraction else "arch"
     ph = min(rng.uniform(*sc.passage_height_m), max(sc.passage_height_m[0], sc.passage_height_max_fraction * h))
-    top = ph + 1.0  # placeholder: place_gates searches the top height
+    top = ph + 1.0  # initial top height: place_gates then searches for the one that gives the wanted occlusion
     if kind == "gantry":
         depth = rng.uniform(0.3, 0.6)
         pw = rng.uniform(*sc.gantry_width_m)
