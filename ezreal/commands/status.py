@@ -49,11 +49,16 @@ def _run(args: argparse.Namespace) -> int:
     if not services:
         print(f"no services alive for robot {args.robot!r}")
         return 0
-    print(f"{'ROLE':<12} {'IMPL':<14} {'PID':>7} {'UP s':>8} {'IN':>8} {'OUT':>8} {'DROP':>6} {'BAD':>5} "
-          f"{'LOOP ms':>8} {'LAT ms':>8}")
+    print(f"{'ROLE':<12} {'IMPL':<14} {'PID':>7} {'UP s':>8} {'IN':>8} {'IN Hz':>7} {'OUT':>8} {'OUT Hz':>7} "
+          f"{'DROP':>6} {'BAD':>5} {'LOOP ms':>8} {'LAT ms':>8}")
     for e in services:
         h = e["health"] or {}
+        rates = h.get("rates_hz", {})
+        hz_in = sum(v for k, v in rates.items() if k.startswith("in:"))
+        hz_out = sum(v for k, v in rates.items() if k.startswith("out:"))
         print(f"{e['role']:<12} {e['impl']:<14} {h.get('pid', '-'):>7} {h.get('uptime_s', 0):>8.1f} "
-              f"{h.get('msgs_in', 0):>8} {h.get('msgs_out', 0):>8} {h.get('drops', 0):>6} "
-              f"{h.get('decode_errors', 0):>5} {h.get('loop_period_ms', 0):>8.1f} {h.get('latency_ms', 0):>8.1f}")
+              f"{h.get('msgs_in', 0):>8} {hz_in:>7.1f} {h.get('msgs_out', 0):>8} {hz_out:>7.1f} "
+              f"{h.get('drops', 0):>6} {h.get('decode_errors', 0):>5} {h.get('loop_period_ms', 0):>8.1f} "
+              f"{h.get('latency_ms', 0):>8.1f}")
+    print("per-stream rates: ezreal status --json (health.rates_hz)")
     return 0
