@@ -172,7 +172,9 @@ def _progress_line(rec: EpisodeRecorder) -> str:
     if not rec.log.steps:
         return "waiting for the simulator..."
     s = rec.log.steps[-1]
-    vis = rec.log.perception.get(s.seq, ("?", 0.0))[0]
+    # The frame's own observation lands after its ground truth: show the newest one there is.
+    newest = max(rec.log.perception, default=None)
+    vis = rec.log.perception[newest][0] if newest is not None else "?"
     state = rec.last_state.state if rec.last_state else "?"
-    return (f"t={s.t:6.1f}s  dist={s.distance:6.1f} m  state={state:<13} perception={vis:<8} "
+    return (f"t={s.t:6.1f}s  to target centre={s.distance:6.1f} m  state={state:<13} perception={vis:<8} "
             f"gt_px={s.visible_px:<6} collisions={s.collisions}")
