@@ -95,8 +95,10 @@ def section(cfg: dict[str, Any], name: str, model: type[T]) -> T:
     try:
         return model.model_validate(raw)
     except ValidationError as exc:
-        lines = []
-        for err in exc.errors():
-            loc = ".".join(str(p) for p in err["loc"])
-            lines.append(f"config field {name}.{loc}: {err['msg']}")
-        raise ConfigError("; ".join(lines)) from None
+        raise config_error(name, exc) from None
+
+
+def config_error(prefix: str, exc: ValidationError) -> ConfigError:
+    """One ConfigError naming every offending field as `<prefix>.<path>`."""
+    return ConfigError("; ".join(f"config field {prefix}.{'.'.join(str(p) for p in err['loc'])}: {err['msg']}"
+                                 for err in exc.errors()))

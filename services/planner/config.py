@@ -12,7 +12,7 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from shared.config import ConfigError, section
+from shared.config import config_error, section
 
 
 def _logit(p: float) -> float:
@@ -212,8 +212,7 @@ class PlannerConfig(_Strict):
         try:
             fsm = FsmParams.model_validate({**self.fsm.model_dump(), **changes})
         except ValidationError as exc:
-            raise ConfigError("; ".join(f"planner.fsm.{'.'.join(map(str, e['loc']))}: {e['msg']}"
-                                        for e in exc.errors())) from None
+            raise config_error("planner.fsm", exc) from None
         return self.model_copy(update={"fsm": fsm})
 
 
