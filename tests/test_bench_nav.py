@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from ezreal.bench.nav import aggregate
+from ezreal.bench.nav import aggregate, plan_episodes
 from ezreal.stats import mean_ci, wilson
 
 
@@ -34,6 +34,16 @@ def test_aggregate_pools_events_and_skips_faults():
     assert cell["rsr"][0] == pytest.approx(2 / 3) and cell["sr"][0] == 0.5 and cell["rpl_m"][0] == 5.0
 
 
+def test_plan_is_seed_major_and_reruns_results_of_other_settings():
+    settings = {"encoder": "compact", "max_sim_time_s": 180.0}
+    stored = {"full/short/1": {"seed": 1, **settings},
+              "full/short/2": {"seed": 2, "encoder": "compact", "max_sim_time_s": 240.0}}
+    done, todo = plan_episodes(stored, ["full", "no-fusion"], ["short", "long"], range(1, 3), settings)
+    assert list(done) == ["full/short/1"]
+    assert todo[:3] == [("no-fusion", "short", 1), ("full", "long", 1), ("no-fusion", "long", 1)]
+    assert ("full", "short", 2) in todo and len(todo) == 7
+
+
 @pytest.mark.slow
 @pytest.mark.timeout(900)
 def test_tiny_nav_benchmark_runs_and_resumes(tmp_path):
@@ -41,7 +51,7 @@ def test_tiny_nav_benchmark_runs_and_resumes(tmp_path):
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=800)
     assert proc.returncode == 0, proc.stderr[-2000:]
     figures = json.loads(proc.stdout)
-    assert figures["episodes"] == 2 and figures["faults"] == 0
+    assert figures["episodes"] == 2 and figures["faults"] == 0 and len(figures["commits"]) == 1
     assert {(c["method"], c["scenario"]) for c in figures["cells"]} == {("full", "short"), ("fixed-heading", "short")}
     for name in ("nav.md", "nav.csv", "nav.png", "episodes.jsonl"):
         assert (tmp_path / name).exists()

@@ -86,7 +86,11 @@ def test_simultaneous_claims_leave_exactly_one(graph):
         t.start()
     probe = graph.session()
     assert wait_for(lambda: len(errors) == 1, timeout=5)
-    assert len(_alive(probe)) == 1
+    # The survivor declares its presence only after its own second look at the lease, which can
+    # finish after the loser has already backed off: wait for it rather than sampling once.
+    assert wait_for(lambda: len(_alive(probe)) == 1, timeout=5)
+    time.sleep(0.5)
+    assert len(errors) == 1 and len(_alive(probe)) == 1
     for s in stops:
         s.set()
     for t in threads:

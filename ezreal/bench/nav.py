@@ -17,6 +17,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 
+from ezreal.provenance import git_commit
 from ezreal.stats import mean_ci, wilson
 
 # Method -> how the stack is configured. Fixed-Heading: keep the last observed direction, no
@@ -40,7 +41,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed-start", type=int, default=1, help="first seed (default %(default)s)")
     p.add_argument("--jobs", type=int, default=2, help="episodes in parallel (default %(default)s)")
     p.add_argument("--encoder", default="compact", help="perception encoder (default %(default)s)")
-    p.add_argument("--max-sim-time", type=float, default=240.0, help="episode budget in sim seconds")
+    p.add_argument("--max-sim-time", type=float, default=180.0,
+                   help="episode budget in sim seconds (default %(default)s; the straight approach is 60-80 s)")
     p.add_argument("--out", type=Path, default=Path("out/bench_nav"), help="output folder (default %(default)s)")
     p.add_argument("--tiny", action="store_true",
                    help="CI smoke configuration: one seed, scenario short, methods full and fixed-heading")
@@ -64,7 +66,22 @@ def _load(path: Path) -> dict[str, dict]:
     return done
 
 
-def _one(method: str, scenario: str, seed: int, args: argparse.Namespace) -> dict:
+def _settings(args: argparse.Namespace) -> dict:
+    """What besides method/scenario/seed decides an episode: a stored result counts as done only if
+    it was run with the same settings, so a rerun with another budget cannot mix two tables."""
+    return {"encoder": args.encoder, "max_sim_time_s": args.max_sim_time}
+
+
+def plan_episodes(stored: dict[str, dict], methods: list[str], scenarios: list[str], seeds: range,
+                  settings: dict) -> tuple[dict[str, dict], list[tuple[str, str, int]]]:
+    """(results that count as done, episodes still to run). Stored results run with other settings
+    are not done. Seed-major order: a run stopped part-way leaves every cell with (nearly) equal K."""
+    done = {k: r for k, r in stored.items() if all(r.get(f) == v for f, v in settings.items())}
+    todo = [(m, s, k) for k in seeds for s in scenarios for m in methods if _key(m, s, k) not in done]
+    return done, todo
+
+
+def _one(method: str, scenario: str, seed: int, args: argparse.Namespace, commit: str) -> dict:
     from ezreal.episode_runner import EpisodeSpec, SystemFault, run_episode
 
     m = METHODS[method]
@@ -84,7 +101,8 @@ def _one(method: str, scenario: str, seed: int, args: argparse.Namespace) -> dic
             "collisions": r.get("collisions"), "events": len(events),
             "recovered": sum(1 for e in events if e["recovered"]),
             "recovery_paths_m": [e["recovery_path_m"] for e in events if e["recovered"]],
-            "end_reason": r.get("end_reason"), "wall_s": round(time.monotonic() - t0, 1)}
+            "end_reason": r.get("end_reason"), "wall_s": round(time.monotonic() - t0, 1),
+            **_settings(args), "commit": commit}
 
 
 def aggregate(rows: list[dict], methods: list[str], scenarios: list[str]) -> list[dict]:
@@ -114,7 +132,7 @@ def _fmt(ci: tuple, pct: bool = False, digits: int = 1) -> str:
     return f"{v * k:.{digits}f} [{lo * k:.{digits}f}, {hi * k:.{digits}f}]"
 
 
-def write_outputs(cells: list[dict], out: Path) -> None:
+def write_outputs(cells: list[dict], out: Path, commits: list[str] | None = None) -> None:
     out.mkdir(parents=True, exist_ok=True)
     lines = ["| method | scenario | n | events | RSR % | RPL m | SR % | time s | collisions |",
              "|---|---|---|---|---|---|---|---|---|"]
@@ -124,6 +142,8 @@ def write_outputs(cells: list[dict], out: Path) -> None:
                      f"{_fmt(c['time_s'])} | {_fmt(c['collisions'], digits=2)} |")
     lines.append("")
     lines.append("95 % intervals: Wilson for shares (RSR pools events over episodes), normal for means.")
+    if commits:
+        lines.append(f"Episodes run at commit(s): {', '.join(commits)}.")
     (out / "nav.md").write_text("\n".join(lines) + "\n")
     with open(out / "nav.csv", "w", newline="") as f:
         w = csv.writer(f)
@@ -178,16 +198,16 @@ def _run(args: argparse.Namespace) -> int:
             return 2
     args.out.mkdir(parents=True, exist_ok=True)
     path = args.out / "episodes.jsonl"
-    done = _load(path)
-    todo = [(m, s, k) for m in methods for s in scenarios for k in range(args.seed_start, args.seed_start + args.seeds)
-            if _key(m, s, k) not in done]
+    seeds = range(args.seed_start, args.seed_start + args.seeds)
+    done, todo = plan_episodes(_load(path), methods, scenarios, seeds, _settings(args))
+    commit = git_commit()
     total = len(todo)
     lock = threading.Lock()
     t0 = time.monotonic()
     finished = 0
     print(f"bench nav: {len(done)} episodes already done, {total} to run with {args.jobs} job(s)", file=sys.stderr)
     with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
-        futures = [pool.submit(_one, m, s, k, args) for m, s, k in todo]
+        futures = [pool.submit(_one, m, s, k, args, commit) for m, s, k in todo]
         for fut in as_completed(futures):
             row = fut.result()
             with lock:
@@ -201,12 +221,13 @@ def _run(args: argparse.Namespace) -> int:
                 print(f"[{bar}] {finished}/{total} {row['method']}/{row['scenario']}/{row['seed']}: "
                       f"{'FAULT' if row['fault'] else ('success' if row['success'] else 'fail')}  "
                       f"ETA {eta / 60:.1f} min", file=sys.stderr, flush=True)
-    rows = [r for r in done.values() if r["method"] in methods and r["scenario"] in scenarios]
+    rows = [r for r in done.values() if r["method"] in methods and r["scenario"] in scenarios and r["seed"] in seeds]
     cells = aggregate(rows, methods, scenarios)
-    write_outputs(cells, args.out)
+    commits = sorted({str(r.get("commit", "unknown")) for r in rows})
+    write_outputs(cells, args.out, commits)
     faults = sum(1 for r in rows if r.get("fault"))
     if args.json:
-        print(json.dumps({"cells": cells, "episodes": len(rows), "faults": faults}))
+        print(json.dumps({"cells": cells, "episodes": len(rows), "faults": faults, "commits": commits}))
     else:
         print((args.out / "nav.md").read_text())
         print(f"wrote {args.out / 'nav.md'}, nav.csv, nav.png")

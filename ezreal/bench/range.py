@@ -42,6 +42,7 @@ from typing import Any
 import numpy as np
 
 from ezreal import range_eval as rev
+from ezreal.provenance import git_commit
 
 # World seeds disjoint from the compact encoder's training (0..), held-out (100_000..) and calibration
 # (200_000..) frames and from the tests' (900_000..): the benchmark never scores a training image.
@@ -591,22 +592,6 @@ def _command_line(args: argparse.Namespace, targets: list[str], distances: list[
     return " ".join(parts)
 
 
-def _git_commit() -> str:
-    """HEAD's short hash, '+dirty' when the tree has changes: which code produced a table."""
-    import subprocess
-
-    from shared.config import REPO_ROOT
-
-    try:
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO_ROOT, capture_output=True,
-                              text=True, timeout=10).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=REPO_ROOT,
-                               capture_output=True, text=True, timeout=10).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    return (head or "unknown") + ("+dirty" if dirty else "")
-
-
 def _run(args: argparse.Namespace) -> int:
     import os
 
@@ -673,7 +658,7 @@ def _run(args: argparse.Namespace) -> int:
     wall = time.monotonic() - t_start
     meta = {"command": _command_line(args, targets, distances, encoders, variants),
             "views": args.views, "targets": targets, "n_views": len(views), "wall_s": wall, "cost": cost,
-            "commit": _git_commit(), "thresholds": thresholds}
+            "commit": git_commit(), "thresholds": thresholds}
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "range.md").write_text(markdown(cells, rows, encoders, variants, distances, meta))
     write_csv(rows, args.out / "range.csv")
