@@ -58,3 +58,11 @@ def test_tiny_nav_benchmark_runs_and_resumes(tmp_path):
     assert len((tmp_path / "episodes.jsonl").read_text().splitlines()) == 2
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=120)  # resumable: nothing to rerun
     assert again.returncode == 0 and "0 to run" in again.stderr
+
+
+def test_bad_override_fails_before_any_episode(tmp_path):
+    cmd = [sys.executable, "-m", "ezreal.cli", "bench", "nav", "--tiny", "--out", str(tmp_path),
+           "--set", "planner.no_such_field=1"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "planner.no_such_field" in proc.stderr
+    assert not (tmp_path / "episodes.jsonl").exists()

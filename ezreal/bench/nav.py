@@ -17,6 +17,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 
+from ezreal.common import add_config_arguments
 from ezreal.provenance import git_commit
 from ezreal.stats import mean_ci, wilson
 
@@ -47,6 +48,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--tiny", action="store_true",
                    help="CI smoke configuration: one seed, scenario short, methods full and fixed-heading")
     p.add_argument("--json", action="store_true", help="print one JSON object of the figures")
+    add_config_arguments(p)  # e.g. the long-occlusion study: --set sim.scenario.long_range_s=[10.5,16]
     p.set_defaults(func=_run)
 
 
@@ -69,7 +71,21 @@ def _load(path: Path) -> dict[str, dict]:
 def _settings(args: argparse.Namespace) -> dict:
     """What besides method/scenario/seed decides an episode: a stored result counts as done only if
     it was run with the same settings, so a rerun with another budget cannot mix two tables."""
-    return {"encoder": args.encoder, "max_sim_time_s": args.max_sim_time}
+    return {"encoder": args.encoder, "max_sim_time_s": args.max_sim_time, "config": args.config,
+            "overrides": list(args.overrides)}
+
+
+def validate_config(config: str | None, overrides: list[str]) -> None:
+    """Fail before the first episode, naming the field, rather than in every episode's services."""
+    from services.base_driver.sim.config import load_sim_config
+    from services.memory.config import memory_config
+    from services.perception.config import load as perception_config
+    from services.planner.config import load as planner_config
+    from shared.config import load_config
+
+    cfg = load_config(config, overrides)
+    for check in (load_sim_config, memory_config, perception_config, planner_config):
+        check(cfg)
 
 
 def plan_episodes(stored: dict[str, dict], methods: list[str], scenarios: list[str], seeds: range,
@@ -86,7 +102,8 @@ def _one(method: str, scenario: str, seed: int, args: argparse.Namespace, commit
 
     m = METHODS[method]
     spec = EpisodeSpec(seed=seed, scenario=scenario, encoder=args.encoder, memory_impl=m["memory_impl"],
-                       planner_args=m["planner_args"], max_sim_time_s=args.max_sim_time)
+                       planner_args=m["planner_args"], max_sim_time_s=args.max_sim_time, config=args.config,
+                       overrides=list(args.overrides))
     out = args.out / "episodes" / method / f"{scenario}-{seed}"
     t0 = time.monotonic()
     try:
@@ -196,6 +213,7 @@ def _run(args: argparse.Namespace) -> int:
         if m not in METHODS:
             print(f"ezreal bench nav: unknown method {m!r} (known: {', '.join(METHODS)})", file=sys.stderr)
             return 2
+    validate_config(args.config, args.overrides)
     args.out.mkdir(parents=True, exist_ok=True)
     path = args.out / "episodes.jsonl"
     seeds = range(args.seed_start, args.seed_start + args.seeds)
