@@ -8,7 +8,8 @@ import sys
 
 import pytest
 
-from ezreal.bench.nav import aggregate, plan_episodes
+from ezreal.bench.nav import plan_episodes
+from ezreal.nav_report import aggregate, leaders, markdown, outcome
 from ezreal.stats import mean_ci, wilson
 
 
@@ -32,6 +33,37 @@ def test_aggregate_pools_events_and_skips_faults():
     (cell,) = aggregate(rows, ["full"], ["short"])
     assert cell["episodes"] == 2 and cell["faults"] == 1 and cell["events"] == 3
     assert cell["rsr"][0] == pytest.approx(2 / 3) and cell["sr"][0] == 0.5 and cell["rpl_m"][0] == 5.0
+
+
+def _row(method, scenario, seed, success, end="planner ARRIVED: depth at anchor 3.0 m", events=1, recovered=1):
+    return {"method": method, "scenario": scenario, "seed": seed, "fault": None, "success": success,
+            "events": events, "recovered": recovered, "recovery_paths_m": [5.0] * recovered, "sim_time_s": 60.0,
+            "collisions": 0, "end_reason": end}
+
+
+def test_outcomes_separate_false_arrivals_from_running_out_of_time():
+    assert outcome(_row("full", "short", 1, True)) == "success"
+    assert outcome(_row("full", "short", 1, False)) == "arrived short"
+    assert outcome(_row("full", "short", 1, False, end="planner TIMEOUT: time budget of 180 s spent")) == "time budget"
+    assert outcome(_row("full", "short", 1, False, end="sim time limit 180 s")) == "time budget"
+    assert outcome({**_row("full", "short", 1, None), "fault": "router died"}) == "fault"
+
+
+def test_leaders_and_the_pooled_row_beside_the_paper():
+    rows = [_row("full", s, k, True) for s in ("short", "long") for k in range(10)]
+    rows += [_row("no-fusion", s, k, k < 3, recovered=0) for s in ("short", "long") for k in range(10)]
+    cells = aggregate(rows, ["full", "no-fusion"], ["short", "long"], pooled=True)
+    assert [c["scenario"] for c in cells] == ["short", "long", "short", "long", "all", "all"]
+    pooled = next(c for c in cells if c["method"] == "full" and c["scenario"] == "all")
+    assert pooled["episodes"] == 20 and pooled["sr"][0] == 1.0
+    lead = {r["scenario"]: r for r in leaders(cells)}
+    assert lead["short"]["sr"]["methods"] == ["full"] and lead["short"]["sr"]["clear"]
+    assert lead["all"]["rsr"]["methods"] == ["full"]
+    assert lead["long"]["rpl_m"]["methods"] == ["full"]  # no-fusion recovered nothing: no RPL at all
+    text = markdown(cells, ["abc1234"])
+    assert "| full | all | 20 |" in text and "82.6 / 22.7 / 40.3" in text  # the paper's pooled ablation
+    assert "90.5 / 10.1 / 42.0" in text and "abc1234" in text
+    assert "| no-fusion | short | 3 | 7 | 0 | 0 | 0 |" in text  # outcome counts
 
 
 def test_plan_is_seed_major_and_reruns_results_of_other_settings():

@@ -149,10 +149,51 @@ def _fallback_done(f):
         f.update(inp(100 + i, x=KF[0] + 0.5, y=KF[1], yaw=float(math.remainder(yaw, 2 * math.pi))))
 
 
+def _approach(f, start_m=20.0, end_m=3.0, step_m=1.0, fills_from_m=None, bearing=0.0, t0=0.0):
+    """Drive along +x toward a target straight ahead, one visible reading per step_m."""
+    n = round((start_m - end_m) / step_m)
+    for i in range(n + 1):
+        d = start_m - i * step_m
+        f.update(inp(t0 + 0.5 * i, x=i * step_m, vis="visible", depth=d, bearing=bearing,
+                     fills=fills_from_m is not None and d <= fills_from_m))
+    return t0 + 0.5 * n, n * step_m
+
+
 def _arrived_depth(f):
-    f.update(inp(0, vis="visible", depth=20.0))
-    f.update(inp(0.1, vis="visible", depth=3.0))
-    f.update(inp(0.2, vis="visible", depth=3.0))
+    t, x = _approach(f, 20.0, 3.0)
+    f.update(inp(t + 0.1, x=x, vis="visible", depth=3.0))
+
+
+def _pole_jumps_into_the_anchor_tile(f):
+    # tracked from 20 m down to 14 m, then a pole 3 m ahead enters the anchor tile: a new track
+    t, x = _approach(f, 20.0, 14.0)
+    for i in range(3):
+        f.update(inp(t + 0.1 * (i + 1), x=x, vis="visible", depth=3.0))
+
+
+def _false_detection_off_the_track(f):
+    # a long approach, then a detection close by but 155 deg away from the tracked bearing
+    t, x = _approach(f, 30.0, 10.0)
+    for i in range(3):
+        f.update(inp(t + 0.1 * (i + 1), x=x, vis="visible", depth=3.0, bearing=2.7))
+
+
+def _big_target_close_up_keeps_the_track(f):
+    # close to a library the coarse anchor tile slides: farther readings (background) and 40 deg
+    # swings of its bearing are the same approach
+    t, x = _approach(f, 20.0, 6.0)
+    for i, (d, b) in enumerate([(12.0, 0.7), (5.5, 0.0), (14.0, -0.7), (4.8, 0.0), (4.4, 0.6)]):
+        f.update(inp(t + 0.5 * (i + 1), x=x + 0.3 * (i + 1), vis="visible", depth=d, bearing=b, fills=d < 5.0))
+    f.update(inp(t + 3.5, x=x + 1.8, vis="visible", depth=4.4, bearing=0.6, fills=True))
+
+
+def _reacquired_after_occlusion_continues_the_track(f):
+    # tracked to 18 m, hidden behind a gate while driving 10 m, seen again at 8 m: same approach
+    t, x = _approach(f, 26.0, 18.0)
+    for i in range(10):
+        f.update(inp(t + 0.5 * (i + 1), x=x + i + 1, vis="occluded"))
+    _approach(f, 8.0, 3.0, t0=t + 6.0)
+    f.update(inp(t + 9.0, x=x + 15.0, vis="visible", depth=3.0))
 
 
 def _close_reading_without_approach(f):
@@ -168,9 +209,8 @@ def _arrived_one_frame_only(f):
 
 
 def _arrived_fills_view(f):
-    f.update(inp(0, vis="visible", fills=False, depth=20.0))
-    f.update(inp(0, vis="visible", fills=True, depth=4.4))
-    f.update(inp(0.1, vis="visible", fills=True, depth=4.4))
+    t, x = _approach(f, 20.0, 4.4, step_m=0.8, fills_from_m=5.0)
+    f.update(inp(t + 0.1, x=x, vis="visible", fills=True, depth=4.4))
 
 
 def _arrival_vetoed_by_reid(f):
@@ -232,6 +272,12 @@ CASES = [
     ("fills the view far away stays PURSUE", _fills_view_far_is_no_arrival, {}, "PURSUE", ""),
     ("arrival vetoed by re-ID stays PURSUE", _arrival_vetoed_by_reid, {}, "PURSUE", ""),
     ("close reading without an approach stays PURSUE", _close_reading_without_approach, {}, "PURSUE", ""),
+    ("a pole entering the anchor tile is no arrival", _pole_jumps_into_the_anchor_tile, {}, "PURSUE", ""),
+    ("a close detection off the tracked bearing is no arrival", _false_detection_off_the_track, {}, "PURSUE", ""),
+    ("a big target's sliding anchor keeps the track", _big_target_close_up_keeps_the_track, {}, "ARRIVED",
+     "fills the view at 4.4"),
+    ("an occlusion on the approach keeps the track", _reacquired_after_occlusion_continues_the_track, {}, "ARRIVED",
+     "depth at anchor 3.0"),
     ("not ARRIVED outside radius-margin", _arrived_not_in_range, {}, "PURSUE", "visible"),
     ("any->TIMEOUT", _timeout, {}, "TIMEOUT", "time budget"),
     ("terminal states stay", _terminal_stays, {}, "ARRIVED", "depth at anchor"),

@@ -9,7 +9,6 @@ OUT/nav.csv and OUT/nav.png: RSR, RPL (m), SR, mean time and collisions, each wi
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import sys
 import threading
@@ -18,8 +17,8 @@ from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 
 from ezreal.common import add_config_arguments
+from ezreal.nav_report import aggregate, write_outputs
 from ezreal.provenance import git_commit
-from ezreal.stats import mean_ci, wilson
 
 # Method -> how the stack is configured. Fixed-Heading: keep the last observed direction, no
 # recovery behaviour (method §10b).
@@ -122,87 +121,6 @@ def _one(method: str, scenario: str, seed: int, args: argparse.Namespace, commit
             **_settings(args), "commit": commit}
 
 
-def aggregate(rows: list[dict], methods: list[str], scenarios: list[str]) -> list[dict]:
-    cells = []
-    for method in methods:
-        for scenario in scenarios:
-            rs = [r for r in rows if r["method"] == method and r["scenario"] == scenario and not r.get("fault")]
-            ev = sum(r["events"] for r in rs)
-            rec = sum(r["recovered"] for r in rs)
-            rsr = wilson(rec, ev)
-            sr = wilson(sum(1 for r in rs if r["success"]), len(rs))
-            rpl = mean_ci([p for r in rs for p in r["recovery_paths_m"]])
-            t = mean_ci([r["sim_time_s"] for r in rs])
-            col = mean_ci([r["collisions"] for r in rs])
-            cells.append({"method": method, "scenario": scenario, "episodes": len(rs), "events": ev,
-                          "faults": sum(1 for r in rows if r["method"] == method and r["scenario"] == scenario
-                                        and r.get("fault")),
-                          "rsr": rsr, "rpl_m": rpl, "sr": sr, "time_s": t, "collisions": col})
-    return cells
-
-
-def _fmt(ci: tuple, pct: bool = False, digits: int = 1) -> str:
-    v, lo, hi = ci
-    if v is None:
-        return "–"
-    k = 100.0 if pct else 1.0
-    return f"{v * k:.{digits}f} [{lo * k:.{digits}f}, {hi * k:.{digits}f}]"
-
-
-def write_outputs(cells: list[dict], out: Path, commits: list[str] | None = None) -> None:
-    out.mkdir(parents=True, exist_ok=True)
-    lines = ["| method | scenario | n | events | RSR % | RPL m | SR % | time s | collisions |",
-             "|---|---|---|---|---|---|---|---|---|"]
-    for c in cells:
-        lines.append(f"| {c['method']} | {c['scenario']} | {c['episodes']} | {c['events']} | "
-                     f"{_fmt(c['rsr'], True)} | {_fmt(c['rpl_m'])} | {_fmt(c['sr'], True)} | "
-                     f"{_fmt(c['time_s'])} | {_fmt(c['collisions'], digits=2)} |")
-    lines.append("")
-    lines.append("95 % intervals: Wilson for shares (RSR pools events over episodes), normal for means.")
-    if commits:
-        lines.append(f"Episodes run at commit(s): {', '.join(commits)}.")
-    (out / "nav.md").write_text("\n".join(lines) + "\n")
-    with open(out / "nav.csv", "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["method", "scenario", "episodes", "events", "rsr", "rsr_lo", "rsr_hi", "rpl_m", "rpl_lo",
-                    "rpl_hi", "sr", "sr_lo", "sr_hi", "time_s", "collisions"])
-        for c in cells:
-            w.writerow([c["method"], c["scenario"], c["episodes"], c["events"], *c["rsr"], *c["rpl_m"], *c["sr"],
-                        c["time_s"][0], c["collisions"][0]])
-    _plot(cells, out / "nav.png")
-
-
-def _plot(cells: list[dict], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    methods = list(dict.fromkeys(c["method"] for c in cells))
-    scenarios = list(dict.fromkeys(c["scenario"] for c in cells))
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4), dpi=110)
-    width = 0.8 / max(len(methods), 1)
-    for ax, metric, label in ((axes[0], "rsr", "RSR (%)"), (axes[1], "sr", "SR (%)")):
-        for i, method in enumerate(methods):
-            vals, errs = [], [[], []]
-            for s in scenarios:
-                c = next(c for c in cells if c["method"] == method and c["scenario"] == s)
-                v, lo, hi = c[metric]
-                vals.append((v or 0) * 100)
-                errs[0].append(((v or 0) - (lo or 0)) * 100)
-                errs[1].append(((hi or 0) - (v or 0)) * 100)
-            ax.bar(np.arange(len(scenarios)) + i * width, vals, width, yerr=errs, capsize=2, label=method)
-        ax.set_xticks(np.arange(len(scenarios)) + width * (len(methods) - 1) / 2, scenarios)
-        ax.set_ylabel(label)
-        ax.set_ylim(0, 100)
-        ax.grid(axis="y", alpha=0.3)
-    axes[0].legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-
-
 def _run(args: argparse.Namespace) -> int:
     if args.tiny:
         args.seeds, args.scenarios, args.methods = 1, "short", "full,fixed-heading"
@@ -240,7 +158,7 @@ def _run(args: argparse.Namespace) -> int:
                       f"{'FAULT' if row['fault'] else ('success' if row['success'] else 'fail')}  "
                       f"ETA {eta / 60:.1f} min", file=sys.stderr, flush=True)
     rows = [r for r in done.values() if r["method"] in methods and r["scenario"] in scenarios and r["seed"] in seeds]
-    cells = aggregate(rows, methods, scenarios)
+    cells = aggregate(rows, methods, scenarios, pooled=True)
     commits = sorted({str(r.get("commit", "unknown")) for r in rows})
     write_outputs(cells, args.out, commits)
     faults = sum(1 for r in rows if r.get("fault"))

@@ -112,6 +112,9 @@ class FsmParams(_Strict):
     reid_on_arrival: bool = True
     arrival_min_approach_m: float = Field(15.0, ge=0.0)
     arrival_history_s: float = Field(30.0, gt=0.0)
+    arrival_jump_m: float = Field(2.0, ge=0.0)
+    arrival_jump_fraction: float = Field(0.25, ge=0.0)
+    arrival_bearing_jump_deg: float = Field(90.0, ge=0.0, le=180.0)
     max_time_s: float = Field(300.0, gt=0.0)
     partial_is_visible: bool = True
     occluded_grace_s: float = Field(0.3, ge=0.0)

@@ -118,7 +118,8 @@ class BehaviourFSM:
     _last_visible: float = -math.inf
     _live_bearing: float | None = None
     _arrive_count: int = 0
-    _depth_track: list[tuple[float, float]] = field(default_factory=list)  # (t, depth at anchor) while visible
+    # One continuous approach to what the anchor is on: (t, depth at anchor, bearing, odometer).
+    _depth_track: list[tuple[float, float, float, float]] = field(default_factory=list)
     _odometer: float = 0.0
     _last_pose: SE2 | None = None
     _scan: list[float] = field(default_factory=list)
@@ -157,6 +158,22 @@ class BehaviourFSM:
         # only together with a depth that is at least close.
         filling = t.fills_view and depth is not None and depth <= p.fills_view_max_depth_m
         return near, filling
+
+    def _same_approach(self, track: list[tuple[float, float, float, float]], new: tuple[float, float, float, float]
+                       ) -> bool:
+        """Can `new` be the thing the track was on? Driving s metres brings an object at most s
+        closer, so a reading far nearer than every earlier one allows (less a tolerance: a tile's low
+        percentile is noisy far away) is something that jumped in front. Farther readings are fine
+        (the anchor tile slid onto the background). The bearing may swing by up to a camera width
+        plus the drive's parallax between readings; a detection behind the robot is not the same."""
+        p = self.p
+        floor = min(d * (1.0 - p.arrival_jump_fraction) - max(new[3] - odo, 0.0) for _, d, _, odo in track)
+        if new[1] < floor - p.arrival_jump_m:
+            return False
+        prev = track[-1]
+        driven = max(new[3] - prev[3], 0.0)
+        turn = abs(float(wrap_angle(new[2] - prev[2])))
+        return turn <= math.radians(p.arrival_bearing_jump_deg) + driven / max(new[1], 1.0)
 
     @property
     def committed(self) -> tuple[float, float] | None:
@@ -337,13 +354,17 @@ class BehaviourFSM:
             assert t is not None
             depth = t.depth_at_anchor
             if depth is not None:
-                self._depth_track.append((now, depth))
-            self._depth_track = [(ts, d) for ts, d in self._depth_track if now - ts <= p.arrival_history_s]
+                reading = (now, depth, t.bearing, self._odometer)
+                if self._depth_track and not self._same_approach(self._depth_track, reading):
+                    self._depth_track = []
+                self._depth_track.append(reading)
+            self._depth_track = [r for r in self._depth_track if now - r[0] <= p.arrival_history_s]
             near, filling = self._arrival_candidate(t)
-            # The target is approached, not stumbled upon: a close reading must end a depth track that
-            # began at least arrival_min_approach_m farther (a pole of a gate jumps in at 3 m).
+            # The target is approached, not stumbled upon: a close reading must end one continuous
+            # depth track that began at least arrival_min_approach_m farther (a pole of a gate that
+            # jumps into the anchor tile, or a false detection close by, starts a new track).
             if (near or filling) and depth is not None:
-                tracked = max(d for _, d in self._depth_track) - depth
+                tracked = max(r[1] for r in self._depth_track) - depth
                 if tracked < p.arrival_min_approach_m:
                     near = filling = False
             # Something close in front that memory does not recognise (a gate on the approach) is

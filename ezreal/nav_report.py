@@ -1,0 +1,179 @@
+"""Tables of `ezreal bench nav`: cells with intervals, the paper beside us, who ranks first, why
+episodes fail. Pure: result rows (one dict per episode, as nav.py appends them) in, text out.
+"""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+from ezreal.stats import mean_ci, wilson
+
+# The paper's figures (method §10b): RSR %, RPL m, SR %. Per scenario for the two methods the paper
+# reports that way (Fixed-Heading, EZREAL = our "full"); the ablation only pooled over scenarios.
+PAPER_PER_SCENARIO: dict[tuple[str, str], tuple[float, float, float]] = {
+    ("full", "short"): (90.5, 10.1, 42.0), ("full", "long"): (73.3, 21.2, 38.5), ("full", "mixed"): (84.0, 18.8, 40.5),
+    ("fixed-heading", "short"): (40.3, 4.5, 5.5), ("fixed-heading", "long"): (13.3, 15.3, 2.0),
+    ("fixed-heading", "mixed"): (26.6, 21.6, 3.5),
+}
+PAPER_ABLATION: dict[str, tuple[float, float, float]] = {
+    "full": (82.6, 22.7, 40.3), "no-visibility": (52.4, 41.2, 12.7), "no-fusion": (67.3, 31.5, 21.8),
+    "no-active-search": (59.1, 18.4, 23.6),
+}
+ALL = "all"  # the pooled pseudo-scenario
+OUTCOMES = ("success", "arrived short", "time budget", "fault", "other")
+
+
+def outcome(row: dict) -> str:
+    """Why an episode ended as it did: a false ARRIVED (stopped in front of something else) is a
+    different failure than running out of time, and the table should say which one dominates."""
+    if row.get("fault"):
+        return "fault"
+    if row.get("success"):
+        return "success"
+    reason = row.get("end_reason") or ""
+    if "ARRIVED" in reason:
+        return "arrived short"
+    if "TIMEOUT" in reason or "time limit" in reason or "time budget" in reason:
+        return "time budget"
+    return "other"
+
+
+def _cell(rows: list[dict], method: str, scenario: str) -> dict:
+    mine = [r for r in rows if r["method"] == method and (scenario == ALL or r["scenario"] == scenario)]
+    rs = [r for r in mine if not r.get("fault")]
+    ev = sum(r["events"] for r in rs)
+    rec = sum(r["recovered"] for r in rs)
+    counts = {o: 0 for o in OUTCOMES}
+    for r in mine:
+        counts[outcome(r)] += 1
+    return {"method": method, "scenario": scenario, "episodes": len(rs), "events": ev,
+            "faults": counts["fault"], "rsr": wilson(rec, ev),
+            "rpl_m": mean_ci([p for r in rs for p in r["recovery_paths_m"]]),
+            "sr": wilson(sum(1 for r in rs if r["success"]), len(rs)),
+            "time_s": mean_ci([r["sim_time_s"] for r in rs]), "collisions": mean_ci([r["collisions"] for r in rs]),
+            "outcomes": counts}
+
+
+def aggregate(rows: list[dict], methods: list[str], scenarios: list[str], pooled: bool = False) -> list[dict]:
+    """One cell per (method, scenario); with `pooled`, also one per method over all scenarios (the
+    paper's ablation table is pooled). Faulted episodes (the system, not the navigation, failed) are
+    counted but kept out of the metrics."""
+    cells = [_cell(rows, m, s) for m in methods for s in scenarios]
+    if pooled and len(scenarios) > 1:
+        cells += [_cell(rows, m, ALL) for m in methods]
+    return cells
+
+
+def leaders(cells: list[dict]) -> list[dict]:
+    """Per scenario: the method first on SR, on RSR, and with the shortest RPL; ties are listed
+    together, and `clear` says whether the leader's interval excludes the runner-up's value."""
+    out = []
+    for scenario in dict.fromkeys(c["scenario"] for c in cells):
+        group = [c for c in cells if c["scenario"] == scenario]
+        row = {"scenario": scenario}
+        for metric, higher in (("sr", True), ("rsr", True), ("rpl_m", False)):
+            scored = [(c[metric][0], c) for c in group if c[metric][0] is not None]
+            if not scored:
+                row[metric] = {"methods": [], "value": None, "clear": False}
+                continue
+            best = max(v for v, _ in scored) if higher else min(v for v, _ in scored)
+            first = [c for v, c in scored if v == best]
+            rest = [v for v, c in scored if v != best]
+            runner_up = (max(rest) if higher else min(rest)) if rest else None
+            lo, hi = first[0][metric][1], first[0][metric][2]
+            clear = len(first) == 1 and runner_up is not None and not (lo <= runner_up <= hi)
+            row[metric] = {"methods": [c["method"] for c in first], "value": best, "clear": clear}
+        out.append(row)
+    return out
+
+
+def _fmt(ci: tuple, pct: bool = False, digits: int = 1) -> str:
+    v, lo, hi = ci
+    if v is None:
+        return "–"
+    k = 100.0 if pct else 1.0
+    return f"{v * k:.{digits}f} [{lo * k:.{digits}f}, {hi * k:.{digits}f}]"
+
+
+def _paper(c: dict) -> str:
+    fig = (PAPER_ABLATION.get(c["method"]) if c["scenario"] == ALL
+           else PAPER_PER_SCENARIO.get((c["method"], c["scenario"])))
+    return " / ".join(f"{v:.1f}" for v in fig) if fig else "–"
+
+
+def markdown(cells: list[dict], commits: list[str] | None = None) -> str:
+    lines = ["| method | scenario | n | events | RSR % | RPL m | SR % | paper RSR / RPL / SR | time s | collisions |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for c in cells:
+        lines.append(f"| {c['method']} | {c['scenario']} | {c['episodes']} | {c['events']} | "
+                     f"{_fmt(c['rsr'], True)} | {_fmt(c['rpl_m'])} | {_fmt(c['sr'], True)} | {_paper(c)} | "
+                     f"{_fmt(c['time_s'])} | {_fmt(c['collisions'], digits=2)} |")
+    lines += ["", "95 % intervals: Wilson for shares (RSR pools events over episodes), normal for means. "
+              "Paper: EZREAL = full; its ablation is pooled over scenarios (rows 'all')."]
+    if commits:
+        lines.append(f"Episodes run at commit(s): {', '.join(commits)}.")
+    lines += ["", "First per scenario (a * marks a leader whose interval excludes the runner-up):", "",
+              "| scenario | SR | RSR | shortest RPL |", "|---|---|---|---|"]
+    for row in leaders(cells):
+        parts = []
+        for metric, pct in (("sr", True), ("rsr", True), ("rpl_m", False)):
+            lead = row[metric]
+            if not lead["methods"]:
+                parts.append("–")
+                continue
+            v = lead["value"] * (100 if pct else 1)
+            parts.append(f"{', '.join(lead['methods'])} ({v:.1f}){' *' if lead['clear'] else ''}")
+        lines.append(f"| {row['scenario']} | {' | '.join(parts)} |")
+    lines += ["", "How episodes ended:", "", "| method | scenario | " + " | ".join(OUTCOMES) + " |",
+              "|---|---|" + "---|" * len(OUTCOMES)]
+    for c in cells:
+        lines.append(f"| {c['method']} | {c['scenario']} | " + " | ".join(str(c["outcomes"][o]) for o in OUTCOMES)
+                     + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_outputs(cells: list[dict], out: Path, commits: list[str] | None = None) -> None:
+    """OUT/nav.md, nav.csv and nav.png."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "nav.md").write_text(markdown(cells, commits))
+    with open(out / "nav.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["method", "scenario", "episodes", "events", "rsr", "rsr_lo", "rsr_hi", "rpl_m", "rpl_lo",
+                    "rpl_hi", "sr", "sr_lo", "sr_hi", "time_s", "collisions", *[o.replace(" ", "_") for o in OUTCOMES]])
+        for c in cells:
+            w.writerow([c["method"], c["scenario"], c["episodes"], c["events"], *c["rsr"], *c["rpl_m"], *c["sr"],
+                        c["time_s"][0], c["collisions"][0], *[c["outcomes"][o] for o in OUTCOMES]])
+    plot(cells, out / "nav.png")
+
+
+def plot(cells: list[dict], path: Path) -> None:
+    """RSR and SR bars per scenario, one colour per method, 95 % intervals as error bars."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    methods = list(dict.fromkeys(c["method"] for c in cells))
+    scenarios = list(dict.fromkeys(c["scenario"] for c in cells))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), dpi=110)
+    width = 0.8 / max(len(methods), 1)
+    for ax, metric, label in ((axes[0], "rsr", "RSR (%)"), (axes[1], "sr", "SR (%)")):
+        for i, method in enumerate(methods):
+            vals, errs = [], [[], []]
+            for s in scenarios:
+                c = next(c for c in cells if c["method"] == method and c["scenario"] == s)
+                v, lo, hi = c[metric]
+                vals.append((v or 0) * 100)
+                errs[0].append(((v or 0) - (lo or 0)) * 100)
+                errs[1].append(((hi or 0) - (v or 0)) * 100)
+            ax.bar(np.arange(len(scenarios)) + i * width, vals, width, yerr=errs, capsize=2, label=method)
+        ax.set_xticks(np.arange(len(scenarios)) + width * (len(methods) - 1) / 2, scenarios)
+        ax.set_ylabel(label)
+        ax.set_ylim(0, 100)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
