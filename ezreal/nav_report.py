@@ -102,7 +102,7 @@ def _paper(c: dict) -> str:
     return " / ".join(f"{v:.1f}" for v in fig) if fig else "–"
 
 
-def markdown(cells: list[dict], commits: list[str] | None = None) -> str:
+def markdown(cells: list[dict], commits: list[str] | None = None, pending: int = 0) -> str:
     lines = ["| method | scenario | n | events | RSR % | RPL m | SR % | paper RSR / RPL / SR | time s | collisions |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for c in cells:
@@ -113,6 +113,8 @@ def markdown(cells: list[dict], commits: list[str] | None = None) -> str:
               "Paper: EZREAL = full; its ablation is pooled over scenarios (rows 'all')."]
     if commits:
         lines.append(f"Episodes run at commit(s): {', '.join(commits)}.")
+    if pending:
+        lines.append(f"**Interim figures: {pending} planned episodes are not run yet.**")
     lines += ["", "First per scenario (a * marks a leader whose interval excludes the runner-up):", "",
               "| scenario | SR | RSR | shortest RPL |", "|---|---|---|---|"]
     for row in leaders(cells):
@@ -133,10 +135,10 @@ def markdown(cells: list[dict], commits: list[str] | None = None) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_outputs(cells: list[dict], out: Path, commits: list[str] | None = None) -> None:
+def write_outputs(cells: list[dict], out: Path, commits: list[str] | None = None, pending: int = 0) -> None:
     """OUT/nav.md, nav.csv and nav.png."""
     out.mkdir(parents=True, exist_ok=True)
-    (out / "nav.md").write_text(markdown(cells, commits))
+    (out / "nav.md").write_text(markdown(cells, commits, pending))
     with open(out / "nav.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["method", "scenario", "episodes", "events", "rsr", "rsr_lo", "rsr_hi", "rpl_m", "rpl_lo",

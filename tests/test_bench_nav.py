@@ -90,6 +90,15 @@ def test_tiny_nav_benchmark_runs_and_resumes(tmp_path):
     assert len((tmp_path / "episodes.jsonl").read_text().splitlines()) == 2
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=120)  # resumable: nothing to rerun
     assert again.returncode == 0 and "0 to run" in again.stderr
+    # a longer plan over the same folder, reported without running: the two done, one pending
+    wider = [sys.executable, "-m", "ezreal.cli", "bench", "nav", "--json", "--out", str(tmp_path), "--seeds", "1",
+             "--scenarios", "short", "--methods", "full,fixed-heading,no-fusion", "--max-sim-time", "120",
+             "--report-only"]
+    report = subprocess.run(wider, capture_output=True, text=True, timeout=120)
+    assert report.returncode == 0, report.stderr[-2000:]
+    interim = json.loads(report.stdout)
+    assert interim["episodes"] == 2 and interim["pending"] == 1
+    assert "1 planned episodes are not run yet" in (tmp_path / "nav.md").read_text()
 
 
 def test_bad_override_fails_before_any_episode(tmp_path):

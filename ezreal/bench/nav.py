@@ -47,6 +47,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--tiny", action="store_true",
                    help="CI smoke configuration: one seed, scenario short, methods full and fixed-heading")
     p.add_argument("--json", action="store_true", help="print one JSON object of the figures")
+    p.add_argument("--report-only", action="store_true",
+                   help="write the tables from the episodes already in OUT/episodes.jsonl, run none "
+                        "(a long run's interim figures, while it goes on or after it was stopped)")
     add_config_arguments(p)  # e.g. the long-occlusion study: --set sim.scenario.long_range_s=[10.5,16]
     p.set_defaults(func=_run)
 
@@ -136,6 +139,9 @@ def _run(args: argparse.Namespace) -> int:
     path = args.out / "episodes.jsonl"
     seeds = range(args.seed_start, args.seed_start + args.seeds)
     done, todo = plan_episodes(_load(path), methods, scenarios, seeds, _settings(args))
+    pending = len(todo) if args.report_only else 0
+    if args.report_only:
+        todo = []
     commit = git_commit()
     total = len(todo)
     lock = threading.Lock()
@@ -160,10 +166,11 @@ def _run(args: argparse.Namespace) -> int:
     rows = [r for r in done.values() if r["method"] in methods and r["scenario"] in scenarios and r["seed"] in seeds]
     cells = aggregate(rows, methods, scenarios, pooled=True)
     commits = sorted({str(r.get("commit", "unknown")) for r in rows})
-    write_outputs(cells, args.out, commits)
+    write_outputs(cells, args.out, commits, pending)
     faults = sum(1 for r in rows if r.get("fault"))
     if args.json:
-        print(json.dumps({"cells": cells, "episodes": len(rows), "faults": faults, "commits": commits}))
+        print(json.dumps({"cells": cells, "episodes": len(rows), "faults": faults, "commits": commits,
+                          "pending": pending}))
     else:
         print((args.out / "nav.md").read_text())
         print(f"wrote {args.out / 'nav.md'}, nav.csv, nav.png")
