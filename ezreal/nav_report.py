@@ -5,6 +5,7 @@ episodes fail. Pure: result rows (one dict per episode, as nav.py appends them) 
 from __future__ import annotations
 
 import csv
+import math
 from pathlib import Path
 
 from ezreal.stats import mean_ci, wilson
@@ -21,6 +22,8 @@ PAPER_ABLATION: dict[str, tuple[float, float, float]] = {
     "no-active-search": (59.1, 18.4, 23.6),
 }
 ALL = "all"  # the pooled pseudo-scenario
+# Ground-truth occlusion lengths the RSR is split by (s): the paper admits failures beyond 10 s.
+DURATION_BINS: tuple[tuple[float, float], ...] = ((0.0, 4.0), (4.0, 10.0), (10.0, math.inf))
 OUTCOMES = ("success", "arrived short", "time budget", "fault", "other")
 
 
@@ -39,6 +42,36 @@ def outcome(row: dict) -> str:
     return "other"
 
 
+def event_details(result: dict) -> dict:
+    """Per invisibility event of an episode result (ezreal.episode): its ground-truth length,
+    whether it was recovered, and how many the planner never noticed (no PURSUE -> MAINTAIN while
+    the target was hidden: perception kept reporting the target, i.e. saw something else)."""
+    end_of_episode = result.get("sim_time_s") or 0.0
+    transitions = result.get("state_transitions", [])
+    durations, recovered, seen_through = [], [], 0
+    for e in result.get("invisibility_events", []):
+        end = e["end_t"] if e.get("end_t") is not None else end_of_episode
+        durations.append(float(e.get("duration_s") or max(end - e["start_t"], 0.0)))
+        recovered.append(bool(e.get("recovered")))
+        noticed = any(t.get("from") == "PURSUE" and t.get("to") == "MAINTAIN" and e["start_t"] - 0.5 <= t["t"] <= end
+                      for t in transitions)
+        seen_through += not noticed
+    return {"event_durations_s": durations, "event_recovered": recovered, "seen_through": seen_through}
+
+
+def by_duration(rows: list[dict], methods: list[str]) -> list[dict]:
+    """RSR per method and ground-truth occlusion length, events pooled over scenarios and seeds."""
+    out = []
+    for method in methods:
+        events = [(d, ok) for r in rows if r["method"] == method and not r.get("fault")
+                  for d, ok in zip(r.get("event_durations_s", []), r.get("event_recovered", []), strict=True)]
+        for lo, hi in DURATION_BINS:
+            inside = [ok for d, ok in events if lo <= d < hi]
+            out.append({"method": method, "bin": (lo, hi), "events": len(inside),
+                        "rsr": wilson(sum(inside), len(inside))})
+    return out
+
+
 def _cell(rows: list[dict], method: str, scenario: str) -> dict:
     mine = [r for r in rows if r["method"] == method and (scenario == ALL or r["scenario"] == scenario)]
     rs = [r for r in mine if not r.get("fault")]
@@ -52,7 +85,7 @@ def _cell(rows: list[dict], method: str, scenario: str) -> dict:
             "rpl_m": mean_ci([p for r in rs for p in r["recovery_paths_m"]]),
             "sr": wilson(sum(1 for r in rs if r["success"]), len(rs)),
             "time_s": mean_ci([r["sim_time_s"] for r in rs]), "collisions": mean_ci([r["collisions"] for r in rs]),
-            "outcomes": counts}
+            "outcomes": counts, "seen_through": sum(r.get("seen_through", 0) for r in rs)}
 
 
 def aggregate(rows: list[dict], methods: list[str], scenarios: list[str], pooled: bool = False) -> list[dict]:
@@ -102,7 +135,12 @@ def _paper(c: dict) -> str:
     return " / ".join(f"{v:.1f}" for v in fig) if fig else "–"
 
 
-def markdown(cells: list[dict], commits: list[str] | None = None, pending: int = 0) -> str:
+def _bin_label(lo: float, hi: float) -> str:
+    return f"> {lo:g} s" if math.isinf(hi) else f"{lo:g}-{hi:g} s"
+
+
+def markdown(cells: list[dict], commits: list[str] | None = None, pending: int = 0,
+             durations: list[dict] | None = None) -> str:
     lines = ["| method | scenario | n | events | RSR % | RPL m | SR % | paper RSR / RPL / SR | time s | collisions |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for c in cells:
@@ -127,18 +165,28 @@ def markdown(cells: list[dict], commits: list[str] | None = None, pending: int =
             v = lead["value"] * (100 if pct else 1)
             parts.append(f"{', '.join(lead['methods'])} ({v:.1f}){' *' if lead['clear'] else ''}")
         lines.append(f"| {row['scenario']} | {' | '.join(parts)} |")
-    lines += ["", "How episodes ended:", "", "| method | scenario | " + " | ".join(OUTCOMES) + " |",
-              "|---|---|" + "---|" * len(OUTCOMES)]
+    lines += ["", "How episodes ended (seen through: invisibility events during which the planner stayed in "
+              "PURSUE, i.e. perception kept reporting a target that was hidden):", "",
+              "| method | scenario | " + " | ".join(OUTCOMES) + " | seen through |",
+              "|---|---|" + "---|" * (len(OUTCOMES) + 1)]
     for c in cells:
         lines.append(f"| {c['method']} | {c['scenario']} | " + " | ".join(str(c["outcomes"][o]) for o in OUTCOMES)
-                     + " |")
+                     + f" | {c['seen_through']} / {c['events']} |")
+    if durations:
+        lines += ["", "RSR by ground-truth occlusion length (events pooled over scenarios and seeds):", "",
+                  "| method | " + " | ".join(_bin_label(*b) for b in DURATION_BINS) + " |",
+                  "|---|" + "---|" * len(DURATION_BINS)]
+        for method in dict.fromkeys(d["method"] for d in durations):
+            parts = [f"{_fmt(d['rsr'], True)} (n={d['events']})" for d in durations if d["method"] == method]
+            lines.append(f"| {method} | " + " | ".join(parts) + " |")
     return "\n".join(lines) + "\n"
 
 
-def write_outputs(cells: list[dict], out: Path, commits: list[str] | None = None, pending: int = 0) -> None:
+def write_outputs(cells: list[dict], out: Path, commits: list[str] | None = None, pending: int = 0,
+                  durations: list[dict] | None = None) -> None:
     """OUT/nav.md, nav.csv and nav.png."""
     out.mkdir(parents=True, exist_ok=True)
-    (out / "nav.md").write_text(markdown(cells, commits, pending))
+    (out / "nav.md").write_text(markdown(cells, commits, pending, durations))
     with open(out / "nav.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["method", "scenario", "episodes", "events", "rsr", "rsr_lo", "rsr_hi", "rpl_m", "rpl_lo",

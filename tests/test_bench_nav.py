@@ -9,7 +9,7 @@ import sys
 import pytest
 
 from ezreal.bench.nav import plan_episodes
-from ezreal.nav_report import aggregate, leaders, markdown, outcome
+from ezreal.nav_report import aggregate, by_duration, event_details, leaders, markdown, outcome
 from ezreal.stats import mean_ci, wilson
 
 
@@ -64,6 +64,23 @@ def test_leaders_and_the_pooled_row_beside_the_paper():
     assert "| full | all | 20 |" in text and "82.6 / 22.7 / 40.3" in text  # the paper's pooled ablation
     assert "90.5 / 10.1 / 42.0" in text and "abc1234" in text
     assert "| no-fusion | short | 3 | 7 | 0 | 0 | 0 |" in text  # outcome counts
+
+
+def test_event_details_find_occlusions_the_planner_never_noticed():
+    result = {"sim_time_s": 90.0,
+              "invisibility_events": [
+                  {"start_t": 10.0, "end_t": 13.0, "duration_s": 3.0, "recovered": True},   # noticed
+                  {"start_t": 30.0, "end_t": 42.0, "duration_s": 12.0, "recovered": True},  # seen through
+                  {"start_t": 60.0, "end_t": None, "duration_s": 30.0, "recovered": False}],  # ends the episode
+              "state_transitions": [
+                  {"t": 10.4, "from": "PURSUE", "to": "MAINTAIN"}, {"t": 13.1, "from": "MAINTAIN", "to": "PURSUE"},
+                  {"t": 61.0, "from": "PURSUE", "to": "MAINTAIN"}, {"t": 35.0, "from": "PURSUE", "to": "ARRIVED"}]}
+    d = event_details(result)
+    assert d == {"event_durations_s": [3.0, 12.0, 30.0], "event_recovered": [True, True, False], "seen_through": 1}
+    rows = [{"method": "full", **d}, {"method": "full", "fault": "crash", **d}]
+    bins = by_duration(rows, ["full"])
+    assert [b["events"] for b in bins] == [1, 0, 2]
+    assert bins[2]["rsr"][0] == 0.5  # of the two > 10 s, one recovered; the faulted episode is left out
 
 
 def test_plan_is_seed_major_and_reruns_results_of_other_settings():

@@ -17,7 +17,7 @@ from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 
 from ezreal.common import add_config_arguments
-from ezreal.nav_report import aggregate, write_outputs
+from ezreal.nav_report import aggregate, by_duration, event_details, write_outputs
 from ezreal.provenance import git_commit
 
 # Method -> how the stack is configured. Fixed-Heading: keep the last observed direction, no
@@ -120,8 +120,19 @@ def _one(method: str, scenario: str, seed: int, args: argparse.Namespace, commit
             "collisions": r.get("collisions"), "events": len(events),
             "recovered": sum(1 for e in events if e["recovered"]),
             "recovery_paths_m": [e["recovery_path_m"] for e in events if e["recovered"]],
-            "end_reason": r.get("end_reason"), "wall_s": round(time.monotonic() - t0, 1),
+            "end_reason": r.get("end_reason"), "wall_s": round(time.monotonic() - t0, 1), **event_details(r),
             **_settings(args), "commit": commit}
+
+
+def _with_event_details(row: dict, out: Path) -> dict:
+    """Rows from before event details were recorded get them from the episode's result.json."""
+    if "event_durations_s" in row or row.get("fault"):
+        return row
+    path = out / "episodes" / row["method"] / f"{row['scenario']}-{row['seed']}" / "result.json"
+    try:
+        return {**row, **event_details(json.loads(path.read_text()))}
+    except (OSError, ValueError, KeyError):
+        return row
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -163,10 +174,11 @@ def _run(args: argparse.Namespace) -> int:
                 print(f"[{bar}] {finished}/{total} {row['method']}/{row['scenario']}/{row['seed']}: "
                       f"{'FAULT' if row['fault'] else ('success' if row['success'] else 'fail')}  "
                       f"ETA {eta / 60:.1f} min", file=sys.stderr, flush=True)
-    rows = [r for r in done.values() if r["method"] in methods and r["scenario"] in scenarios and r["seed"] in seeds]
+    rows = [_with_event_details(r, args.out)
+            for r in done.values() if r["method"] in methods and r["scenario"] in scenarios and r["seed"] in seeds]
     cells = aggregate(rows, methods, scenarios, pooled=True)
     commits = sorted({str(r.get("commit", "unknown")) for r in rows})
-    write_outputs(cells, args.out, commits, pending)
+    write_outputs(cells, args.out, commits, pending, by_duration(rows, methods))
     faults = sum(1 for r in rows if r.get("fault"))
     if args.json:
         print(json.dumps({"cells": cells, "episodes": len(rows), "faults": faults, "commits": commits,
