@@ -185,6 +185,30 @@ def test_snapshot_command_writes_readable_outputs(tmp_path):
     assert (np.load(out / "labels.npy") == LABEL["water_tower"]).sum() == truth["visible_px"]
 
 
+def test_replay_renders_a_recorded_pose_of_an_episode(tmp_path):
+    import json
+
+    from ezreal.cli import main
+    from services.base_driver.sim import generate_world
+
+    spec = generate_world(2, "short", "statue", SimConfig())
+    start = spec.start_pose
+    episode = tmp_path / "episode"
+    episode.mkdir()
+    (episode / "result.json").write_text(json.dumps({"seed": 2, "scenario": "short", "target_kind": "statue"}))
+    steps = [{"t": 0.0, "x": start.x, "y": start.y, "yaw": start.yaw},
+             {"t": 5.0, "x": start.x + 3.0, "y": start.y, "yaw": start.yaw + math.pi}]  # turned away
+    (episode / "steps.json").write_text(json.dumps(steps))
+    out = tmp_path / "frame"
+    assert main(["sim", "replay", "--episode", str(episode), "--t", "0.4", "--out", str(out)]) == 0
+    truth = json.loads((out / "truth.json").read_text())
+    assert truth["t"] == 0.0 and truth["scenario"] == "short" and truth["target_kind"] == "statue"
+    assert truth["robot_pose"]["x"] == pytest.approx(start.x, abs=1e-6) and truth["visible_px"] > 0
+    assert main(["sim", "replay", "--episode", str(episode), "--t", "4.0", "--out", str(out)]) == 0
+    assert json.loads((out / "truth.json").read_text())["visible_px"] == 0  # the target is behind the robot
+    assert main(["sim", "replay", "--episode", str(tmp_path / "nothing"), "--t", "1", "--out", str(out)]) == 2
+
+
 def test_bench_sim_json(capsys, monkeypatch):
     import json
 
