@@ -15,6 +15,7 @@ from pathlib import Path
 
 import zenoh
 
+from ezreal.commands.status import collect as collect_health
 from ezreal.episode import EpisodeRecorder, ScoringConfig, score, steps_as_dicts
 from ezreal.launch import Launcher
 from ezreal.supervisor import wait_for_port
@@ -111,7 +112,7 @@ def run_episode(spec: EpisodeSpec, out: Path, progress: Callable[[str], None] | 
                     raise SystemFault(f"services not alive after 120 s: {sorted(_alive(session))}")
                 time.sleep(0.2)
             goal = m.Goal(prompt=prompt, episode_id=f"{spec.scenario}-{spec.seed}", target_kind=kind)
-            goal_pub.put(goal)
+            _hand_out_goal(session, goal_pub, goal, launcher)
             seg = ["--publish-segmentation"] if spec.encoder == "oracle" else []
             launcher.start("base_driver", ["run", "base_driver", *common, *cfg_args, "--driver", "sim", "--lockstep",
                                            "--seed", str(spec.seed), "--scenario", spec.scenario, *seg,
@@ -137,6 +138,9 @@ def run_episode(spec: EpisodeSpec, out: Path, progress: Callable[[str], None] | 
             if ended.is_set() and not recorder.log.end_reason:
                 recorder.log.end_reason = f"sim time limit {spec.max_sim_time_s:.0f} s"
             time.sleep(0.3)  # let the last messages land
+            # The services' own counters (lockstep timeouts, skipped or re-sent frames, unanswered
+            # re-ID queries) say whether an episode ran as designed or was bent by machine load.
+            services_health = {f"{e['role']}/{e['impl']}": e["health"] for e in collect_health(session, ROBOT, 1.0)}
             bus.close()
             recorder_health = bus.health.snapshot(0.0)
     polygons = target_polygons(world)
@@ -146,10 +150,30 @@ def run_episode(spec: EpisodeSpec, out: Path, progress: Callable[[str], None] | 
     result.update(recorder_decode_errors=recorder_health.decode_errors,
                   recorder_errors=recorder_health.extra.get("decode_errors_by_reason", {}),
                   prompt=prompt, target_kind=kind, encoder=spec.encoder, memory_impl=spec.memory_impl,
-                  planner_args=spec.planner_args, perception_args=spec.perception_args)
+                  planner_args=spec.planner_args, perception_args=spec.perception_args,
+                  services_health=services_health)
     (out / "result.json").write_text(json.dumps(result, indent=2))
     (out / "steps.json").write_text(json.dumps(steps_as_dicts(recorder.log)))
     return result
+
+
+def _hand_out_goal(session: zenoh.Session, goal_pub, goal: m.Goal, launcher: Launcher, timeout_s: float = 60.0
+                   ) -> None:
+    """Publish the goal until every service reports holding it (health extra 'goal'), and only then
+    let the simulator start: a first frame that reaches perception before the goal would be dropped
+    and re-sent a wall-clock second later, and the episode would depend on timing."""
+    want = {"perception", "memory", "planner"}
+    deadline = time.monotonic() + timeout_s
+    while True:
+        goal_pub.put(goal)
+        holding = {e["role"] for e in collect_health(session, ROBOT, 0.5)
+                   if (e["health"] or {}).get("extra", {}).get("goal") == goal.episode_id}
+        if want <= holding:
+            return
+        _check(launcher)
+        if time.monotonic() > deadline:
+            raise SystemFault(f"services {sorted(want - holding)} did not take the goal within {timeout_s:.0f} s")
+        time.sleep(0.1)
 
 
 def _guard(on_event: Callable[[m.EpisodeEvent], None], ended: threading.Event) -> Callable[[m.EpisodeEvent], None]:

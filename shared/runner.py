@@ -7,7 +7,8 @@ owns everything that must be right every time and is easy to get wrong:
 - the session is opened with a context manager, so a crash still closes it (Zenoh's callback threads
   are non-daemon: a process that skips close() hangs at exit instead of dying);
 - SIGINT/SIGTERM set a stop event; the loop ends and the session closes;
-- the presence token ezreal/<robot>/alive/<role>/<impl> lives exactly as long as the node;
+- the presence token ezreal/<robot>/alive/<role>/<impl> lives exactly as long as the node is ready
+  (declared after setup(), so its subscribers exist when anyone sees it);
 - a health queryable answers `ezreal status`;
 - nothing forks after the session is open (services are started as separate processes by spawn).
 
@@ -146,11 +147,16 @@ def run_in_session(
             log.debug("health reply failed: %r", exc)
 
     lease = claim_role(session, robot, node.role, node.impl) if node.exclusive else None
-    token = session.liveliness().declare_token(keys.alive(robot, node.role, node.impl))
     queryable = session.declare_queryable(keys.health(robot, node.role, node.impl), answer_health)
+    token = None
     errors = 0
     try:
         node.setup(ctx)
+        # Presence means ready: the token goes out after setup() declared the node's subscribers,
+        # on the same session, so whoever sees it (the episode runner, then publishing the goal)
+        # reaches those subscribers. Declared before, a goal sent on sight could be lost, and
+        # whether the first frame found the goal depended on timing.
+        token = session.liveliness().declare_token(keys.alive(robot, node.role, node.impl))
         log.info("%s/%s up (robot %s, %s clock)", node.role, node.impl, robot, clock.kind)
         last = time.monotonic()
         while not stop.is_set():

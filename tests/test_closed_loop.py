@@ -20,3 +20,8 @@ def test_open_episode_arrives(tmp_path):
     assert saved["final_distance_m"] <= 5.0
     assert result["final_state"] == "ARRIVED"
     assert result["path_length_m"] > 30.0
+    # the services' counters come with the result: this one ran as designed, no lockstep timeout
+    health = saved["services_health"]
+    assert {"perception/pyramid", "memory/fused", "planner/default"} <= set(health)
+    assert health["planner/default"]["extra"]["lockstep_timeouts"] == 0
+    assert health["perception/pyramid"]["extra"]["counts"]["frames_without_goal"] == 0  # goal before frame 0

@@ -103,11 +103,13 @@ class PerceptionNode(Node):
 
     # --- step ----------------------------------------------------------------------------------
     def step(self) -> None:
+        goal: m.Goal | None = self.goal.latest()
+        if goal is not None:  # the episode runner starts the simulator once every service holds it
+            self.ctx.health.extra["goal"] = goal.episode_id or goal.prompt
         img = self.rgb.take()
         if img is None:
             return
         t0 = time.perf_counter()
-        goal: m.Goal | None = self.goal.latest()
         if goal is None:
             self.counts["frames_without_goal"] += 1
             return

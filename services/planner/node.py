@@ -153,6 +153,7 @@ class PlannerNode(Node):
                 self.core.reset()
                 self._last_fresh_target = None
             self._episode = key
+            self.ctx.health.extra["goal"] = key  # the episode runner starts the simulator once all hold it
 
     def _step_lockstep(self) -> None:
         with self._lock:
