@@ -82,9 +82,10 @@ def _cell(rows: list[dict], method: str, scenario: str) -> dict:
         counts[outcome(r)] += 1
     return {"method": method, "scenario": scenario, "episodes": len(rs), "events": ev,
             "faults": counts["fault"], "rsr": wilson(rec, ev),
-            "rpl_m": mean_ci([p for r in rs for p in r["recovery_paths_m"]]),
+            "rpl_m": mean_ci([p for r in rs for p in r["recovery_paths_m"]], floor=0.0),
             "sr": wilson(sum(1 for r in rs if r["success"]), len(rs)),
-            "time_s": mean_ci([r["sim_time_s"] for r in rs]), "collisions": mean_ci([r["collisions"] for r in rs]),
+            "time_s": mean_ci([r["sim_time_s"] for r in rs], floor=0.0),
+            "collisions": mean_ci([r["collisions"] for r in rs], floor=0.0),
             "outcomes": counts, "seen_through": sum(r.get("seen_through", 0) for r in rs)}
 
 

@@ -18,8 +18,9 @@ def wilson(successes: int, n: int) -> tuple[float | None, float | None, float | 
     return p, max(0.0, centre - half), min(1.0, centre + half)
 
 
-def mean_ci(values: list[float]) -> tuple[float | None, float | None, float | None]:
-    """Mean with a normal-approximation interval (t would be wider for n < 10; n is reported)."""
+def mean_ci(values: list[float], floor: float | None = None) -> tuple[float | None, float | None, float | None]:
+    """Mean with a normal-approximation interval (t would be wider for n < 10; n is reported).
+    `floor` clips the lower end for quantities that cannot go below it (a path length)."""
     vals = [v for v in values if v is not None]
     if not vals:
         return None, None, None
@@ -28,4 +29,5 @@ def mean_ci(values: list[float]) -> tuple[float | None, float | None, float | No
         return m, m, m
     sd = math.sqrt(sum((v - m) ** 2 for v in vals) / (len(vals) - 1))
     half = Z95 * sd / math.sqrt(len(vals))
-    return m, m - half, m + half
+    lo = m - half if floor is None else max(floor, m - half)
+    return m, lo, m + half

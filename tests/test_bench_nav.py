@@ -19,6 +19,7 @@ def test_wilson_and_mean_ci():
     assert wilson(0, 0) == (None, None, None)
     m, lo, hi = mean_ci([1.0, 2.0, 3.0])
     assert m == 2.0 and lo < 2.0 < hi
+    assert mean_ci([0.5, 40.0], floor=0.0)[1] == 0.0 and mean_ci([0.5, 40.0])[1] < 0.0
 
 
 def test_aggregate_pools_events_and_skips_faults():
