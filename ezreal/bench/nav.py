@@ -106,7 +106,7 @@ def _one(method: str, scenario: str, seed: int, args: argparse.Namespace, commit
     spec = EpisodeSpec(seed=seed, scenario=scenario, encoder=args.encoder, memory_impl=m["memory_impl"],
                        planner_args=m["planner_args"], max_sim_time_s=args.max_sim_time, config=args.config,
                        overrides=list(args.overrides))
-    out = args.out / "episodes" / method / f"{scenario}-{seed}"
+    out = _episode_dir(args.out, method, scenario, seed)
     t0 = time.monotonic()
     try:
         r = run_episode(spec, out)
@@ -124,11 +124,15 @@ def _one(method: str, scenario: str, seed: int, args: argparse.Namespace, commit
             **_settings(args), "commit": commit}
 
 
+def _episode_dir(out: Path, method: str, scenario: str, seed: int) -> Path:
+    return out / "episodes" / method / f"{scenario}-{seed}"
+
+
 def _with_event_details(row: dict, out: Path) -> dict:
     """Rows from before event details were recorded get them from the episode's result.json."""
     if "event_durations_s" in row or row.get("fault"):
         return row
-    path = out / "episodes" / row["method"] / f"{row['scenario']}-{row['seed']}" / "result.json"
+    path = _episode_dir(out, row["method"], row["scenario"], row["seed"]) / "result.json"
     try:
         return {**row, **event_details(json.loads(path.read_text()))}
     except (OSError, ValueError, KeyError):
