@@ -8,7 +8,7 @@ import csv
 import math
 from pathlib import Path
 
-from ezreal.stats import mean_ci, wilson
+from ezreal.stats import bootstrap_mean_ci, wilson
 
 # The paper's figures (method §10b): RSR %, RPL m, SR %. Per scenario for the two methods the paper
 # reports that way (Fixed-Heading, EZREAL = our "full"); the ablation only pooled over scenarios.
@@ -82,10 +82,10 @@ def _cell(rows: list[dict], method: str, scenario: str) -> dict:
         counts[outcome(r)] += 1
     return {"method": method, "scenario": scenario, "episodes": len(rs), "events": ev,
             "faults": counts["fault"], "rsr": wilson(rec, ev),
-            "rpl_m": mean_ci([p for r in rs for p in r["recovery_paths_m"]], floor=0.0),
+            "rpl_m": bootstrap_mean_ci([p for r in rs for p in r["recovery_paths_m"]]),
             "sr": wilson(sum(1 for r in rs if r["success"]), len(rs)),
-            "time_s": mean_ci([r["sim_time_s"] for r in rs], floor=0.0),
-            "collisions": mean_ci([r["collisions"] for r in rs], floor=0.0),
+            "time_s": bootstrap_mean_ci([r["sim_time_s"] for r in rs]),
+            "collisions": bootstrap_mean_ci([r["collisions"] for r in rs]),
             "outcomes": counts, "seen_through": sum(r.get("seen_through", 0) for r in rs)}
 
 
@@ -116,7 +116,8 @@ def leaders(cells: list[dict]) -> list[dict]:
             rest = [v for v, c in scored if v != best]
             runner_up = (max(rest) if higher else min(rest)) if rest else None
             lo, hi = first[0][metric][1], first[0][metric][2]
-            clear = len(first) == 1 and runner_up is not None and not (lo <= runner_up <= hi)
+            clear = (len(first) == 1 and runner_up is not None and lo is not None
+                     and not (lo <= runner_up <= hi))
             row[metric] = {"methods": [c["method"] for c in first], "value": best, "clear": clear}
         out.append(row)
     return out
@@ -127,6 +128,8 @@ def _fmt(ci: tuple, pct: bool = False, digits: int = 1) -> str:
     if v is None:
         return "–"
     k = 100.0 if pct else 1.0
+    if lo is None:
+        return f"{v * k:.{digits}f} [–]"
     return f"{v * k:.{digits}f} [{lo * k:.{digits}f}, {hi * k:.{digits}f}]"
 
 
@@ -148,7 +151,8 @@ def markdown(cells: list[dict], commits: list[str] | None = None, pending: int =
         lines.append(f"| {c['method']} | {c['scenario']} | {c['episodes']} | {c['events']} | "
                      f"{_fmt(c['rsr'], True)} | {_fmt(c['rpl_m'])} | {_fmt(c['sr'], True)} | {_paper(c)} | "
                      f"{_fmt(c['time_s'])} | {_fmt(c['collisions'], digits=2)} |")
-    lines += ["", "95 % intervals: Wilson for shares (RSR pools events over episodes), normal for means. "
+    lines += ["", "95 % intervals: Wilson for shares (RSR pools events over episodes), percentile bootstrap for "
+              "means ([–]: a single value). "
               "Paper: EZREAL = full; its ablation is pooled over scenarios (rows 'all')."]
     if commits:
         lines.append(f"Episodes run at commit(s): {', '.join(commits)}.")

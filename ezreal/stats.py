@@ -18,9 +18,30 @@ def wilson(successes: int, n: int) -> tuple[float | None, float | None, float | 
     return p, max(0.0, centre - half), min(1.0, centre + half)
 
 
-def mean_ci(values: list[float], floor: float | None = None) -> tuple[float | None, float | None, float | None]:
-    """Mean with a normal-approximation interval (t would be wider for n < 10; n is reported).
-    `floor` clips the lower end for quantities that cannot go below it (a path length)."""
+def bootstrap_mean_ci(values: list[float], resamples: int = 4000,
+                      seed: int = 0) -> tuple[float | None, float | None, float | None]:
+    """Mean with a percentile-bootstrap interval. Recovery path lengths and episode times are
+    skewed (many short recoveries, a few sprawls): a normal interval there runs below zero and is
+    symmetric where the data are not, while the bootstrap stays inside what was observed. Seeded,
+    so a report rerun on the same rows prints the same interval. One value has no interval
+    (None bounds), rather than a zero-width one that would look certain."""
+    vals = [v for v in values if v is not None]
+    if not vals:
+        return None, None, None
+    import numpy as np
+
+    data = np.asarray(vals, dtype=float)
+    m = float(data.mean())
+    if data.size < 2:
+        return m, None, None
+    draws = np.random.default_rng(seed).integers(0, data.size, size=(resamples, data.size))
+    means = data[draws].mean(axis=1)
+    lo, hi = np.quantile(means, [0.025, 0.975])
+    return m, float(lo), float(hi)
+
+
+def mean_ci(values: list[float]) -> tuple[float | None, float | None, float | None]:
+    """Mean with a normal-approximation interval (t would be wider for n < 10; n is reported)."""
     vals = [v for v in values if v is not None]
     if not vals:
         return None, None, None
@@ -29,5 +50,4 @@ def mean_ci(values: list[float], floor: float | None = None) -> tuple[float | No
         return m, m, m
     sd = math.sqrt(sum((v - m) ** 2 for v in vals) / (len(vals) - 1))
     half = Z95 * sd / math.sqrt(len(vals))
-    lo = m - half if floor is None else max(floor, m - half)
-    return m, lo, m + half
+    return m, m - half, m + half

@@ -10,7 +10,7 @@ import pytest
 
 from ezreal.bench.nav import plan_episodes
 from ezreal.nav_report import aggregate, by_duration, event_details, leaders, markdown, outcome
-from ezreal.stats import mean_ci, wilson
+from ezreal.stats import bootstrap_mean_ci, mean_ci, wilson
 
 
 def test_wilson_and_mean_ci():
@@ -19,7 +19,18 @@ def test_wilson_and_mean_ci():
     assert wilson(0, 0) == (None, None, None)
     m, lo, hi = mean_ci([1.0, 2.0, 3.0])
     assert m == 2.0 and lo < 2.0 < hi
-    assert mean_ci([0.5, 40.0], floor=0.0)[1] == 0.0 and mean_ci([0.5, 40.0])[1] < 0.0
+    assert mean_ci([0.5, 40.0])[1] < 0.0  # why path lengths use the bootstrap below
+
+
+def test_bootstrap_mean_ci_stays_inside_the_data_and_is_reproducible():
+    skewed = [0.5, 0.7, 1.0, 1.2, 40.0]  # many short recoveries, one sprawl
+    m, lo, hi = bootstrap_mean_ci(skewed)
+    assert m == pytest.approx(8.68) and 0.5 <= lo < m < hi <= 40.0
+    assert hi - m > m - lo  # the interval follows the skew
+    assert bootstrap_mean_ci(skewed) == (m, lo, hi)
+    assert bootstrap_mean_ci([21.8]) == (21.8, None, None)
+    assert bootstrap_mean_ci([3.0, 3.0]) == (3.0, 3.0, 3.0)
+    assert bootstrap_mean_ci([]) == (None, None, None)
 
 
 def test_aggregate_pools_events_and_skips_faults():
@@ -65,6 +76,15 @@ def test_leaders_and_the_pooled_row_beside_the_paper():
     assert "| full | all | 20 |" in text and "82.6 / 22.7 / 40.3" in text  # the paper's pooled ablation
     assert "90.5 / 10.1 / 42.0" in text and "abc1234" in text
     assert "| no-fusion | short | 3 | 7 | 0 | 0 | 0 |" in text  # outcome counts
+
+
+def test_a_single_recovery_prints_no_interval_and_leads_nothing_clearly():
+    rows = [_row("full", "short", 1, True), _row("no-fusion", "short", 1, True, recovered=0),
+            {**_row("no-fusion", "short", 2, True), "recovery_paths_m": [2.0]}]
+    cells = aggregate(rows, ["full", "no-fusion"], ["short"])
+    assert "| 2.0 [–] |" in markdown(cells)
+    lead = leaders(cells)[0]["rpl_m"]
+    assert lead["methods"] == ["no-fusion"] and not lead["clear"]  # one path length proves nothing
 
 
 def test_event_details_find_occlusions_the_planner_never_noticed():
