@@ -44,31 +44,42 @@ def outcome(row: dict) -> str:
 
 def event_details(result: dict) -> dict:
     """Per invisibility event of an episode result (ezreal.episode): its ground-truth length,
-    whether it was recovered, and how many the planner never noticed (no PURSUE -> MAINTAIN while
-    the target was hidden: perception kept reporting the target, i.e. saw something else)."""
+    whether it was recovered, whether it was still running when the episode ended (its length is
+    then the rest of the episode, not an occluder's: a robot that stopped in front of the wrong
+    thing leaves the target hidden for good), and how many the planner never noticed (no
+    PURSUE -> MAINTAIN while the target was hidden: perception kept reporting the target, i.e. saw
+    something else)."""
     end_of_episode = result.get("sim_time_s") or 0.0
     transitions = result.get("state_transitions", [])
-    durations, recovered, seen_through = [], [], 0
+    durations, recovered, still_open, seen_through = [], [], [], 0
     for e in result.get("invisibility_events", []):
         end = e["end_t"] if e.get("end_t") is not None else end_of_episode
         durations.append(float(e.get("duration_s") or max(end - e["start_t"], 0.0)))
         recovered.append(bool(e.get("recovered")))
+        still_open.append(e.get("end_t") is None)
         noticed = any(t.get("from") == "PURSUE" and t.get("to") == "MAINTAIN" and e["start_t"] - 0.5 <= t["t"] <= end
                       for t in transitions)
         seen_through += not noticed
-    return {"event_durations_s": durations, "event_recovered": recovered, "seen_through": seen_through}
+    return {"event_durations_s": durations, "event_recovered": recovered, "event_open": still_open,
+            "seen_through": seen_through}
 
 
 def by_duration(rows: list[dict], methods: list[str]) -> list[dict]:
-    """RSR per method and ground-truth occlusion length, events pooled over scenarios and seeds."""
+    """RSR per method and ground-truth occlusion length, events pooled over scenarios and seeds;
+    `rsr_closed` counts only the events the target came out of before the episode ended, which
+    separates "memory lost a target that reappeared" from "the episode ended behind an occluder"."""
     out = []
     for method in methods:
-        events = [(d, ok) for r in rows if r["method"] == method and not r.get("fault")
-                  for d, ok in zip(r.get("event_durations_s", []), r.get("event_recovered", []), strict=True)]
+        events = [(d, ok, still_open) for r in rows if r["method"] == method and not r.get("fault")
+                  for d, ok, still_open in zip(r.get("event_durations_s", []), r.get("event_recovered", []),
+                                               r.get("event_open") or [False] * len(r.get("event_durations_s", [])),
+                                               strict=True)]
         for lo, hi in DURATION_BINS:
-            inside = [ok for d, ok in events if lo <= d < hi]
+            inside = [(ok, still_open) for d, ok, still_open in events if lo <= d < hi]
+            closed = [ok for ok, still_open in inside if not still_open]
             out.append({"method": method, "bin": (lo, hi), "events": len(inside),
-                        "rsr": wilson(sum(inside), len(inside))})
+                        "open": len(inside) - len(closed), "rsr": wilson(sum(ok for ok, _ in inside), len(inside)),
+                        "rsr_closed": wilson(sum(closed), len(closed)), "closed": len(closed)})
     return out
 
 
@@ -178,11 +189,15 @@ def markdown(cells: list[dict], commits: list[str] | None = None, pending: int =
         lines.append(f"| {c['method']} | {c['scenario']} | " + " | ".join(str(c["outcomes"][o]) for o in OUTCOMES)
                      + f" | {c['seen_through']} / {c['events']} |")
     if durations:
-        lines += ["", "RSR by ground-truth occlusion length (events pooled over scenarios and seeds):", "",
+        lines += ["", "RSR by ground-truth occlusion length (events pooled over scenarios and seeds; \"ended\": "
+                  "only the events the target came out of before the episode ended, i.e. without those "
+                  "still running at its end: a false arrival in front of the occluder, or the budget spent "
+                  "searching):", "",
                   "| method | " + " | ".join(_bin_label(*b) for b in DURATION_BINS) + " |",
                   "|---|" + "---|" * len(DURATION_BINS)]
         for method in dict.fromkeys(d["method"] for d in durations):
-            parts = [f"{_fmt(d['rsr'], True)} (n={d['events']})" for d in durations if d["method"] == method]
+            parts = [f"{_fmt(d['rsr'], True)} (n={d['events']})<br>ended: {_fmt(d['rsr_closed'], True)} "
+                     f"(n={d['closed']})" for d in durations if d["method"] == method]
             lines.append(f"| {method} | " + " | ".join(parts) + " |")
     return "\n".join(lines) + "\n"
 

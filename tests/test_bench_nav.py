@@ -97,11 +97,15 @@ def test_event_details_find_occlusions_the_planner_never_noticed():
                   {"t": 10.4, "from": "PURSUE", "to": "MAINTAIN"}, {"t": 13.1, "from": "MAINTAIN", "to": "PURSUE"},
                   {"t": 61.0, "from": "PURSUE", "to": "MAINTAIN"}, {"t": 35.0, "from": "PURSUE", "to": "ARRIVED"}]}
     d = event_details(result)
-    assert d == {"event_durations_s": [3.0, 12.0, 30.0], "event_recovered": [True, True, False], "seen_through": 1}
+    assert d == {"event_durations_s": [3.0, 12.0, 30.0], "event_recovered": [True, True, False],
+                 "event_open": [False, False, True], "seen_through": 1}
     rows = [{"method": "full", **d}, {"method": "full", "fault": "crash", **d}]
     bins = by_duration(rows, ["full"])
     assert [b["events"] for b in bins] == [1, 0, 2]
     assert bins[2]["rsr"][0] == 0.5  # of the two > 10 s, one recovered; the faulted episode is left out
+    # the 30 s one lasted only because the episode ended with the target hidden: apart, the other shows
+    assert bins[2]["open"] == 1 and bins[2]["closed"] == 1 and bins[2]["rsr_closed"][0] == 1.0
+    assert "ended: 100.0" in markdown(aggregate([_row("full", "short", 1, True)], ["full"], ["short"]), durations=bins)
 
 
 def test_plan_is_seed_major_and_reruns_results_of_other_settings():

@@ -129,8 +129,8 @@ def _episode_dir(out: Path, method: str, scenario: str, seed: int) -> Path:
 
 
 def _with_event_details(row: dict, out: Path) -> dict:
-    """Rows from before event details were recorded get them from the episode's result.json."""
-    if "event_durations_s" in row or row.get("fault"):
+    """Rows from before an event detail was recorded get them from the episode's result.json."""
+    if "event_open" in row or row.get("fault"):
         return row
     path = _episode_dir(out, row["method"], row["scenario"], row["seed"]) / "result.json"
     try:
