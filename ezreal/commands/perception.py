@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -34,6 +35,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--epochs", type=int, default=12, help="training epochs (default %(default)s)")
     t.add_argument("--input-size", type=int, default=32, help="tile input size in px (default %(default)s)")
     t.add_argument("--threads", type=int, default=1, help="torch threads (default %(default)s)")
+    t.add_argument("--scenario-every", type=int, default=0, metavar="N",
+                   help="take every N-th training frame on the approach of a short/long/mixed scenario world "
+                        "(gates, close-up walls) instead of an open snapshot; 0 = off, as the shipped weights")
     t.add_argument("--out", default=WEIGHTS_DIR, help="output folder (default %(default)s)")
     t.add_argument("--cache", default=None, metavar="DIR",
                    help="keep the rendered training tiles here and reuse them on a rerun with the same data params")
@@ -55,7 +59,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 def _train(args: argparse.Namespace) -> int:
     from services.perception.train_compact import DataParams, TrainParams, run
 
-    dp = DataParams(n_frames=args.frames, n_holdout=args.holdout, seed=args.seed)
+    if args.scenario_every < 0:
+        print("ezreal perception train: --scenario-every must be >= 0", file=sys.stderr)
+        return 2
+    dp = DataParams(n_frames=args.frames, n_holdout=args.holdout, seed=args.seed, scenario_every=args.scenario_every)
     tp = TrainParams(epochs=args.epochs, input_size=args.input_size, seed=args.seed, threads=args.threads)
     t0 = time.time()
     report = run(Path(args.out), dp, tp, Path(args.cache) if args.cache else None)

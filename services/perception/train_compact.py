@@ -8,7 +8,11 @@ Reproducible from one command and a seed. Steps:
    `negative_every`-th frame turns the target out of view (bearing 70-180 deg) so the model also
    sees frames without it. Distances below the simulator's closest snapshot distance for a kind
    (footprint radius + robot length + 1 m) are clamped to it. Held-out frames use seeds offset
-   by `holdout_seed_offset`, never trained on.
+   by `holdout_seed_offset`, never trained on. With `scenario_every` > 0, every that-many-th frame
+   is instead taken on the straight approach of a short/long/mixed scenario world (its gates,
+   arches and walls at a few metres: what an episode shows and open snapshots never do), at a
+   random point along the approach, looking toward the target +- half the FOV; scenario seeds are
+   offset by `scenario_seed_offset`, away from the benchmark's (1..) and held-out ones.
 2. Tiles (tiles_of_frame): every tile of the 8x12 / 4x6 / 2x3 pyramid, plus `random_boxes` random
    boxes per frame (sizes between a fine and a coarse tile) for robustness to alignment, each
    resized to the model's input exactly as the encoder does at run time (TileBatcher). A tile's
@@ -51,6 +55,7 @@ CLASS_CAPTIONS: dict[str, list[str]] = {
     "distractor": ["a small object", "a pole", "a kiosk", "a small red thing"],
     "robot": ["a robot", "the robot"],
 }
+SCENARIO_FRAMES = ("short", "long", "mixed")  # scenario worlds of the training frames (DataParams.scenario_every)
 MEAN = (0.5, 0.5, 0.5)
 STD = (0.25, 0.25, 0.25)
 
@@ -67,6 +72,8 @@ class DataParams:
     negative_every: int = 6
     random_boxes: int = 48
     target_boost: float = 4.0
+    scenario_every: int = 0  # 0: open snapshot worlds only (the shipped weights)
+    scenario_seed_offset: int = 50_000
     levels: list[tuple[int, int]] = field(default_factory=lambda: [(8, 12), (4, 6), (2, 3)])
 
 
@@ -112,7 +119,45 @@ def frame_plan(p: DataParams, holdout: bool, kinds: list[str], hfov_deg: float,
         b = rng.uniform(70.0, 180.0) * rng.choice((-1, 1)) if negative else rng.uniform(-half, half)
         plan.append({"seed": base + i, "kind": kind, "distance": round(d, 2), "bearing": round(b, 2),
                      "negative": negative})
+    if p.scenario_every > 0 and not holdout:
+        srng = random.Random(f"ezreal-compact-scenario/{base}")
+        for i in range(p.scenario_every - 1, n, p.scenario_every):
+            plan[i] = {"seed": base + p.scenario_seed_offset + i, "kind": plan[i]["kind"],
+                       "scenario": SCENARIO_FRAMES[(i // p.scenario_every) % len(SCENARIO_FRAMES)],
+                       "along": round(srng.uniform(0.05, 1.0), 3), "bearing": round(srng.uniform(-half, half), 2),
+                       # every other one stands this far before a gate: the close-up walls episodes stop at
+                       "before_gate_m": round(srng.uniform(2.0, 15.0), 2) if (i // p.scenario_every) % 2 else None,
+                       "distance": None, "negative": False}
     return plan
+
+
+def scenario_view(item: dict[str, Any], cfg: Any) -> Any:
+    """The scenario world of `item` with the robot placed `along` (a fraction) of its straight
+    approach, or `before_gate_m` before its first gate's face, turned `bearing` degrees off the
+    target's direction. A pose inside a gate's wall or pillar is moved back toward the start in
+    1.5 m steps until it is free."""
+    import dataclasses
+
+    from services.base_driver.sim import Simulator, generate_world
+    from shared.geometry import SE2
+
+    spec = generate_world(item["seed"], item["scenario"], item["kind"], cfg)
+    s = spec.start_pose
+    tx, ty, _ = spec.target_position
+    heading = math.atan2(ty - s.y, tx - s.x)
+    along = item["along"] * spec.approach_length_m
+    if item.get("before_gate_m") is not None and spec.gates:
+        gate = spec.gates[0]
+        along = max(0.0, gate.along_m - gate.depth_m / 2 - item["before_gate_m"])
+    while True:
+        pose = SE2(s.x + along * math.cos(heading), s.y + along * math.sin(heading),
+                   heading + math.radians(item["bearing"]))
+        try:
+            return Simulator(dataclasses.replace(spec, start_pose=pose), cfg)
+        except RuntimeError:
+            if along <= 0.0:
+                raise
+            along = max(0.0, along - 1.5)
 
 
 def render(item: dict[str, Any]) -> dict[str, Any]:
@@ -120,8 +165,10 @@ def render(item: dict[str, Any]) -> dict[str, Any]:
     from services.base_driver.sim import SimConfig, Simulator, snapshot_world
 
     cfg = SimConfig()
-    spec = snapshot_world(item["seed"], item["kind"], item["distance"], item["bearing"], cfg=cfg)
-    sim = Simulator(spec, cfg)
+    if item.get("scenario"):
+        sim = scenario_view(item, cfg)
+    else:
+        sim = Simulator(snapshot_world(item["seed"], item["kind"], item["distance"], item["bearing"], cfg=cfg), cfg)
     try:
         fr = sim.render(segmentation=True)
         truth = sim.truth(fr.labels)
@@ -313,7 +360,8 @@ def run(out_dir: Path, dp: DataParams, tp: TrainParams, cache: Path | None = Non
     report.update(data_seconds=round(t_data, 1), train_seconds=round(t_train, 1), tiles=len(tiles),
                   data=asdict(dp), train=asdict(tp), final_loss=history[-1]["loss"],
                   weights_bytes=weights.stat().st_size,
-                  command=f"ezreal perception train --seed {dp.seed} --frames {dp.n_frames} --epochs {tp.epochs}")
+                  command=f"ezreal perception train --seed {dp.seed} --frames {dp.n_frames} --epochs {tp.epochs}"
+                          + (f" --scenario-every {dp.scenario_every}" if dp.scenario_every else ""))
     (out_dir / "heldout.json").write_text(json.dumps(report, indent=2))
     return report
 

@@ -1,0 +1,64 @@
+"""Training data of the compact encoder: the frame plan, and scenario frames in front of gates."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from services.base_driver.sim import TARGET_KINDS, SimConfig, generate_world
+from services.perception.train_compact import DataParams, frame_plan, min_distances, scenario_view
+
+KINDS = sorted(TARGET_KINDS)
+HFOV = 67.2
+
+
+def _plan(**kw):
+    return frame_plan(DataParams(n_frames=12, **kw), False, KINDS, HFOV, min_distances(KINDS))
+
+
+def test_without_scenario_frames_the_plan_is_the_shipped_one():
+    plan = _plan()
+    assert all("scenario" not in item for item in plan)
+    assert [it["seed"] for it in plan] == list(range(12))
+    assert plan == _plan(scenario_every=0)  # the shipped weights' data stay reproducible
+
+
+def test_every_nth_frame_is_a_scenario_view_on_seeds_away_from_the_benchmark():
+    shipped, mixed = _plan(), _plan(scenario_every=3)
+    for i, (a, b) in enumerate(zip(shipped, mixed, strict=True)):
+        if i % 3 != 2:
+            assert a == b
+            continue
+        assert b["scenario"] in ("short", "long", "mixed") and b["seed"] == 50_000 + i and b["kind"] == a["kind"]
+        assert abs(b["bearing"]) <= HFOV / 2
+    assert [mixed[i]["scenario"] for i in (2, 5, 8)] == ["short", "long", "mixed"]
+    assert [mixed[i]["before_gate_m"] is None for i in (2, 5)] == [True, False]
+    held_out = frame_plan(DataParams(n_frames=12, scenario_every=3), True, KINDS, HFOV, min_distances(KINDS))
+    assert all("scenario" not in item for item in held_out)  # evaluation stays on the open protocol
+
+
+@pytest.mark.timeout(120)
+def test_a_before_gate_view_stands_in_front_of_the_gate_facing_the_target():
+    cfg = SimConfig()
+    item = {"seed": 50_005, "kind": "radio_mast", "scenario": "long", "along": 0.5, "bearing": 0.0,
+            "before_gate_m": 6.0}
+    spec = generate_world(item["seed"], item["scenario"], item["kind"], cfg)
+    gate = spec.gates[0]
+    sim = scenario_view(item, cfg)
+    try:
+        pose = sim.base.pose
+        along = math.hypot(pose.x - spec.start_pose.x, pose.y - spec.start_pose.y)
+        assert along == pytest.approx(gate.along_m - gate.depth_m / 2 - 6.0, abs=1e-6)
+        truth = sim.truth(sim.render(segmentation=True).labels)
+        assert abs(truth.target_bearing_camera) < math.radians(1.0)  # looking down the approach
+        assert truth.target_unoccluded_fraction is not None and truth.target_unoccluded_fraction < 1.0
+    finally:
+        sim.close()
+
+
+def test_a_negative_scenario_share_fails_before_rendering(tmp_path, capsys):
+    from ezreal.cli import main
+
+    assert main(["perception", "train", "--scenario-every", "-1", "--out", str(tmp_path)]) == 2
+    assert "--scenario-every" in capsys.readouterr().err and not any(tmp_path.iterdir())
