@@ -5,9 +5,11 @@ episodes fail. Pure: result rows (one dict per episode, as nav.py appends them) 
 from __future__ import annotations
 
 import csv
+import json
 import math
 from pathlib import Path
 
+from ezreal.figures import error_bars
 from ezreal.stats import bootstrap_mean_ci, wilson
 
 # The paper's figures (method §10b): RSR %, RPL m, SR %. Per scenario for the two methods the paper
@@ -203,8 +205,8 @@ def markdown(cells: list[dict], commits: list[str] | None = None, pending: int =
 
 
 def write_outputs(cells: list[dict], out: Path, commits: list[str] | None = None, pending: int = 0,
-                  durations: list[dict] | None = None) -> None:
-    """OUT/nav.md, nav.csv and nav.png."""
+                  durations: list[dict] | None = None, figures: dict | None = None) -> None:
+    """OUT/nav.md, nav.csv and (with figures) nav.json: the numbers, before any picture (plot)."""
     out.mkdir(parents=True, exist_ok=True)
     (out / "nav.md").write_text(markdown(cells, commits, pending, durations))
     with open(out / "nav.csv", "w", newline="") as f:
@@ -214,7 +216,8 @@ def write_outputs(cells: list[dict], out: Path, commits: list[str] | None = None
         for c in cells:
             w.writerow([c["method"], c["scenario"], c["episodes"], c["events"], *c["rsr"], *c["rpl_m"], *c["sr"],
                         c["time_s"][0], c["collisions"][0], *[c["outcomes"][o] for o in OUTCOMES]])
-    plot(cells, out / "nav.png")
+    if figures is not None:
+        (out / "nav.json").write_text(json.dumps(figures, indent=1))
 
 
 def plot(cells: list[dict], path: Path) -> None:
@@ -235,9 +238,10 @@ def plot(cells: list[dict], path: Path) -> None:
             for s in scenarios:
                 c = next(c for c in cells if c["method"] == method and c["scenario"] == s)
                 v, lo, hi = c[metric]
+                below, above = error_bars(v, lo, hi, scale=100.0)
                 vals.append((v or 0) * 100)
-                errs[0].append(((v or 0) - (lo or 0)) * 100)
-                errs[1].append(((hi or 0) - (v or 0)) * 100)
+                errs[0].append(below)
+                errs[1].append(above)
             ax.bar(np.arange(len(scenarios)) + i * width, vals, width, yerr=errs, capsize=2, label=method)
         ax.set_xticks(np.arange(len(scenarios)) + width * (len(methods) - 1) / 2, scenarios)
         ax.set_ylabel(label)

@@ -15,7 +15,14 @@ def wilson(successes: int, n: int) -> tuple[float | None, float | None, float | 
     denom = 1 + Z95 ** 2 / n
     centre = (p + Z95 ** 2 / (2 * n)) / denom
     half = Z95 * math.sqrt(p * (1 - p) / n + Z95 ** 2 / (4 * n * n)) / denom
-    return p, max(0.0, centre - half), min(1.0, centre + half)
+    return contain(p, max(0.0, centre - half), min(1.0, centre + half))
+
+
+def contain(value: float, lo: float | None, hi: float | None) -> tuple[float, float | None, float | None]:
+    """The interval widened, where rounding put a bound past its own value, to contain it. At k = n
+    the Wilson upper bound comes out as 0.9999999999999999 for some n; an error bar of hi - value
+    is then -1e-16, which plotting rejects, and a table would say the share is outside its interval."""
+    return (value, None if lo is None else min(lo, value), None if hi is None else max(hi, value))
 
 
 def bootstrap_mean_ci(values: list[float], resamples: int = 4000,
@@ -37,7 +44,7 @@ def bootstrap_mean_ci(values: list[float], resamples: int = 4000,
     draws = np.random.default_rng(seed).integers(0, data.size, size=(resamples, data.size))
     means = data[draws].mean(axis=1)
     lo, hi = np.quantile(means, [0.025, 0.975])
-    return m, float(lo), float(hi)
+    return contain(m, float(lo), float(hi))
 
 
 def mean_ci(values: list[float]) -> tuple[float | None, float | None, float | None]:
@@ -50,4 +57,4 @@ def mean_ci(values: list[float]) -> tuple[float | None, float | None, float | No
         return m, m, m
     sd = math.sqrt(sum((v - m) ** 2 for v in vals) / (len(vals) - 1))
     half = Z95 * sd / math.sqrt(len(vals))
-    return m, m - half, m + half
+    return contain(m, m - half, m + half)

@@ -22,6 +22,61 @@ def test_wilson_and_mean_ci():
     assert mean_ci([0.5, 40.0])[1] < 0.0  # why path lengths use the bootstrap below
 
 
+def test_intervals_always_contain_their_value():
+    # float rounding put wilson(k, k)'s upper bound at 0.9999999999999999 for 57 of these k (issue 20)
+    for k in range(1, 201):
+        p, lo, hi = wilson(k, k)
+        assert p == 1.0 and lo <= p <= hi
+        p, lo, hi = wilson(0, k)
+        assert p == 0.0 and lo <= p <= hi
+    for vals in ([0.1] * 3, [0.7] * 7, [180.0] * 50, [1e-3, 2e-3]):
+        for ci in (bootstrap_mean_ci(vals), mean_ci(vals)):
+            assert ci[1] <= ci[0] <= ci[2]
+
+
+def test_error_bars_are_never_negative():
+    from ezreal.figures import error_bars
+
+    assert error_bars(1.0, 0.8, 0.9999999999999999, 100.0) == (pytest.approx(20.0), 0.0)
+    assert error_bars(None, None, None) == (0.0, 0.0) and error_bars(0.5, None, None) == (0.0, 0.0)
+
+
+def test_a_report_at_100_and_0_percent_writes_every_file_and_prints_the_json(tmp_path, capsys):
+    from ezreal.cli import main
+
+    settings = {"encoder": "compact", "max_sim_time_s": 180.0, "config": None, "overrides": []}
+    rows = [{**_row("full", "short", k, True), **settings} for k in range(1, 25)]  # 24 of 24: the crash
+    rows += [{**_row("fixed-heading", "short", k, False, recovered=0), **settings} for k in range(1, 25)]
+    (tmp_path / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    rc = main(["bench", "nav", "--report-only", "--json", "--seeds", "24", "--scenarios", "short",
+               "--methods", "full,fixed-heading", "--out", str(tmp_path)])
+    assert rc == 0
+    figures = json.loads(capsys.readouterr().out)
+    full = next(c for c in figures["cells"] if c["method"] == "full" and c["scenario"] == "short")
+    assert full["sr"][0] == 1.0 and full["sr"][2] >= 1.0
+    for name in ("nav.md", "nav.csv", "nav.json", "nav.png"):
+        assert (tmp_path / name).stat().st_size > 0
+    assert json.loads((tmp_path / "nav.json").read_text()) == figures
+
+
+def test_a_plotting_error_is_a_warning_after_the_figures(tmp_path, capsys, monkeypatch):
+    from ezreal.bench import nav
+    from ezreal.cli import main
+
+    def broken(cells, path):
+        raise ValueError("'yerr' must not contain negative values")
+
+    monkeypatch.setattr(nav, "plot", broken)
+    settings = {"encoder": "compact", "max_sim_time_s": 180.0, "config": None, "overrides": []}
+    (tmp_path / "episodes.jsonl").write_text(json.dumps({**_row("full", "short", 1, True), **settings}) + "\n")
+    rc = main(["bench", "nav", "--report-only", "--json", "--seeds", "1", "--scenarios", "short",
+               "--methods", "full", "--out", str(tmp_path)])
+    out, err = capsys.readouterr()
+    assert rc == 0 and json.loads(out)["episodes"] == 1
+    assert "could not write" in err and "nav.png" in err and "yerr" in err
+    assert (tmp_path / "nav.md").exists() and not (tmp_path / "nav.png").exists()
+
+
 def test_bootstrap_mean_ci_stays_inside_the_data_and_is_reproducible():
     skewed = [0.5, 0.7, 1.0, 1.2, 40.0]  # many short recoveries, one sprawl
     m, lo, hi = bootstrap_mean_ci(skewed)

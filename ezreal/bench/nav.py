@@ -3,7 +3,8 @@
 Scenarios short / long / mixed x K seeds x methods, each episode the real services over Zenoh in
 lockstep (ezreal.episode_runner), episodes in parallel. Resumable: one JSON line per finished
 episode is appended to OUT/episodes.jsonl and a rerun skips what is there. Writes OUT/nav.md,
-OUT/nav.csv and OUT/nav.png: RSR, RPL (m), SR, mean time and collisions, each with a 95 % CI.
+OUT/nav.csv, OUT/nav.json (what --json prints) and OUT/nav.png: RSR, RPL (m), SR, mean time and
+collisions, each with a 95 % CI. The numbers come first; a plotting error only warns.
 """
 
 from __future__ import annotations
@@ -17,7 +18,8 @@ from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 
 from ezreal.common import add_config_arguments
-from ezreal.nav_report import aggregate, by_duration, event_details, write_outputs
+from ezreal.figures import save_figure
+from ezreal.nav_report import aggregate, by_duration, event_details, plot, write_outputs
 from ezreal.provenance import git_commit
 
 # Method -> how the stack is configured. Fixed-Heading: keep the last observed direction, no
@@ -182,12 +184,15 @@ def _run(args: argparse.Namespace) -> int:
             for r in done.values() if r["method"] in methods and r["scenario"] in scenarios and r["seed"] in seeds]
     cells = aggregate(rows, methods, scenarios, pooled=True)
     commits = sorted({str(r.get("commit", "unknown")) for r in rows})
-    write_outputs(cells, args.out, commits, pending, by_duration(rows, methods))
     faults = sum(1 for r in rows if r.get("fault"))
+    figures = {"cells": cells, "episodes": len(rows), "faults": faults, "commits": commits, "pending": pending}
+    # The numbers first (files, then stdout), the picture last: a plotting error costs only the picture.
+    write_outputs(cells, args.out, commits, pending, by_duration(rows, methods), figures)
     if args.json:
-        print(json.dumps({"cells": cells, "episodes": len(rows), "faults": faults, "commits": commits,
-                          "pending": pending}))
+        print(json.dumps(figures), flush=True)
     else:
-        print((args.out / "nav.md").read_text())
-        print(f"wrote {args.out / 'nav.md'}, nav.csv, nav.png")
+        print((args.out / "nav.md").read_text(), flush=True)
+    drawn = save_figure(lambda p: plot(cells, p), args.out / "nav.png")
+    if not args.json:
+        print(f"wrote {args.out / 'nav.md'}, nav.csv, nav.json" + (", nav.png" if drawn else ""))
     return 1 if faults == len(rows) and rows else 0

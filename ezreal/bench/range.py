@@ -22,7 +22,8 @@ tinted, the ambient fill scaled, and the camera's exposure varied (ezreal/range_
 
 Writes OUT/range.md (e_avg per encoder/variant and distance beside the paper's numbers, detection
 rates, per-target figures), OUT/range.csv (one row per view per encoder per variant), OUT/range.png
-(e_avg against distance, one line per variant, one panel per encoder). --json prints one object.
+(e_avg against distance, one line per variant, one panel per encoder) and OUT/range.json, the object
+--json prints (written and printed before the picture: a plotting error is only a warning).
 """
 
 from __future__ import annotations
@@ -42,6 +43,7 @@ from typing import Any
 import numpy as np
 
 from ezreal import range_eval as rev
+from ezreal.figures import save_figure
 from ezreal.provenance import git_commit
 
 # World seeds disjoint from the compact encoder's training (0..), held-out (100_000..) and calibration
@@ -662,18 +664,21 @@ def _run(args: argparse.Namespace) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "range.md").write_text(markdown(cells, rows, encoders, variants, distances, meta))
     write_csv(rows, args.out / "range.csv")
-    plot(cells, encoders, variants, distances, args.out / "range.png")
+    summary = {**figures(cells, encoders, variants, distances), "views": len(views),
+               "views_per_cell": args.views, "targets": targets, "distances_m": distances,
+               "cost": cost, "wall_s": round(wall, 2), "commit": meta["commit"], "thresholds": thresholds,
+               "command": meta["command"], "out": str(args.out)}
+    (args.out / "range.json").write_text(json.dumps(summary, indent=1))
+    # The numbers first, the picture last: a plotting error costs only the picture (a warning).
     if args.json:
-        print(json.dumps({**figures(cells, encoders, variants, distances), "views": len(views),
-                          "views_per_cell": args.views, "targets": targets, "distances_m": distances,
-                          "cost": cost, "wall_s": round(wall, 2), "commit": meta["commit"], "thresholds": thresholds,
-                          "command": meta["command"], "out": str(args.out)}))
-    else:
+        print(json.dumps(summary), flush=True)
+    save_figure(lambda p: plot(cells, encoders, variants, distances, p), args.out / "range.png")
+    if not args.json:
         print((args.out / "range.md").read_text())
         for e in encoders:
             c = cost.get(e, {})
             print(f"{e}: {_f(c.get('frames_per_s'), 1)} frames/s (full pipeline), "
                   f"{_f(c.get('views_per_s_all_variants'), 1)} views/s with all {len(variants)} variants")
         print(f"render: {_f(cost.get('render_views_per_s'), 1)} views/s; wall {wall:.0f} s")
-        print(f"wrote {args.out / 'range.md'}, range.csv, range.png")
+        print(f"wrote {args.out / 'range.md'}, range.csv, range.json, range.png")
     return 0
