@@ -81,6 +81,20 @@ class EpisodeRecorder:
                                        tuple(ev.target_position), ev.target_distance, ev.target_visible_px,
                                        ev.collisions))
 
+    def terminal(self) -> dict | None:
+        """The first transition into ARRIVED or TIMEOUT (its seq, t, reason), if there was one."""
+        with self._lock:
+            return next((dict(t) for t in self.log.transitions if t["to"] in ("ARRIVED", "TIMEOUT")), None)
+
+    def newest_t(self) -> float:
+        with self._lock:
+            return self.log.steps[-1].t if self.log.steps else -math.inf
+
+    def cut_after(self, t: float) -> None:
+        """Drop the steps after sim time t: the episode ends at a frame its own course decides."""
+        with self._lock:
+            self.log.steps = [s for s in self.log.steps if s.t <= t + 1e-6]
+
     def on_target(self, obs: m.TargetObservation) -> None:
         with self._lock:
             self.log.perception[obs.seq] = (obs.visibility, obs.bearing_world)

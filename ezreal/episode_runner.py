@@ -45,6 +45,11 @@ class EpisodeSpec:
     planner_args: list[str] = field(default_factory=list)
     max_sim_time_s: float = 240.0
     wall_timeout_s: float = 1800.0
+    # Sim seconds recorded after the planner's terminal state (ARRIVED/TIMEOUT): the base's stop
+    # ramp. The log is cut there, at a frame the episode decides, not at whichever frame the
+    # simulator had reached when this process next polled (that made the final pose, and SR at the
+    # 5 m edge, depend on the machine's speed).
+    settle_s: float = 2.0
     config: str | None = None
     overrides: list[str] = field(default_factory=list)
 
@@ -119,22 +124,23 @@ def run_episode(spec: EpisodeSpec, out: Path, progress: Callable[[str], None] | 
                                            "--target", kind, "--max-sim-time", str(spec.max_sim_time_s)])
             start = time.monotonic()
             last_goal = 0.0
+            terminal: dict | None = None  # the transition into ARRIVED/TIMEOUT
             while not ended.is_set():
                 _check(launcher)
                 now = time.monotonic()
                 if now - last_goal > 1.0:  # late joiners (a restarted service) get the goal again
                     goal_pub.put(goal)
                     last_goal = now
-                st = recorder.last_state
-                if st is not None and st.state in ("ARRIVED", "TIMEOUT"):
-                    recorder.log.end_reason = f"planner {st.state}: {st.reason}"
+                if terminal is None and (terminal := recorder.terminal()) is not None:
+                    recorder.log.end_reason = f"planner {terminal['to']}: {terminal['reason']}"
+                if terminal is not None and recorder.newest_t() >= terminal["t"] + spec.settle_s - 1e-6:
                     break
                 if now - start > spec.wall_timeout_s:
                     recorder.log.end_reason = f"wall-clock timeout {spec.wall_timeout_s:.0f} s"
                     break
                 if progress is not None:
                     progress(_progress_line(recorder))
-                ended.wait(0.5)
+                ended.wait(0.05 if terminal is not None else 0.5)
             if ended.is_set() and not recorder.log.end_reason:
                 recorder.log.end_reason = f"sim time limit {spec.max_sim_time_s:.0f} s"
             time.sleep(0.3)  # let the last messages land
@@ -143,6 +149,8 @@ def run_episode(spec: EpisodeSpec, out: Path, progress: Callable[[str], None] | 
             services_health = {f"{e['role']}/{e['impl']}": e["health"] for e in collect_health(session, ROBOT, 1.0)}
             bus.close()
             recorder_health = bus.health.snapshot(0.0)
+    if terminal is not None:  # after the bus closed: no step can land behind the cut
+        recorder.cut_after(terminal["t"] + spec.settle_s)
     polygons = target_polygons(world)
     for st in recorder.log.steps:
         st.surface_distance = distance_to_polygons(st.x, st.y, polygons)

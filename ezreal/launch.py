@@ -19,9 +19,12 @@ from pathlib import Path
 
 def service_env(extra: dict[str, str] | None = None) -> dict[str, str]:
     """Environment for a service process: headless GL, one thread per numeric library, so several
-    services share two cores without oversubscription."""
+    services share two cores without oversubscription (and a float reduction is summed in the same
+    order every run), and a fixed hash seed, so nothing that iterates a set of strings can make two
+    runs of a lockstep episode differ."""
     env = dict(os.environ)
     env.setdefault("MUJOCO_GL", "egl")
+    env.setdefault("PYTHONHASHSEED", "0")
     for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "LP_NUM_THREADS"):
         env.setdefault(var, "1")
     env.setdefault("PYTHONUNBUFFERED", "1")

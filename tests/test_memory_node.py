@@ -173,3 +173,24 @@ def test_garbage_input_and_an_unwritable_state_dir_never_stop_the_service(graph,
     assert node.ctx.health.decode_errors >= 1
     assert node.ctx.health.extra["store_write_errors"] >= 1
     assert t.error is None and t.thread.is_alive()
+
+
+def test_a_repeated_observation_gets_the_same_heading_and_changes_nothing(graph, tmp_path):
+    """Perception answers a frame the simulator re-sent with the observation it already published;
+    observing it twice moved the smoothed live direction, so the heading depended on how often a
+    frame was re-sent (issue 21)."""
+    cfg = CFG.model_copy(update={"fusion": CFG.fusion.model_copy(update={"live_smoothing": 0.5})})
+    drv = Driver(graph)
+    node = FusedMemoryNode(cfg, tmp_path)
+    graph.start(node, robot=ROBOT)
+    assert wait_for(drv.ready)
+    drv.step(obs(0, 0.0, math.radians(0)))
+    first = drv.step(obs(1, 0.1, math.radians(40)))
+    drv.got.clear()
+    drv.pub.put(obs(1, 0.1, math.radians(40)))  # the same frame again
+    assert wait_for(lambda: len(drv.collect()) == 1, 5.0)
+    assert drv.got[0].bearing_world == first.bearing_world and drv.got[0].seq == 1
+    assert node.ctx.health.extra["observations"] == 2 and node.ctx.health.extra["duplicate_observations"] == 1
+    nxt = drv.step(obs(2, 0.2, math.radians(40)))
+    # the repeat did not count as a frame: smoothing moved on from the first answer to frame 1 only
+    assert math.degrees(nxt.bearing_world) == pytest.approx((40 + math.degrees(first.bearing_world)) / 2, abs=0.5)

@@ -87,3 +87,49 @@ def test_cli_flags_map_to_config():
                                                     no_amplification=True, no_fusion=True))
     assert pc.encoder == "compact" and pc.impl == "whole-image" and pc.direction.refined
     assert not pc.fusion.amplification and not pc.fusion.hierarchical
+
+
+def test_lockstep_waits_for_the_frames_own_odom_and_camera_model_and_answers_resent_frames_from_cache(graph):
+    """Frame 0 used to be processed at once when its odometry and camera/info were still in flight
+    (nothing of their kind had arrived yet): identity pose and default intrinsics, a different first
+    keyframe from one run to the next (issue 21)."""
+    node = build_node(_args(), load_config())
+    graph.start(node, clock_kind="sim")
+    bus = Bus(graph.session(), "test", HealthCounters("t", "x"))
+    targets = bus.subscribe("perception/target", depth=8)
+    pubs = {s: bus.publisher(s) for s in ("camera/rgb", "camera/info", "camera/depth", "camera/segmentation",
+                                          "odom", "goal")}
+    try:
+        assert wait_for(lambda: all(p.has_subscribers() for p in pubs.values()), 15)
+        pubs["goal"].put(m.Goal(prompt="a red water tower", target_kind="water_tower"))
+        assert wait_for(lambda: node.ctx.health.extra.get("goal") == "a red water tower", 10)
+        W, H = 640, 480
+        K = CameraIntrinsics.from_vfov(W, H, 50.0)
+        labels = np.zeros((H, W), np.uint8)
+        labels[120:200, 60:100] = 7
+        rgb = np.zeros((H, W, 3), np.uint8)
+        pubs["camera/segmentation"].put(m.Segmentation(seq=0, stamp=0.0, labels=labels, classes=CLASSES))
+        pubs["camera/depth"].put(m.DepthImage(seq=0, stamp=0.0, depth=np.full((H, W), 9.0, np.float32)))
+        pubs["camera/rgb"].put(m.Image.from_array(rgb, seq=0, stamp=0.0))
+        # odometry and the camera model come late: the frame must wait for them
+        assert not wait_for(lambda: targets.latest() is not None, 0.5)
+        pose = SE3(np.array([3.0, -4.0, 0.0]), quat_from_yaw(1.2))
+        pubs["odom"].put(m.Odometry(seq=0, stamp=0.0, frame_id="odom", pose=m.Pose.from_se3(pose)))
+        assert not wait_for(lambda: targets.latest() is not None, 0.3)
+        T_bc = camera_pose_in_base((0.25, 0.0, 0.55))
+        pubs["camera/info"].put(m.CameraInfo(width=W, height=H, K=tuple(K.K.ravel()),
+                                             T_base_camera=m.Pose.from_se3(T_bc)))
+        assert wait_for(lambda: targets.latest() is not None, 10)
+        obs = targets.latest()
+        assert obs.seq == 0 and obs.robot_pose.position == (3.0, -4.0, 0.0)
+        assert node.counts["no_odom"] == 0 and node.counts["default_intrinsics"] == 0
+        assert node.counts["lockstep_aux_timeouts"] == 0
+        # the simulator re-sends frame 0 while it waits for its command: the same answer, not recomputed
+        targets.drain()
+        pubs["camera/rgb"].put(m.Image.from_array(rgb, seq=0, stamp=0.0))
+        assert wait_for(lambda: node.counts["resent_frames"] == 1, 10)
+        assert wait_for(lambda: targets.latest() is not None, 5)
+        again = targets.latest()
+        assert again.seq == 0 and again.latency_ms == obs.latency_ms and node.counts["frames"] == 1
+    finally:
+        bus.close()

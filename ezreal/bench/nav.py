@@ -5,6 +5,10 @@ lockstep (ezreal.episode_runner), episodes in parallel. Resumable: one JSON line
 episode is appended to OUT/episodes.jsonl and a rerun skips what is there. Writes OUT/nav.md,
 OUT/nav.csv, OUT/nav.json (what --json prints) and OUT/nav.png: RSR, RPL (m), SR, mean time and
 collisions, each with a 95 % CI. The numbers come first; a plotting error only warns.
+
+--repeat N runs every planned episode N times in all (the extra runs in the episode's folder as
+repeat-2, ..., with their own OUT/repeats.jsonl, out of the table) and reports per episode whether
+the runs agree: same steps, poses bit for bit, same behaviour transitions (ezreal.determinism).
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 
 from ezreal.common import add_config_arguments
+from ezreal.determinism import compare_runs, describe
 from ezreal.figures import save_figure
 from ezreal.nav_report import aggregate, by_duration, event_details, plot, write_outputs
 from ezreal.provenance import git_commit
@@ -52,6 +57,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--report-only", action="store_true",
                    help="write the tables from the episodes already in OUT/episodes.jsonl, run none "
                         "(a long run's interim figures, while it goes on or after it was stopped)")
+    p.add_argument("--repeat", type=int, default=1, metavar="N",
+                   help="run every episode N times in all and report whether the runs agree bit for bit "
+                        "(lockstep determinism; the extra runs are not part of the table; default 1)")
     add_config_arguments(p)  # e.g. the long-occlusion study: --set sim.scenario.long_range_s=[10.5,16]
     p.set_defaults(func=_run)
 
@@ -60,13 +68,15 @@ def _key(method: str, scenario: str, seed: int) -> str:
     return f"{method}/{scenario}/{seed}"
 
 
-def _load(path: Path) -> dict[str, dict]:
+def _load(path: Path, with_repeat: bool = False) -> dict[str, dict]:
+    """Stored rows by method/scenario/seed (and /repeat for OUT/repeats.jsonl)."""
     done = {}
     if path.exists():
         for line in path.read_text().splitlines():
             try:
                 row = json.loads(line)
-                done[_key(row["method"], row["scenario"], row["seed"])] = row
+                key = _key(row["method"], row["scenario"], row["seed"])
+                done[f"{key}/{row['repeat']}" if with_repeat else key] = row
             except (ValueError, KeyError):
                 continue  # a line cut by a crash: that episode runs again
     return done
@@ -101,14 +111,14 @@ def plan_episodes(stored: dict[str, dict], methods: list[str], scenarios: list[s
     return done, todo
 
 
-def _one(method: str, scenario: str, seed: int, args: argparse.Namespace, commit: str) -> dict:
+def _one(method: str, scenario: str, seed: int, args: argparse.Namespace, commit: str, repeat: int = 1) -> dict:
     from ezreal.episode_runner import EpisodeSpec, SystemFault, run_episode
 
     m = METHODS[method]
     spec = EpisodeSpec(seed=seed, scenario=scenario, encoder=args.encoder, memory_impl=m["memory_impl"],
                        planner_args=m["planner_args"], max_sim_time_s=args.max_sim_time, config=args.config,
                        overrides=list(args.overrides))
-    out = _episode_dir(args.out, method, scenario, seed)
+    out = _episode_dir(args.out, method, scenario, seed, repeat)
     t0 = time.monotonic()
     try:
         r = run_episode(spec, out)
@@ -123,11 +133,41 @@ def _one(method: str, scenario: str, seed: int, args: argparse.Namespace, commit
             "recovered": sum(1 for e in events if e["recovered"]),
             "recovery_paths_m": [e["recovery_path_m"] for e in events if e["recovered"]],
             "end_reason": r.get("end_reason"), "wall_s": round(time.monotonic() - t0, 1), **event_details(r),
-            **_settings(args), "commit": commit}
+            **_settings(args), "commit": commit, "repeat": repeat}
 
 
-def _episode_dir(out: Path, method: str, scenario: str, seed: int) -> Path:
-    return out / "episodes" / method / f"{scenario}-{seed}"
+def _episode_dir(out: Path, method: str, scenario: str, seed: int, repeat: int = 1) -> Path:
+    """An episode's folder; its repeated runs (--repeat) are folders inside it."""
+    first = out / "episodes" / method / f"{scenario}-{seed}"
+    return first if repeat == 1 else first / f"repeat-{repeat}"
+
+
+def plan_repeats(stored: dict[str, dict], episodes: list[tuple[str, str, int]], repeat: int,
+                 settings: dict) -> list[tuple[str, str, int, int]]:
+    """The repeated runs (method, scenario, seed, r >= 2) not yet stored with these settings."""
+    def done(key: str) -> bool:
+        return key in stored and all(stored[key].get(f) == v for f, v in settings.items())
+
+    return [(m, s, k, r) for m, s, k in episodes for r in range(2, repeat + 1) if not done(f"{_key(m, s, k)}/{r}")]
+
+
+def repeat_verdicts(out: Path, episodes: list[tuple[str, str, int]], repeat: int) -> list[dict]:
+    """Each repeated run against the episode's first run, where both finished."""
+    verdicts = []
+    for m, s, k in episodes:
+        for r in range(2, repeat + 1):
+            a, b = _episode_dir(out, m, s, k), _episode_dir(out, m, s, k, r)
+            if (a / "steps.json").exists() and (b / "steps.json").exists():
+                verdicts.append({"method": m, "scenario": s, "seed": k, "repeat": r, **compare_runs(a, b)})
+    return verdicts
+
+
+def repeat_markdown(verdicts: list[dict]) -> str:
+    same = sum(v["identical"] for v in verdicts)
+    lines = [f"## Determinism: {same} of {len(verdicts)} repeated runs identical to the first", "",
+             "| method | scenario | seed | run | verdict |", "|---|---|---|---|---|"]
+    lines += [f"| {v['method']} | {v['scenario']} | {v['seed']} | {v['repeat']} | {describe(v)} |" for v in verdicts]
+    return "\n".join(lines) + "\n"
 
 
 def _with_event_details(row: dict, out: Path) -> dict:
@@ -156,23 +196,39 @@ def _run(args: argparse.Namespace) -> int:
     path = args.out / "episodes.jsonl"
     seeds = range(args.seed_start, args.seed_start + args.seeds)
     done, todo = plan_episodes(_load(path), methods, scenarios, seeds, _settings(args))
+    if args.repeat < 1:
+        print("ezreal bench nav: --repeat must be at least 1", file=sys.stderr)
+        return 2
+    planned = [(m, s, k) for k in seeds for s in scenarios for m in methods]
+    repeats_path = args.out / "repeats.jsonl"
+    stored_repeats = _load(repeats_path, with_repeat=True)
+    repeat_todo = plan_repeats(stored_repeats, planned, args.repeat, _settings(args))
     pending = len(todo) if args.report_only else 0
     if args.report_only:
-        todo = []
+        todo, repeat_todo = [], []
     commit = git_commit()
-    total = len(todo)
+    # A repeated run right after its first: with two jobs the pair runs side by side, so the
+    # comparison also covers an episode sharing the cores with another.
+    runs = [(m, s, k, 1) for m, s, k in todo]
+    for m, s, k, r in repeat_todo:
+        after = next((i for i, run in enumerate(runs) if run[:3] == (m, s, k) and run[3] < r), None)
+        runs.insert(len(runs) if after is None else after + 1 + (r - 2), (m, s, k, r))
+    total = len(runs)
     lock = threading.Lock()
     t0 = time.monotonic()
     finished = 0
-    print(f"bench nav: {len(done)} episodes already done, {total} to run with {args.jobs} job(s)", file=sys.stderr)
+    print(f"bench nav: {len(done)} episodes already done, {len(todo)} to run"
+          + (f" and {len(repeat_todo)} repeated run(s)" if repeat_todo else "") + f" with {args.jobs} job(s)",
+          file=sys.stderr)
     with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
-        futures = [pool.submit(_one, m, s, k, args, commit) for m, s, k in todo]
+        futures = [pool.submit(_one, m, s, k, args, commit, r) for m, s, k, r in runs]
         for fut in as_completed(futures):
             row = fut.result()
             with lock:
-                with open(path, "a") as f:
+                with open(path if row["repeat"] == 1 else repeats_path, "a") as f:
                     f.write(json.dumps(row) + "\n")
-                done[_key(row["method"], row["scenario"], row["seed"])] = row
+                if row["repeat"] == 1:
+                    done[_key(row["method"], row["scenario"], row["seed"])] = row
                 finished += 1
                 elapsed = time.monotonic() - t0
                 eta = elapsed / finished * (total - finished)
@@ -186,12 +242,19 @@ def _run(args: argparse.Namespace) -> int:
     commits = sorted({str(r.get("commit", "unknown")) for r in rows})
     faults = sum(1 for r in rows if r.get("fault"))
     figures = {"cells": cells, "episodes": len(rows), "faults": faults, "commits": commits, "pending": pending}
+    if args.repeat > 1:
+        verdicts = repeat_verdicts(args.out, planned, args.repeat)
+        figures["repeats"] = verdicts
+        figures["repeats_identical"] = sum(v["identical"] for v in verdicts)
+        (args.out / "repeat.md").write_text(repeat_markdown(verdicts))
     # The numbers first (files, then stdout), the picture last: a plotting error costs only the picture.
     write_outputs(cells, args.out, commits, pending, by_duration(rows, methods), figures)
     if args.json:
         print(json.dumps(figures), flush=True)
     else:
         print((args.out / "nav.md").read_text(), flush=True)
+        if args.repeat > 1:
+            print((args.out / "repeat.md").read_text(), flush=True)
     drawn = save_figure(lambda p: plot(cells, p), args.out / "nav.png")
     if not args.json:
         print(f"wrote {args.out / 'nav.md'}, nav.csv, nav.json" + (", nav.png" if drawn else ""))

@@ -8,6 +8,10 @@
   any moment loses at most the observation being processed.
 - On start the persisted window is restored; a corrupt file is quarantined, logged and counted
   (health extra `store_corrupt`), and the service starts empty instead of crashing.
+- A repeated observation (the same seq, stamp and prompt as the one before: perception answering a
+  frame the simulator re-sent in lockstep) is answered with the heading already published for it
+  and counted (extra `duplicate_observations`); observing it again would move the smoothed live
+  direction, so the heading would depend on how often a frame happened to be re-sent.
 - goal: a new prompt or episode clears the window.
 - ezreal/<robot>/memory/reid: a callback queryable doing only quick work (a few hundred dot products
   against an immutable snapshot of the descriptors). A malformed query gets reply_err with the
@@ -66,7 +70,7 @@ class MemoryNode(Node):
         self.ctx = ctx
         self._rlog = RateLimitedLog(ctx.log)
         for name in ("observations", "keyframes_added", "window_resets", "store_restored", "store_corrupt",
-                     "store_write_errors", "observe_errors", "reid_queries", "reid_errors"):
+                     "store_write_errors", "observe_errors", "reid_queries", "reid_errors", "duplicate_observations"):
             self._set(name, 0)
         self.store = WindowStore(self.state_file, fsync=self.cfg.store.fsync)
         self._set("state_file", str(self.state_file))
@@ -84,6 +88,7 @@ class MemoryNode(Node):
             ctx.log.error("window file %s unusable (%s); moved to %s; starting empty", self.state_file,
                           loaded.reason, loaded.quarantined_to or "<could not move>")
         self.core = make_core(self.impl, self.cfg, loaded.state)
+        self._last: tuple[tuple, Heading] | None = None  # (observation key, the heading that answered it)
         self._set("keyframes", len(self.core.window))
         self.targets = ctx.bus.subscribe("perception/target", depth=self.cfg.node.inbox_depth)
         self.goals = ctx.bus.subscribe("goal", depth=8)
@@ -118,9 +123,19 @@ class MemoryNode(Node):
             self._count("window_resets")
             self.ctx.log.info("window cleared: %s", reset)
         if (core.prompt, core.episode_id) != before:
+            self._last = None  # a new episode's frame 0 is no repeat of the old one's
             self._persist()
 
     def _on_observation(self, obs: TargetObservation) -> Heading:
+        key = (obs.seq, obs.stamp, obs.prompt)
+        if self._last is not None and self._last[0] == key:
+            self._count("duplicate_observations")
+            return self._last[1]
+        heading = self._observe(obs)
+        self._last = (key, heading)
+        return heading
+
+    def _observe(self, obs: TargetObservation) -> Heading:
         t0 = time.perf_counter()
         self._count("observations")
         try:

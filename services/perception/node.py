@@ -7,9 +7,15 @@ Out: perception/saliency (every level, raw and fused) and perception/target (Tar
 - Latest frame only: the image inbox is read with take(), so a slow encoder skips stale frames
   instead of working through a queue of them.
 - Odometry, depth and segmentation are matched to the image by seq (the simulator publishes them
-  with the image's seq); they are kept in small dicts by seq. The node waits up to
-  node.aux_wait_ms for a missing one, then falls back to the newest (odom) or goes without (depth),
-  and counts it.
+  with the image's seq); they are kept in small dicts by seq. Live, the node waits up to
+  node.aux_wait_ms for a missing one (one of a kind that has arrived before), then falls back to the
+  newest (odom) or goes without (depth), and counts it.
+- Lockstep (--clock sim): a frame is processed only once everything it depends on is in: its own
+  odom, depth (with node.use_depth) and segmentation (oracle), and camera/info, whether or not one
+  of them has ever arrived (frame 0 raced its odometry and camera model before, issue 21). The wait
+  is bounded by node.lockstep_aux_wait_ms, counted (lockstep_aux_timeouts, lockstep_missing). A
+  frame the simulator re-sends while it waits for its command is answered with the observation
+  already computed for it (resent_frames), never computed twice.
 - Every image that arrives while a goal is set gets exactly one perception/target (lockstep: the
   simulator waits for the planner, which waits for perception). A frame that cannot be processed
   (e.g. a prompt the compact encoder has no word for) yields an "occluded" observation, logged and
@@ -81,6 +87,8 @@ class PerceptionNode(Node):
 
         torch.set_num_threads(self.pc.torch_threads)
         cv2.setNumThreads(self.pc.torch_threads)
+        if ctx.clock.kind == "sim":  # lockstep: the same frame gives the same scores, run after run
+            torch.use_deterministic_algorithms(True, warn_only=True)
         self.pipeline = Pipeline(make_encoder(self.encoder_name, self.pc), self.options)
         bus = ctx.bus
         n = self.pc.node.seq_buffer
@@ -96,10 +104,15 @@ class PerceptionNode(Node):
             bus.subscribe("camera/segmentation", depth=1, on_message=self.seg.put)
         self.pub_target = bus.publisher("perception/target")
         self.pub_saliency = bus.publisher("perception/saliency") if self.pc.node.publish_saliency else None
+        self.lockstep = ctx.clock.kind == "sim"
         self.counts = {"frames": 0, "frames_without_goal": 0, "odom_fallback": 0, "no_odom": 0,
-                       "no_depth_for_seq": 0, "no_seg_for_seq": 0, "failed_frames": 0, "default_intrinsics": 0}
+                       "no_depth_for_seq": 0, "no_seg_for_seq": 0, "failed_frames": 0, "default_intrinsics": 0,
+                       "lockstep_aux_timeouts": 0, "resent_frames": 0}
+        self.lockstep_missing: dict[str, int] = {}
+        self._answer: tuple[tuple, list[tuple[Any, Any]]] | None = None  # (frame key, what went out)
         self._rlog = RateLimitedLog(ctx.log)
-        ctx.health.extra.update(encoder=self.encoder_name, impl=self.impl, counts=self.counts)
+        ctx.health.extra.update(encoder=self.encoder_name, impl=self.impl, counts=self.counts,
+                                lockstep_missing=self.lockstep_missing)
 
     # --- step ----------------------------------------------------------------------------------
     def step(self) -> None:
@@ -113,8 +126,10 @@ class PerceptionNode(Node):
         if goal is None:
             self.counts["frames_without_goal"] += 1
             return
-        self.counts["frames"] += 1
         seq = int(img.seq)
+        if self._resent(img, goal):
+            return
+        self.counts["frames"] += 1
         odom, depth, seg = self._wait_aux(seq)
         rgb = img.to_array()
         K, T_base_cam = self._camera(rgb.shape[1], rgb.shape[0])
@@ -126,7 +141,8 @@ class PerceptionNode(Node):
         except Exception as exc:
             self.counts["failed_frames"] += 1
             self._rlog.warning("pipeline", "frame %d: perception failed (%r); publishing 'occluded'", seq, exc)
-            self.pub_target.put(self._blind(img, goal, K, T_base_cam, T_world_base, frame_id, t0))
+            blind = self._blind(img, goal, K, T_base_cam, T_world_base, frame_id, t0)
+            self._publish(img, goal, [(self.pub_target, blind)])
             return
         d, bearing_world = self._world(K, T_base_cam, T_world_base, res.anchor_pixel)
         dep = None
@@ -138,11 +154,13 @@ class PerceptionNode(Node):
         except ValueError as exc:  # e.g. a non-finite statistic: never go silent in lockstep
             self.counts["failed_frames"] += 1
             self._rlog.warning("message", "frame %d: bad observation (%r); publishing 'occluded'", seq, exc)
-            self.pub_target.put(self._blind(img, goal, K, T_base_cam, T_world_base, frame_id, t0))
+            blind = self._blind(img, goal, K, T_base_cam, T_world_base, frame_id, t0)
+            self._publish(img, goal, [(self.pub_target, blind)])
             return
-        self.pub_target.put(obs)
+        out: list[tuple[Any, Any]] = [(self.pub_target, obs)]
         if self.pub_saliency is not None:
-            self.pub_saliency.put(saliency_message(res, seq, img.stamp, goal.prompt))
+            out.append((self.pub_saliency, saliency_message(res, seq, img.stamp, goal.prompt)))
+        self._publish(img, goal, out)
         self.ctx.health.latency(latency)
         self.ctx.health.extra["last_timing_ms"] = {k: round(v, 2) for k, v in res.timing.items()}
 
@@ -161,17 +179,60 @@ class PerceptionNode(Node):
         )
 
     # --- helpers -------------------------------------------------------------------------------
+    @staticmethod
+    def _frame_key(img: m.Image, goal: m.Goal) -> tuple:
+        return int(img.seq), float(img.stamp), goal.episode_id or goal.prompt
+
+    def _publish(self, img: m.Image, goal: m.Goal, out: list[tuple[Any, Any]]) -> None:
+        for pub, msg in out:
+            pub.put(msg)
+        self._answer = (self._frame_key(img, goal), out)
+
+    def _resent(self, img: m.Image, goal: m.Goal) -> bool:
+        """Lockstep: the simulator re-sends frame k while it waits for command k. Answer it with what
+        went out for it (the planner may have lost it); computing it again would cost a frame's work
+        and hand memory a second observation of the same instant."""
+        if not self.lockstep or self._answer is None:
+            return False
+        key, out = self._answer
+        if self._frame_key(img, goal) != key:
+            return False
+        self.counts["resent_frames"] += 1
+        for pub, msg in out:
+            pub.put(msg)
+        return True
+
+    def _missing(self, seq: int, odom: Any, depth: Any, seg: Any) -> list[str]:
+        """What frame seq still lacks. Lockstep: everything it depends on, arrived before or not.
+        Live: only kinds that have arrived before (a camera without depth is not waited for)."""
+        if self.lockstep:
+            return [name for name, absent in (
+                ("odom", odom is None), ("depth", self.pc.node.use_depth and depth is None),
+                ("segmentation", self.needs_seg and seg is None), ("camera_info", self.info.latest() is None),
+            ) if absent]
+        return [name for name, absent in (
+            ("odom", odom is None and self.odom.newest is not None),
+            ("depth", depth is None and self.depth.newest is not None),
+            ("segmentation", self.needs_seg and seg is None),
+        ) if absent]
+
     def _wait_aux(self, seq: int) -> tuple[Any, Any, Any]:
         # In lockstep nothing runs against the wall clock: wait as long as it takes (bounded), since a
         # frame processed without its own depth/odom would make the episode depend on machine load.
-        wait_ms = self.pc.node.lockstep_aux_wait_ms if self.ctx.clock.kind == "sim" else self.pc.node.aux_wait_ms
+        wait_ms = self.pc.node.lockstep_aux_wait_ms if self.lockstep else self.pc.node.aux_wait_ms
         deadline = time.monotonic() + wait_ms / 1e3
         while True:
             odom, depth, seg = self.odom.get(seq), self.depth.get(seq), self.seg.get(seq)
-            missing = ((odom is None and self.odom.newest is not None)
-                       or (depth is None and self.depth.newest is not None)
-                       or (self.needs_seg and seg is None))
-            if not missing or time.monotonic() >= deadline or self.ctx.stop.is_set():
+            missing = self._missing(seq, odom, depth, seg)
+            if not missing or self.ctx.stop.is_set():
+                break
+            if time.monotonic() >= deadline:
+                if self.lockstep:
+                    self.counts["lockstep_aux_timeouts"] += 1
+                    for name in missing:
+                        self.lockstep_missing[name] = self.lockstep_missing.get(name, 0) + 1
+                    self._rlog.warning("lockstep", "frame %d: still no %s after %.0f ms; processing without",
+                                       seq, ", ".join(missing), wait_ms)
                 break
             time.sleep(0.002)
         if odom is None:
