@@ -302,6 +302,13 @@ class TargetObservation(Message):
     latency_ms: NonNegFinite = 0.0
     depth_at_anchor: NonNegFinite | None = None
     fills_view: bool = False
+    # The target's own pixels: the finest tiles under the anchor, best raw score first, as pixel
+    # boxes (x0, y0, x1, y1) of an image of image_size (width, height). A planner reads the arrival
+    # depth there from its own depth frame, so arrival needs no depth from perception (remote link).
+    target_boxes: ndarray_field("int32", ndim=2) = Field(default_factory=lambda: np.zeros((0, 4), np.int32))
+    target_box_scores: ndarray_field("float32", ndim=1, finite=True) = Field(
+        default_factory=lambda: np.zeros(0, np.float32))
+    image_size: tuple[Annotated[int, Field(gt=0, le=16384)], Annotated[int, Field(gt=0, le=16384)]] | None = None
 
     @model_validator(mode="after")
     def _unit_direction(self) -> TargetObservation:
@@ -310,6 +317,15 @@ class TargetObservation(Message):
             raise ValueError(f"direction_world norm {n:.3f} is not 1")
         if self.descriptor.size > 4096:
             raise ValueError("descriptor longer than 4096")
+        b = self.target_boxes
+        if b.shape[0] > 256 or (b.size and b.shape[1] != 4):
+            raise ValueError(f"target_boxes must be (N <= 256, 4), got {b.shape}")
+        if b.shape[0] != self.target_box_scores.size:
+            raise ValueError(f"{b.shape[0]} target_boxes but {self.target_box_scores.size} scores")
+        if b.size and ((b[:, 2] <= b[:, 0]).any() or (b[:, 3] <= b[:, 1]).any() or (b < 0).any()):
+            raise ValueError("target_boxes need 0 <= x0 < x1 and 0 <= y0 < y1")
+        if b.size and self.image_size is None:
+            raise ValueError("target_boxes need image_size")
         return self
 
 
@@ -329,6 +345,19 @@ class Heading(Message):
     newest_keyframe_age: NonNegFinite | None = None
     newest_keyframe_pose: Pose | None = None
     impl: str = Field(default="", max_length=64)
+    # What was established before the current, unverified sighting (memory's committed keyframes
+    # only; provisional ones, of a track re-ID has not accepted, are left out): the fused bearing
+    # and, where keyframe rays from different positions pin it down, the target's x-y position
+    # with the 1-sigma uncertainty of its range from the robot. None where there is none.
+    reference_bearing_world: Finite | None = None
+    target_xy: tuple[Finite, Finite] | None = None
+    target_range_m: NonNegFinite | None = None
+    target_range_sigma_m: NonNegFinite | None = None
+    # The current run of visible observations (memory's track rule): when it began, and whether
+    # its keyframes are provisional (awaiting re-ID) or committed. None while the target is unseen.
+    track_start: NonNegFinite | None = None
+    track_provisional: bool = False
+    provisional_count: int = Field(default=0, ge=0)
 
 
 class ReidRequest(BaseModel):
@@ -338,6 +367,13 @@ class ReidRequest(BaseModel):
     SCHEMA_VERSION: ClassVar[int] = 1
     embeddings: ndarray_field("float32", ndim=2, finite=True)
     prompt_scores: list[Finite]
+    # The frozen reference: compare only with committed keyframes stamped before this time (the
+    # start of the track being verified, so a candidate never meets keyframes made from itself).
+    # None = every committed keyframe.
+    reference_before: NonNegFinite | None = None
+    # Settle the provisional track that began at reference_before by the verdict of the first
+    # candidate: accepted -> its keyframes are committed; rejected -> they are dropped.
+    settle: bool = False
 
     @model_validator(mode="after")
     def _paired(self) -> ReidRequest:
@@ -361,6 +397,9 @@ class ReidReply(BaseModel):
     SCHEMA_VERSION: ClassVar[int] = 1
     verdicts: list[ReidVerdict]
     keyframe_count: int = Field(ge=0)
+    reference_count: int = Field(default=0, ge=0)  # keyframes the candidates were compared with
+    committed: int = Field(default=0, ge=0)  # provisional keyframes committed by this verdict (settle)
+    dropped: int = Field(default=0, ge=0)  # provisional keyframes dropped by this verdict (settle)
 
 
 # --- planner ------------------------------------------------------------------------------------

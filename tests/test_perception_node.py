@@ -119,17 +119,21 @@ def test_lockstep_waits_for_the_frames_own_odom_and_camera_model_and_answers_res
         T_bc = camera_pose_in_base((0.25, 0.0, 0.55))
         pubs["camera/info"].put(m.CameraInfo(width=W, height=H, K=tuple(K.K.ravel()),
                                              T_base_camera=m.Pose.from_se3(T_bc)))
-        assert wait_for(lambda: targets.latest() is not None, 10)
+        # camera/rgb drops on congestion: re-send it as the simulator does, until the answer comes
+        assert wait_for(lambda: targets.latest() is not None or bool(
+            pubs["camera/rgb"].put(m.Image.from_array(rgb, seq=0, stamp=0.0))), 20, interval=1.0)
         obs = targets.latest()
         assert obs.seq == 0 and obs.robot_pose.position == (3.0, -4.0, 0.0)
         assert node.counts["no_odom"] == 0 and node.counts["default_intrinsics"] == 0
         assert node.counts["lockstep_aux_timeouts"] == 0
         # the simulator re-sends frame 0 while it waits for its command: the same answer, not recomputed
         targets.drain()
-        pubs["camera/rgb"].put(m.Image.from_array(rgb, seq=0, stamp=0.0))
-        assert wait_for(lambda: node.counts["resent_frames"] == 1, 10)
+        resent = node.counts["resent_frames"]
+        assert wait_for(lambda: node.counts["resent_frames"] > resent or bool(
+            pubs["camera/rgb"].put(m.Image.from_array(rgb, seq=0, stamp=0.0))), 20, interval=1.0)
         assert wait_for(lambda: targets.latest() is not None, 5)
         again = targets.latest()
         assert again.seq == 0 and again.latency_ms == obs.latency_ms and node.counts["frames"] == 1
+        assert again.target_boxes.shape == (16, 4) and again.image_size == (W, H)
     finally:
         bus.close()

@@ -85,6 +85,13 @@ class DepthConfig(_Strict):
     min_valid_fraction: float = Field(default=0.2, ge=0.0, le=1.0)
 
 
+class DescriptorConfig(_Strict):
+    # "target": the mean embedding of the `tiles` best fine tiles under the anchor (the target's own
+    # region); "coarse": the whole coarse anchor tile (1/6 of the image, mostly background far away).
+    source: Literal["target", "coarse"] = "target"
+    tiles: int = Field(default=2, ge=1, le=64)
+
+
 class NodeConfig(_Strict):
     seq_buffer: int = Field(default=32, ge=1, le=1024)
     aux_wait_ms: float = Field(default=200.0, ge=0.0)
@@ -110,6 +117,7 @@ class PerceptionConfig(_Strict):
     hf: HFConfig = Field(default_factory=HFConfig)
     fills_view: FillsViewConfig = Field(default_factory=FillsViewConfig)
     depth: DepthConfig = Field(default_factory=DepthConfig)
+    descriptor: DescriptorConfig = Field(default_factory=DescriptorConfig)
     node: NodeConfig = Field(default_factory=NodeConfig)
 
     @model_validator(mode="after")

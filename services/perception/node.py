@@ -176,6 +176,8 @@ class PerceptionNode(Node):
                          for s in res.stats],
             descriptor=res.descriptor, encoder=self.pipeline.encoder.name, robot_pose=m.Pose.from_se3(T_world_base),
             latency_ms=latency, depth_at_anchor=dep, fills_view=res.fills_view,
+            target_boxes=np.asarray(res.target_boxes, dtype=np.int32), target_box_scores=res.target_box_scores,
+            image_size=(int(img.width), int(img.height)),
         )
 
     # --- helpers -------------------------------------------------------------------------------

@@ -7,7 +7,9 @@ No I/O, no bus: the node, the `ezreal perceive` CLI, the calibration and the ben
 2. encoder      every tile of every level in ONE batch -> unit embeddings -> scores (>= 0);
 3. fusion.py    s2', s3' (method §2), or the ablations;
 4. direction.py anchor = argmax s3', its centre (or the refined centroid) -> camera ray, bearing;
-5. visibility.py per-level r, sigma -> visible / partial / occluded (method §4).
+5. visibility.py per-level r, sigma -> visible / partial / occluded (method §4);
+6. the target's own region: the fine tiles under the anchor, best first (target_boxes, for the
+   planner's arrival depth), and the re-ID descriptor from the best of them (target_descriptor).
 
 `fills_view` (for the planner's ARRIVED test, with depth_at_anchor): the target fills the view when
 at least `fills_view.fraction` of the finest tiles score >= the encoder's `fills_view.score`. A
@@ -49,6 +51,8 @@ class Options:
     fills_view_fraction: float = 0.4
     fills_view_overrides: bool = True
     min_tile_px: int = 4
+    descriptor_source: str = "target"
+    descriptor_tiles: int = 2
 
     @staticmethod
     def from_config(pc: PerceptionConfig, encoder_name: str, *, impl: str | None = None) -> Options:
@@ -70,6 +74,7 @@ class Options:
             partial_min_levels=pc.visibility.partial_min_levels,
             fills_view_score=pc.fills_view.score.get(kind), fills_view_fraction=pc.fills_view.fraction,
             fills_view_overrides=pc.visibility.fills_view_overrides, min_tile_px=pc.min_tile_px,
+            descriptor_source=pc.descriptor.source, descriptor_tiles=pc.descriptor.tiles,
         )
 
 
@@ -91,6 +96,8 @@ class Result:
     stats: list[visibility.Stats]
     fills_view: bool
     best_fine_box: np.ndarray
+    target_boxes: np.ndarray       # (16, 4) fine tiles under the anchor, best raw score first
+    target_box_scores: np.ndarray  # (16,) their raw scores
     descriptor: np.ndarray
     coarse_embeddings: np.ndarray
     timing: dict[str, float] = field(default_factory=dict)
@@ -123,8 +130,10 @@ class Pipeline:
         anchor_box = per_level[top][anchor]
         rows, cols = children_block(top, anchor[0], anchor[1], 0)
         fine_boxes, fine_scores = per_level[0][rows, cols], raw[0][rows, cols]
-        bi = np.unravel_index(int(np.argmax(fine_scores)), fine_scores.shape)
-        best_fine_box = fine_boxes[bi]
+        order = np.argsort(-fine_scores.ravel(), kind="stable")  # best first, ties by position
+        target_boxes = fine_boxes.reshape(-1, 4)[order]
+        target_box_scores = fine_scores.ravel()[order]
+        best_fine_box = target_boxes[0]
         centre = direction.box_centre(anchor_box)
         refined = direction.refined_pixel(fine_boxes, fine_scores) if top > 0 else centre
         pixel = refined if o.refined else centre
@@ -139,6 +148,10 @@ class Pipeline:
             if fills and o.fills_view_overrides:
                 state = "visible"
         coarse = emb[slices[top]]
+        descriptor = coarse[anchor[0] * self.spec.levels[top][1] + anchor[1]]
+        if o.descriptor_source == "target" and top > 0:
+            descriptor = target_descriptor(emb[slices[0]].reshape(*self.spec.levels[0], -1)[rows, cols].reshape(
+                -1, emb.shape[1])[order[: o.descriptor_tiles]])
         t1 = time.perf_counter()
         timing = dict(self.encoder.timing)
         timing.update(encode_ms=(t_enc - t0) * 1e3, total_ms=(t1 - t0) * 1e3)
@@ -147,10 +160,19 @@ class Pipeline:
             levels=list(self.spec.levels), boxes=per_level, raw=raw, fused=fused, anchor=anchor,
             anchor_box=anchor_box, centre_pixel=centre, refined_pixel=refined, anchor_pixel=pixel,
             anchor_score=float(fused[top][anchor]), bearing_camera=bearing, ray_camera=ray, visibility=state,
-            stats=stats, fills_view=fills, best_fine_box=best_fine_box,
-            descriptor=coarse[anchor[0] * self.spec.levels[top][1] + anchor[1]].astype(np.float32),
+            stats=stats, fills_view=fills, best_fine_box=best_fine_box, target_boxes=target_boxes,
+            target_box_scores=target_box_scores.astype(np.float32), descriptor=descriptor.astype(np.float32),
             coarse_embeddings=coarse, timing=timing,
         )
+
+
+def target_descriptor(embeddings: np.ndarray) -> np.ndarray:
+    """The target's own region as one unit vector: the normalised mean of its best fine tiles'
+    embeddings. A coarse tile of a far target is mostly sky and backdrop, so any two things in front
+    of one backdrop looked alike to re-identification; the best fine tiles hold the target itself."""
+    m = np.asarray(embeddings, dtype=np.float64).mean(axis=0)
+    n = float(np.linalg.norm(m))
+    return (m / n if n > 1e-12 else m).astype(np.float32)
 
 
 def depth_at(depth: np.ndarray, box: np.ndarray, max_m: float, percentile: float, min_valid_fraction: float
