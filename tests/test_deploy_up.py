@@ -68,3 +68,27 @@ def test_up_status_swap_down(tmp_path):
     pids = [s["pid"] for s in json.loads(status_file.read_text())["services"].values()]
     assert not [p for p in pids if _pid_alive(p)], "processes left behind after ezreal down"
     assert not (tmp_path / "uptest" / "supervisor.pid").exists()
+
+
+def test_the_default_sim_profile_names_the_worlds_own_target_and_prompt_target_choose_one():
+    """`ezreal up --profile sim` published "a red water tower" in a world whose target is the library
+    (issue 12): the robot searched for something that was not there."""
+    import argparse
+
+    from ezreal.commands.up import _profile
+    from shared.config import ConfigError
+
+    def args(**kw):
+        return argparse.Namespace(profile="sim", robot=None, router_endpoint=None, run_dir=None, config=None,
+                                  prompt=kw.get("prompt"), target=kw.get("target"))
+
+    driver = _profile(args()).services["base_driver"].args
+    assert driver[driver.index("--goal-prompt") + 1] == "auto"
+    driver = _profile(args(prompt="the statue", target="statue")).services["base_driver"].args
+    assert driver[driver.index("--goal-prompt") + 1] == "the statue"
+    assert driver[driver.index("--target") + 1] == "statue"
+    assert driver.count("--goal-prompt") == 1
+    with pytest.raises(ConfigError, match="--target 'tower'"):
+        _profile(args(target="tower"))
+    with pytest.raises(ConfigError, match="no simulated driver"):
+        _profile(argparse.Namespace(**{**vars(args(prompt="x")), "profile": "robot"}))

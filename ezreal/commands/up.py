@@ -34,6 +34,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         p.add_argument("--robot", default=None, help="override the profile's robot name")
         p.add_argument("--router-endpoint", default=None, help="override the profile's router endpoint")
         p.add_argument("--run-dir", default=None, help="override the folder for pid file, status and logs")
+        p.add_argument("--prompt", default=None, metavar="TEXT",
+                       help="simulated profiles: the goal prompt the simulator publishes (default: one of the "
+                            "world's own target kind's prompts, so the goal always names what is there)")
+        p.add_argument("--target", default=None, metavar="KIND",
+                       help="simulated profiles: the world's target kind (water_tower, library, radio_mast, "
+                            "statue; default: drawn from the seed)")
         if name == "up":
             p.add_argument("--timeout", type=float, default=120.0,
                            help="seconds to wait for every service to be alive (default %(default)s)")
@@ -64,7 +70,42 @@ def _profile(args: argparse.Namespace):
     if getattr(args, "config", None):
         for entry in prof.services.values():
             entry.args = ["--config", str(Path(args.config).resolve()), *entry.args]
+    _choose_goal(prof, getattr(args, "prompt", None), getattr(args, "target", None))
     return prof
+
+
+def _choose_goal(prof, prompt: str | None, target: str | None) -> None:
+    """--prompt / --target reach the simulated driver (the one that publishes the goal). Without
+    --prompt the profile's own choice stands ("auto": a prompt of the world's target kind)."""
+    if prompt is None and target is None:
+        return
+    from services.base_driver.sim.targets import TARGET_KINDS
+    from shared.config import ConfigError
+
+    if target is not None and target not in TARGET_KINDS:
+        raise ConfigError(f"--target {target!r}: not a target kind (known: {', '.join(sorted(TARGET_KINDS))})")
+    if prompt is not None and not prompt.strip():
+        raise ConfigError("--prompt: an empty prompt names nothing")
+    sims = [e for e in prof.services.values() if _arg(e.args, "--driver") == "sim"]
+    if not sims:
+        raise ConfigError("--prompt/--target: this profile runs no simulated driver (the robot's goal comes "
+                          "from an operator: `ezreal topic pub goal ...`)")
+    for entry in sims:
+        if prompt is not None:
+            entry.args = _set_arg(entry.args, "--goal-prompt", prompt)
+        if target is not None:
+            entry.args = _set_arg(entry.args, "--target", target)
+
+
+def _arg(args: list[str], flag: str) -> str | None:
+    return args[args.index(flag) + 1] if flag in args[:-1] else None
+
+
+def _set_arg(args: list[str], flag: str, value: str) -> list[str]:
+    if flag in args[:-1]:
+        i = args.index(flag)
+        return [*args[:i + 1], value, *args[i + 2:]]
+    return [*args, flag, value]
 
 
 def _supervisor_pid(prof) -> int | None:
@@ -103,6 +144,7 @@ def _up(args: argparse.Namespace) -> int:
             "--router-endpoint", prof.router_endpoint, "--run-dir", prof.run_dir]
     if args.config:
         argv += ["--config", args.config]
+    argv += [a for flag in ("prompt", "target") if getattr(args, flag) for a in (f"--{flag}", getattr(args, flag))]
     with open(d / "supervisor.log", "ab") as logf:
         proc = subprocess.Popen(argv, stdout=logf, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                 env=service_env(), start_new_session=True)
