@@ -5,6 +5,11 @@ train      render sim frames, train the compact CLIP-style encoder, write weight
 calibrate  render labelled sim frames (visible / occluded, from segmentation) and pick per-level
            visibility thresholds for an encoder; writes a JSON + markdown report and prints the
            config snippet for perception.visibility.thresholds.
+calibrate-reid
+           render the same target across distances and views against what the anchor lands on
+           otherwise (turned away, before a gate, another target kind under the prompt) and report
+           the re-ID ROC of both descriptors (target region, coarse tile) with the chosen
+           memory.reid.min_consistency.
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ from ezreal.common import add_config_arguments
 
 WEIGHTS_DIR = "services/perception/weights"
 CALIBRATION_SEED_OFFSET = 200_000
+REID_SEED_OFFSET = 300_000
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -54,6 +60,18 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help=f"report path (default {WEIGHTS_DIR}/calibration_<encoder>.json, + .md)")
     add_config_arguments(c)
     c.set_defaults(func=_calibrate)
+
+    r = ps.add_parser("calibrate-reid", help="re-identification ROC per descriptor and the chosen threshold")
+    r.add_argument("--encoder", default="compact", help="compact, oracle or hf:<folder> (default %(default)s)")
+    r.add_argument("--worlds", type=int, default=24, help="simulator worlds, kinds in turn (default %(default)s)")
+    r.add_argument("--seed", type=int, default=0,
+                   help=f"seed; worlds use seeds seed+{REID_SEED_OFFSET}.. (default %(default)s)")
+    r.add_argument("--max-far", type=float, default=0.05,
+                   help="largest false-accept rate the chosen threshold may have (default %(default)s)")
+    r.add_argument("--out", default=None, metavar="FILE.json",
+                   help=f"report path (default {WEIGHTS_DIR}/reid_<encoder>.json, + .md)")
+    add_config_arguments(r)
+    r.set_defaults(func=_calibrate_reid)
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -144,3 +162,148 @@ def _markdown(rep: dict[str, Any]) -> str:
             lines.append(f"| {k} | | | {v['precision']:.3f} | {v['recall']:.3f} | {v['f1']:.3f} |")
     lines += ["", f"Config: `{rep['config_snippet']}`", ""]
     return "\n".join(lines)
+
+
+# Where the views of one world stand (m): references are long-range clear sightings, as keyframes
+# are; queries are later views, nearer and farther, of the same world.
+REID_REFERENCE_M = (60.0, 90.0, 120.0)
+REID_QUERY_M = (10.0, 20.0, 35.0, 150.0)
+REID_MIN_TARGET_FRACTION = 0.1  # of the anchor's best fine tile: the anchor is on the target
+
+
+def _reid_views(i: int, seed: int, kind: str, hfov: float) -> list[dict[str, Any]]:
+    """The planned views of world i: references, queries, two turned away, one before a gate."""
+    import random
+
+    rng = random.Random(f"ezreal-reid/{seed}")
+    half = hfov / 2 - 6.0
+    views = [{"seed": seed, "kind": kind, "distance": d, "bearing": round(rng.uniform(-half, half), 2), "role": "ref"}
+             for d in REID_REFERENCE_M]
+    views += [{"seed": seed, "kind": kind, "distance": d, "bearing": round(rng.uniform(-half, half), 2),
+               "role": "query"} for d in REID_QUERY_M]
+    views += [{"seed": seed, "kind": kind, "distance": 40.0, "bearing": round(rng.uniform(80, 170) * s, 2),
+               "role": "turned away"} for s in (-1, 1)]
+    views.append({"seed": seed + 50_000, "kind": kind, "scenario": ("short", "long", "mixed")[i % 3],
+                  "along": 0.5, "before_gate_m": round(rng.uniform(2.0, 12.0), 2), "bearing": 0.0,
+                  "distance": None, "role": "before a gate"})
+    return views
+
+
+def _calibrate_reid(args: argparse.Namespace) -> int:
+    import cv2
+    import torch
+
+    from services.base_driver.sim import CLASS_NAMES, LABEL, TARGET_KINDS, SimConfig
+    from services.perception import reid_calibration as rc
+    from services.perception.config import encoder_kind, load
+    from services.perception.encoders import make_encoder
+    from services.perception.encoders.base import FrameAux
+    from services.perception.pipeline import Options, Pipeline
+    from services.perception.train_compact import min_distances, render
+    from shared.config import load_config
+
+    if args.worlds < 2 or not 0.0 < args.max_far < 1.0:
+        print("ezreal perception calibrate-reid: --worlds must be >= 2 and --max-far in (0, 1)", file=sys.stderr)
+        return 2
+    pc = load(load_config(args.config, args.overrides))
+    torch.set_num_threads(pc.torch_threads)
+    cv2.setNumThreads(pc.torch_threads)
+    opts = Options.from_config(pc, args.encoder)
+    opts.descriptor_source = "target"  # both descriptors from one run: the coarse one is in coarse_embeddings
+    pipe = Pipeline(make_encoder(args.encoder, pc), opts)
+    cam = SimConfig().camera
+    hfov = math.degrees(2 * math.atan(math.tan(math.radians(cam.effective_vfov_deg) / 2) * cam.width / cam.height))
+    kinds = sorted(TARGET_KINDS)
+    near = min_distances(kinds)
+    descriptors = ("target", "coarse")
+    refs: dict[str, dict[str, list]] = {d: {} for d in descriptors}
+    queries: dict[str, list] = {d: [] for d in descriptors}
+    frames: list[tuple[str, str, dict[str, Any]]] = []  # (world, kind, rendered query frame) for look-alikes
+    t0 = time.time()
+
+    def describe(fr: dict[str, Any], kind: str) -> tuple[dict[str, Any], float]:
+        prompt = TARGET_KINDS[kind].prompts[0]
+        res = pipe.run(fr["rgb"], prompt, fr["K"], FrameAux(labels=fr["labels"], classes=list(CLASS_NAMES),
+                                                             target_kind=kind))
+        x0, y0, x1, y1 = (int(v) for v in res.target_boxes[0])
+        tile = fr["labels"][y0:y1, x0:x1]
+        on_target = float((tile == LABEL[fr["kind"]]).mean()) if tile.size else 0.0
+        cols = pipe.spec.levels[-1][1]
+        coarse = res.coarse_embeddings[res.anchor[0] * cols + res.anchor[1]]
+        return {"target": res.descriptor, "coarse": coarse}, on_target
+
+    for i in range(args.worlds):
+        kind = kinds[i % len(kinds)]
+        world = f"w{i}"
+        seed = args.seed + REID_SEED_OFFSET + i
+        for v in _reid_views(i, seed, kind, hfov):
+            if v.get("distance") is not None:
+                v["distance"] = max(v["distance"], near[kind])
+            fr = render(v)
+            desc, on_target = describe(fr, kind)
+            meta = {k: v[k] for k in ("seed", "distance", "bearing") if v.get(k) is not None}
+            meta.update(kind=kind, on_target=round(on_target, 3))
+            if v["role"] == "ref":
+                if on_target >= REID_MIN_TARGET_FRACTION:
+                    for d in descriptors:
+                        refs[d].setdefault(world, []).append(desc[d])
+                continue
+            if v["role"] == "query":
+                frames.append((world, kind, fr))
+            if 0.0 < on_target < REID_MIN_TARGET_FRACTION:
+                continue  # the anchor grazes the target: neither the target nor something else
+            positive = on_target >= REID_MIN_TARGET_FRACTION
+            label = "same target" if positive else ("anchor off target" if v["role"] == "query" else v["role"])
+            for d in descriptors:
+                queries[d].append(rc.Query(world, desc[d], positive, label, meta))
+        print(f"world {i + 1}/{args.worlds} ({kind}) done, {time.time() - t0:.0f} s", file=sys.stderr, flush=True)
+    # Look-alikes: another world's target under this world's prompt, against this world's references.
+    for i in range(args.worlds):
+        world, kind = f"w{i}", kinds[i % len(kinds)]
+        other = [(w, k, fr) for w, k, fr in frames if k != kind][i % 4::4][:2]
+        for _w, k, fr in other:
+            desc, _ = describe(fr, kind)
+            for d in descriptors:
+                queries[d].append(rc.Query(world, desc[d], False, "other target",
+                                           {"kind": kind, "shown": k, "distance": fr.get("distance")}))
+    reports = {d: rc.report(refs[d], queries[d], args.max_far) for d in descriptors}
+    kindname = encoder_kind(args.encoder)
+    out = Path(args.out or f"{WEIGHTS_DIR}/reid_{kindname}.json")
+    full = {"encoder": args.encoder, "descriptor_in_use": pc.descriptor.source, "worlds": args.worlds,
+            "seeds": [args.seed + REID_SEED_OFFSET, args.seed + REID_SEED_OFFSET + args.worlds - 1],
+            "references": {d: sum(len(v) for v in refs[d].values()) for d in descriptors},
+            "seconds": round(time.time() - t0, 1), "descriptors": reports,
+            "command": f"ezreal perception calibrate-reid --encoder {args.encoder} --worlds {args.worlds} "
+                       f"--seed {args.seed} --max-far {args.max_far}",
+            "queries": [{**q.meta, "class": q.kind, "positive": q.positive} for q in queries["target"]]}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(full, indent=1))
+    out.with_suffix(".md").write_text(_reid_markdown(full))
+    print(_reid_markdown(full))
+    print(f"report: {out} (+ .md)")
+    return 0
+
+
+def _reid_markdown(rep: dict[str, Any]) -> str:
+    lines = [f"# Re-identification calibration: {rep['encoder']}", "",
+             f"`{rep['command']}` ({rep['seconds']:.0f} s): {rep['worlds']} worlds, seeds {rep['seeds'][0]}.."
+             f"{rep['seeds'][1]}. Accept iff consistency (max cosine with the world's reference descriptors) "
+             f">= threshold; the threshold is the lowest with a false-accept rate <= "
+             f"{rep['descriptors']['target']['max_far']}.",
+             "", "| descriptor | references | positives | negatives | AUC | threshold | TAR | FAR |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for d, r in rep["descriptors"].items():
+        c = r["chosen"]
+        lines.append(f"| {d}{' (in use)' if d == rep['descriptor_in_use'] else ''} | {rep['references'][d]} | "
+                     f"{r['n_positive']} | {r['n_negative']} | {r['auc']:.3f} | {c['threshold']:.3f} | "
+                     f"{c['tar']:.3f} | {c['far']:.3f} |")
+    lines += ["", "Accepted at the chosen threshold, per kind of query (target descriptor / coarse tile):", "",
+              "| query | n | accepted (target) | median consistency (target) | accepted (coarse) | "
+              "median consistency (coarse) |", "|---|---:|---:|---:|---:|---:|"]
+    t, c = rep["descriptors"]["target"]["by_kind"], rep["descriptors"]["coarse"]["by_kind"]
+    for k in t:
+        def med(x):
+            return "–" if x is None else f"{x:.3f}"
+        lines.append(f"| {k} | {t[k]['n']} | {t[k]['accepted']} | {med(t[k]['median_consistency'])} | "
+                     f"{c[k]['accepted']} | {med(c[k]['median_consistency'])} |")
+    return "\n".join(lines) + "\n"

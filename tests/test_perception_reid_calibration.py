@@ -1,0 +1,44 @@
+"""Re-identification calibration: the ROC core, and `ezreal perception calibrate-reid` end to end."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from services.perception import reid_calibration as rc
+
+
+def test_roc_and_the_chosen_threshold_keep_false_accepts_within_the_bound():
+    rng = np.random.default_rng(0)
+    ref = rng.normal(size=16)
+    refs = {"w": [ref, ref + 0.1 * rng.normal(size=16)]}
+    same = [rc.Query("w", ref + 0.3 * rng.normal(size=16), True, "same target", {}) for _ in range(40)]
+    other = [rc.Query("w", rng.normal(size=16), False, "turned away", {}) for _ in range(40)]
+    rep = rc.report(refs, same + other, max_far=0.05)
+    assert rep["auc"] > 0.95 and rep["chosen"]["far"] <= 0.05 and rep["chosen"]["tar"] > 0.9
+    assert rep["by_kind"]["turned away"]["accepted"] <= 2
+    pts = rc.roc(np.array([0.9, 0.8, 0.3]), np.array([True, False, False]))
+    assert [(p["tar"], p["far"]) for p in pts] == [(0.0, 0.0), (1.0, 0.0), (1.0, 0.5), (1.0, 1.0)]
+    assert rc.choose(pts, 0.05)["threshold"] == pytest.approx(0.85)  # halfway to the next lower score
+    # a query of a world without references has no consistency and is left out
+    assert np.isnan(rc.consistencies(refs, [rc.Query("x", ref, True, "same target", {})])[0])
+
+
+@pytest.mark.timeout(300)
+def test_calibrate_reid_command_writes_the_roc_of_both_descriptors(tmp_path):
+    out = tmp_path / "reid.json"
+    proc = subprocess.run([sys.executable, "-m", "ezreal.cli", "perception", "calibrate-reid", "--worlds", "2",
+                           "--out", str(out)], capture_output=True, text=True, timeout=280)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    rep = json.loads(out.read_text())
+    assert set(rep["descriptors"]) == {"target", "coarse"} and rep["descriptor_in_use"] == "target"
+    for r in rep["descriptors"].values():
+        assert r["n_positive"] > 0 and r["n_negative"] > 0 and 0.0 <= r["chosen"]["far"] <= 1.0
+    assert "| target (in use) |" in out.with_suffix(".md").read_text()
+    bad = subprocess.run([sys.executable, "-m", "ezreal.cli", "perception", "calibrate-reid", "--worlds", "1"],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "--worlds" in bad.stderr
