@@ -194,3 +194,56 @@ def test_a_repeated_observation_gets_the_same_heading_and_changes_nothing(graph,
     nxt = drv.step(obs(2, 0.2, math.radians(40)))
     # the repeat did not count as a frame: smoothing moved on from the first answer to frame 1 only
     assert math.degrees(nxt.bearing_world) == pytest.approx((40 + math.degrees(first.bearing_world)) / 2, abs=0.5)
+
+
+def test_settle_queries_and_the_track_fields_over_zenoh(graph, tmp_path):
+    """Issue 12: the planner asks about frame k after memory published heading k; a settle query
+    decides the provisional track, the next heading shows it, and the window file follows."""
+    from services.memory.config import TrackParams
+    from services.memory.store import WindowStore
+
+    cfg = MemoryConfig(tracks=TrackParams(self_verify=False))
+    drv = Driver(graph)
+    node = FusedMemoryNode(cfg, tmp_path)
+    graph.start(node, robot=ROBOT)
+    assert wait_for(drv.ready)
+    true = unit_desc(5)
+    fake = unit_desc(6) - float(unit_desc(6) @ true) * true
+    fake = (fake / np.linalg.norm(fake)).astype(np.float32)
+    store = WindowStore(tmp_path / f"window-{ROBOT}.msgpack")
+
+    def ask(desc, before, settle=True) -> ReidReply:
+        r = drv.reid(encode(ReidRequest(embeddings=desc[None], prompt_scores=[0.3], reference_before=before,
+                                        settle=settle)))
+        assert r.ok is not None, r.err.payload.to_bytes()
+        return decode(r.ok.payload.to_bytes(), ReidReply)
+
+    for k in range(20):  # track 1: the episode's first sighting, committed at once
+        h = drv.step(obs(k, 0.1 * k, 0.4, descriptor=true, position=(0.3 * k, 0.0, 0.0)))
+    assert h.track_start == 0.0 and not h.track_provisional and h.reference_bearing_world == pytest.approx(0.4)
+    n = h.keyframe_count
+    for k in range(20, 40):
+        h = drv.step(obs(k, 0.1 * k, 0.0, visibility="occluded", position=(6.0, 0.0, 0.0)))
+    assert h.track_start is None and h.source == "fused"
+
+    h = drv.step(obs(40, 4.0, -0.6, descriptor=fake, position=(6.0, 0.0, 0.0)))  # a look-alike
+    assert h.track_start == 4.0 and h.track_provisional and h.provisional_count == 1 and h.keyframe_count == n
+    rep = ask(fake, h.track_start)
+    assert not rep.verdicts[0].is_target and rep.dropped == 1 and rep.committed == 0 and rep.reference_count == n
+    assert wait_for(lambda: store.load().state.track.status == "rejected", 5.0)  # persisted by the loop
+    assert store.load().state.provisional == []
+    h = drv.step(obs(41, 4.1, -0.6, descriptor=fake, position=(6.0, 0.0, 0.0)))
+    assert h.track_provisional and h.provisional_count == 0 and h.keyframe_count == n
+
+    h = drv.step(obs(60, 6.0, 0.4, descriptor=true, position=(6.0, 0.0, 0.0)))  # the target again, after a gap
+    assert h.track_start == 6.0 and h.track_provisional and h.provisional_count == 1
+    rep = ask(true, h.track_start)
+    assert rep.verdicts[0].is_target and rep.committed == 1 and rep.keyframe_count == n + 1
+    h = drv.step(obs(61, 6.1, 0.0, visibility="occluded", position=(6.0, 0.0, 0.0)))
+    assert h.keyframe_count == n + 1 and h.provisional_count == 0 and h.newest_keyframe_age == pytest.approx(0.1)
+    extra = node.ctx.health.extra
+    assert extra["reid_settled_drop"] == 1 and extra["reid_settled_commit"] == 1 and extra["reid_queries"] == 2
+    assert extra["tracks_started"] == 3 and extra["provisional_keyframes_added"] == 2
+    assert len(store.load().state.keyframes) == n + 1
+    plain = ask(true, None, settle=False)  # an old-style query: all committed keyframes, nothing settled
+    assert plain.verdicts[0].is_target and plain.reference_count == n + 1 and (plain.committed, plain.dropped) == (0, 0)

@@ -132,3 +132,60 @@ def test_round_trip_property(rows, prompt, with_seen):
     for a, b in zip(kfs, got.keyframes, strict=True):
         assert a.stamp == b.stamp and np.array_equal(a.descriptor, b.descriptor)
         assert np.array_equal(a.direction, b.direction) and np.array_equal(a.position, b.position)
+
+
+def _with_provisional() -> WindowState:
+    from services.memory.tracks import Track
+
+    s = state(3)
+    extra = [keyframe_from_observation(obs(10 + i, 20.0 + i, 0.2 * i, descriptor=unit_desc(40 + i)),
+                                       KeyframeParams())[0] for i in range(2)]
+    s.provisional = [(20.0, k) for k in extra]
+    s.track = Track(start=20.0, last_stamp=21.4, last_bearing=0.25, status="provisional")
+    return s
+
+
+def test_provisional_keyframes_and_the_track_round_trip(tmp_path):
+    s = WindowStore(tmp_path / "w.msgpack")
+    s.save(_with_provisional())
+    got = s.load().state
+    assert_same(got, _with_provisional())
+    assert got.track == _with_provisional().track
+    assert [(t, k.seq) for t, k in got.provisional] == [(20.0, 10), (20.0, 11)]
+    for (_, a), (_, b) in zip(got.provisional, _with_provisional().provisional, strict=True):
+        assert np.array_equal(a.descriptor, b.descriptor) and a.stamp == b.stamp
+
+
+def test_a_file_without_provisional_fields_still_loads(tmp_path):
+    """Files written before tracks existed (the same format version) hold only the committed window."""
+    import zlib
+
+    old = state(2)
+    body = msgpack.packb({"prompt": old.prompt, "episode_id": old.episode_id,
+                          "keyframes": [store_mod._kf_to_dict(k) for k in old.keyframes], "last_seen": None},
+                         use_bin_type=True)
+    path = tmp_path / "w.msgpack"
+    path.write_bytes(msgpack.packb([store_mod.FORMAT, store_mod.VERSION, body, zlib.crc32(body)], use_bin_type=True))
+    got = WindowStore(path).load()
+    assert got.status == "ok" and len(got.state.keyframes) == 2
+    assert got.state.provisional == [] and got.state.track is None
+
+
+@pytest.mark.parametrize("damage", ["status", "order", "before_track"])
+def test_bad_provisional_state_is_corrupt(damage):
+    import zlib
+
+    s = _with_provisional()
+    if damage == "status":
+        inner = msgpack.unpackb(msgpack.unpackb(encode_state(s))[2])
+        inner["track"]["status"] = "maybe"
+        body = msgpack.packb(inner, use_bin_type=True)
+        data = msgpack.packb([store_mod.FORMAT, store_mod.VERSION, body, zlib.crc32(body)], use_bin_type=True)
+    else:
+        if damage == "order":
+            s.provisional.reverse()
+        else:  # a keyframe older than the track it belongs to
+            s.provisional[0] = (s.provisional[0][1].stamp + 5.0, s.provisional[0][1])
+        data = encode_state(s)
+    with pytest.raises(store_mod.CorruptStoreError):
+        decode_state(data)

@@ -1,4 +1,5 @@
-"""The `memory` config section as a pydantic model: every tunable of keyframes, fusion, re-ID, store.
+"""The `memory` config section as a pydantic model: every tunable of keyframes, fusion, re-ID, tracks,
+the target estimate, store.
 
 The documented defaults live in config/defaults/memory.json5; this model validates them (and any user
 override) at start-up, so a typo or an out-of-range value fails before the first frame, naming the
@@ -78,6 +79,41 @@ class ReidParams(_Strict):
     consistency: Literal["max", "weighted_mean"] = "max"
 
 
+class TrackParams(_Strict):
+    """Tracks (runs of visible observations) and their provisional keyframes (services/memory/tracks.py).
+
+    A track ends where two visible observations are gap_s or more apart, or where the world bearing
+    jumps by more than bearing_jump_deg between them (an anchor sliding off the target onto an
+    occluder without a visibility gap). Keyframes of a track that starts after memory already holds
+    committed ones are provisional until re-ID accepts them."""
+
+    gap_s: float = Field(1.0, gt=0.0, allow_inf_nan=False)
+    bearing_jump_deg: float = Field(15.0, gt=0.0, le=180.0)
+    self_verify: bool = True
+    drop_unverified_on_new_track: bool = True
+    settle_tolerance_s: float = Field(1e-3, ge=0.0, le=1.0)
+
+    @property
+    def bearing_jump_rad(self) -> float:
+        return math.radians(self.bearing_jump_deg)
+
+
+class TargetEstimateParams(_Strict):
+    """The triangulated target point and its range uncertainty published with every heading
+    (services/memory/triangulate.py, estimate()); the same well-posedness checks as target_point."""
+
+    enabled: bool = True
+    bearing_sigma_deg: float = Field(3.0, gt=0.0, le=45.0)
+    min_baseline_m: float = Field(3.0, gt=0.0, allow_inf_nan=False)
+    min_conditioning: float = Field(1e-3, gt=0.0, le=0.5)
+    max_range_m: float = Field(500.0, gt=0.0, allow_inf_nan=False)
+    max_residual_deg: float = Field(5.0, gt=0.0, le=90.0)
+
+    @property
+    def bearing_sigma_rad(self) -> float:
+        return math.radians(self.bearing_sigma_deg)
+
+
 class StoreParams(_Strict):
     """Where and how the window survives a restart (requirement 5)."""
 
@@ -96,6 +132,8 @@ class MemoryConfig(_Strict):
     keyframes: KeyframeParams = KeyframeParams()
     fusion: FusionParams = FusionParams()
     reid: ReidParams = ReidParams()
+    tracks: TrackParams = TrackParams()
+    target_estimate: TargetEstimateParams = TargetEstimateParams()
     store: StoreParams = StoreParams()
     node: NodeParams = NodeParams()
 

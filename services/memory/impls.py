@@ -1,17 +1,46 @@
 """The memory role's implementations behind one interface: fused (EZREAL), latest, fixed-heading.
 
 `MemoryCore.observe(obs)` is the whole per-frame contract: it takes one perception/target message,
-maybe records a keyframe, and returns the Heading that answers it. What differs between
-implementations is only the heading while the target is not visible, and whether re-ID exists:
+follows the current track, maybe records a keyframe, and returns the Heading that answers it.
+`MemoryCore.reid(request)` is the other: verdicts of §7 against a frozen reference, and, for a settle
+query, the fate of a provisional track. What differs between implementations is only the heading
+while the target is not visible, and whether re-ID exists:
 
-    fused          §6 weighted fusion of the window's directions (heading_fusion.fuse); re-ID on.
-    latest         the newest keyframe's direction only: the paper's "w/o direction fusion" ablation;
-                   re-ID on (only the fusion is ablated).
+    fused          §6 weighted fusion of the committed keyframes' directions (heading_fusion.fuse);
+                   re-ID on.
+    latest         the newest committed keyframe's direction only: the paper's "w/o direction
+                   fusion" ablation; re-ID on (only the fusion is ablated).
     fixed-heading  the last direction observed while visible (every visible frame, not just
                    keyframes), held forever; no fusion and no re-ID: its re-ID queryable answers
-                   every candidate "not target" (an explicit answer beats an empty one, which a
-                   planner cannot tell from a missing service). That direction is persisted with
-                   the window on every visible frame, so a restart resumes it exactly.
+                   every candidate "not target" and never settles anything (an explicit answer beats
+                   an empty one, which a planner cannot tell from a missing service). Having no way
+                   to verify, it trusts every track (each is committed at once, as before tracks
+                   existed) and publishes no target estimate. Its direction is persisted with the
+                   window on every visible frame, so a restart resumes it exactly.
+
+Tracks and provisional keyframes (tracks.py). A track is a run of visible observations. The first
+track while memory holds no committed keyframe with a descriptor (nothing to verify against: the
+episode's first sighting) is committed directly. Keyframes admitted during any later track are
+provisional: kept aside, not in the fused heading, the fallback pose (newest_keyframe_pose / _age,
+keyframe_count) or the re-ID reference, until the track is
+  committed  by a settle query that accepts it, or by memory itself (tracks.self_verify) when a newly
+             admitted provisional keyframe re-identifies against the committed keyframes stamped
+             before the track began (the same reid.verdicts as the queryable);
+  dropped    by a settle query that rejects it (the track is then "rejected": its later candidates
+             are not admitted), or when a new track begins while it is still unverified
+             (tracks.drop_unverified_on_new_track).
+The committed window is a separate deque from the provisional keyframes, so a dropped track leaves
+the window, the fused heading, the reference bearing and the fallback pose exactly as they were.
+The anti-flooding gate (keyframes.gate) compares a candidate with the newest keyframe of either
+kind, so the keyframe rate is the same whether a track is provisional or not; after a drop the
+newest is the newest committed one again.
+
+Every Heading also carries what the committed keyframes alone say, also while the target is
+visible: reference_bearing_world (the impl's own held estimate over committed keyframes: §6 fusion
+for fused, the newest committed direction for latest, the last seen direction for fixed-heading)
+and the triangulated target point with its range uncertainty (triangulate.estimate, config
+target_estimate), plus the current track's start, whether it is provisional, and how many
+provisional keyframes memory holds.
 
 Common to all: keyframes are gated and windowed the same way (keyframes.py), so keyframe_count and
 the newest keyframe's pose (the fallback's return point) mean the same thing whichever runs, and a
@@ -24,37 +53,49 @@ confidence 0.
 
 The window belongs to one target: a new prompt, a new episode (goal stream) or the message clock
 jumping back by more than time_reset_tolerance_s (a new simulated episode restarting at t = 0)
-clears it. Pure: messages in, messages out; no Zenoh, no files.
+clears it, provisional keyframes and the track included. Pure: messages in, messages out; no Zenoh,
+no files. Thread-safe: observe(), set_goal(), state() and reid() hold one lock (the re-ID queryable
+runs on a Zenoh thread, and a settle changes the state observe() reads); each is a few hundred
+microseconds of numpy, so the queryable never waits long.
 """
 
 from __future__ import annotations
 
-import dataclasses
+import bisect
 import math
+import threading
 from abc import ABC, abstractmethod
+from collections import deque
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, Literal
 
 import numpy as np
 
-from services.memory import heading_fusion, reid
+from services.memory import heading_fusion, reid, tracks
 from services.memory.config import MemoryConfig
-from services.memory.keyframes import KeyframeWindow, gate, keyframe_from_observation
+from services.memory.keyframes import Keyframe, KeyframeWindow, gate, keyframe_from_observation
 from services.memory.store import WindowState
-from services.memory.triangulate import direction_to_point, triangulate
+from services.memory.tracks import Track
+from services.memory.triangulate import direction_to_point, estimate, triangulate
 from shared.geometry import wrap_angle
 from shared.messages import Heading, ReidReply, ReidRequest, TargetObservation
+
+Settled = Literal["commit", "drop"]
 
 
 @dataclass(frozen=True)
 class Outcome:
-    """What one observation did: the heading to publish and whether the window changed."""
+    """What one observation did: the heading to publish and whether the persisted state changed."""
 
     heading: Heading
-    admitted: bool
+    admitted: bool  # a keyframe was admitted (to the window, or provisional)
     reason: str
     reset: str | None = None
-    dirty: bool = False  # the persisted state changed (new keyframe, reset, or impl state)
+    dirty: bool = False  # the persisted state changed (keyframe, reset, track start/verdict, impl state)
+    provisional: bool = False  # the admitted keyframe is provisional
+    track_started: bool = False  # this observation began a new track
+    verified: int = 0  # provisional keyframes committed by self-verification
+    dropped: int = 0  # provisional keyframes of an unverified track dropped as a new one began
 
 
 @dataclass(frozen=True, eq=False)
@@ -73,24 +114,48 @@ def _forward(obs: TargetObservation) -> np.ndarray:
     return _unit(obs.robot_pose.to_se3().R[:, 0])
 
 
+def _bearing(d: np.ndarray) -> float:
+    return float(wrap_angle(math.atan2(float(d[1]), float(d[0]))))
+
+
 class MemoryCore(ABC):
     name: ClassVar[str]
+    # Has re-ID: tracks after the first are provisional until verified. Without it every track is trusted.
+    verifies: ClassVar[bool] = True
+    # Publishes the triangulated target estimate (target_xy, target_range_m, target_range_sigma_m).
+    estimates_target: ClassVar[bool] = True
 
     def __init__(self, cfg: MemoryConfig, state: WindowState | None = None) -> None:
         self.cfg = cfg
         state = state or WindowState()
-        self.window = KeyframeWindow(cfg.keyframes.window_size, state.keyframes[-cfg.keyframes.window_size:])
+        n = cfg.keyframes.window_size
+        self.window = KeyframeWindow(n, state.keyframes[-n:])
+        self._pending: deque[tuple[float, Keyframe]] = deque(state.provisional[-n:], maxlen=n)
+        self.track: Track | None = state.track
         self.prompt = state.prompt
         self.episode_id = state.episode_id
         self._last_live: np.ndarray | None = None
+        self._lock = threading.Lock()
         self._index = reid.ReidIndex.empty()
         self._rebuild_index()
 
     # --- state --------------------------------------------------------------------------------
 
     def state(self) -> WindowState:
-        return WindowState(prompt=self.prompt, episode_id=self.episode_id, keyframes=self.window.keyframes(),
-                           last_seen=self._last_seen_state())
+        with self._lock:
+            return WindowState(prompt=self.prompt, episode_id=self.episode_id, keyframes=self.window.keyframes(),
+                               last_seen=self._last_seen_state(), provisional=list(self._pending), track=self.track)
+
+    @property
+    def provisional(self) -> list[Keyframe]:
+        """The provisional keyframes, oldest first (a copy)."""
+        with self._lock:
+            return [k for _, k in self._pending]
+
+    def counts(self) -> tuple[int, int]:
+        """(committed, provisional) keyframes, read together (a settle may be changing both)."""
+        with self._lock:
+            return len(self.window), len(self._pending)
 
     def _last_seen_state(self) -> tuple[np.ndarray, float] | None:
         """Implementation state that must survive a restart besides the window (none by default)."""
@@ -98,6 +163,8 @@ class MemoryCore(ABC):
 
     def _reset(self, reason: str) -> str:
         self.window.clear()
+        self._pending.clear()
+        self.track = None
         self._last_live = None
         self._on_reset()
         self._rebuild_index()
@@ -109,15 +176,23 @@ class MemoryCore(ABC):
     def set_goal(self, prompt: str, episode_id: str) -> str | None:
         """A goal message: a different target or episode clears the window. Returns the reset reason,
         or None when the window stays (the prompt and episode are adopted either way)."""
-        reason = None
-        if self.prompt and prompt != self.prompt:
-            reason = f"new prompt {prompt!r} (was {self.prompt!r})"
-        elif self.episode_id and episode_id and episode_id != self.episode_id:
-            reason = f"new episode {episode_id!r} (was {self.episode_id!r})"
-        self.prompt = prompt
-        if episode_id:
-            self.episode_id = episode_id
-        return self._reset(reason) if reason else None
+        with self._lock:
+            reason = None
+            if self.prompt and prompt != self.prompt:
+                reason = f"new prompt {prompt!r} (was {self.prompt!r})"
+            elif self.episode_id and episode_id and episode_id != self.episode_id:
+                reason = f"new episode {episode_id!r} (was {self.episode_id!r})"
+            self.prompt = prompt
+            if episode_id:
+                self.episode_id = episode_id
+            return self._reset(reason) if reason else None
+
+    def _newest_stamp(self) -> float | None:
+        """The newest thing memory holds: committed or provisional keyframe, or the track's last frame."""
+        stamps = [k.stamp for k in (self.window.newest, self._newest_any()) if k is not None]
+        if self.track is not None:
+            stamps.append(self.track.last_stamp)
+        return max(stamps) if stamps else None
 
     def _check_reset(self, obs: TargetObservation) -> str | None:
         if self.prompt and obs.prompt != self.prompt:
@@ -125,26 +200,102 @@ class MemoryCore(ABC):
             self.prompt = obs.prompt
             return self._reset(reason)
         self.prompt = obs.prompt
-        newest = self.window.newest
-        if newest is not None and obs.stamp < newest.stamp - self.cfg.keyframes.time_reset_tolerance_s:
-            return self._reset(f"clock went back to {obs.stamp:.3f} s (newest keyframe {newest.stamp:.3f} s)")
+        newest = self._newest_stamp()
+        if newest is not None and obs.stamp < newest - self.cfg.keyframes.time_reset_tolerance_s:
+            return self._reset(f"clock went back to {obs.stamp:.3f} s (newest in memory {newest:.3f} s)")
         return None
+
+    # --- tracks and provisional keyframes ------------------------------------------------------
+
+    def _newest_any(self) -> Keyframe | None:
+        """The gate's "newest": the newest keyframe, committed or provisional."""
+        newest = self.window.newest
+        if self._pending and (newest is None or self._pending[-1][1].stamp >= newest.stamp):
+            return self._pending[-1][1]
+        return newest
+
+    def _follow_track(self, obs: TargetObservation) -> tuple[bool, int]:
+        """Track rule of tracks.py for one observation: (a new track began, provisional keyframes dropped)."""
+        if obs.visibility != "visible":
+            return False, 0
+        if tracks.breaks(self.track, obs.stamp, obs.bearing_world, self.cfg.tracks) is None:
+            self.track = tracks.extend(self.track, obs.stamp, obs.bearing_world)
+            return False, 0
+        dropped = 0
+        if (self.track is not None and self.track.status == "provisional"
+                and self.cfg.tracks.drop_unverified_on_new_track):
+            dropped = self._drop(self.track.start)
+        # Nothing committed to verify against (the episode's first sighting): trust it.
+        status = "provisional" if self.verifies and self._index.dim > 0 else "committed"
+        self.track = tracks.start(obs.stamp, obs.bearing_world, status)
+        return True, dropped
+
+    def _admit(self, cand: Keyframe) -> tuple[bool, str, bool, int]:
+        """Gate a candidate of the current track: (admitted, reason, provisional, committed by self-verify)."""
+        track = self.track
+        assert track is not None  # a candidate is visible, so _follow_track set the track
+        if track.status == "rejected":
+            return False, f"track of {track.start:.3f} s was rejected by re-ID", False, 0
+        admitted, reason = gate(cand, self._newest_any(), self.cfg.keyframes)
+        if not admitted:
+            return False, reason, False, 0
+        if track.verified:
+            self.window.add(cand)
+            self._rebuild_index()
+            return True, reason, False, 0
+        self._pending.append((track.start, cand))
+        if self.cfg.tracks.self_verify and self._reidentifies(cand, track.start):
+            n = self._commit(track.start)
+            self.track = tracks.with_status(track, "committed")
+            return True, f"{reason}; track self-verified", False, n
+        return True, f"{reason} (provisional)", True, 0
+
+    def _reidentifies(self, kf: Keyframe, before: float) -> bool:
+        """Self-verification: the keyframe's descriptor against the frozen reference, as a query would."""
+        index = self._reference_index(before)
+        if index.dim == 0:
+            return False
+        try:
+            v = reid.verdicts(index, kf.descriptor[None, :], [kf.score], self.cfg.reid)
+        except reid.ReidError:  # a descriptor of another size (encoder change): cannot verify
+            return False
+        return bool(v[0].is_target)
+
+    def _commit(self, start: float) -> int:
+        """Move the provisional keyframes of the track that began at `start` into the window."""
+        mine = [k for s, k in self._pending if s == start]
+        if mine:
+            rest = [(s, k) for s, k in self._pending if s != start]
+            self._pending.clear()
+            self._pending.extend(rest)
+            merged = sorted(self.window.keyframes() + mine, key=lambda k: k.stamp)  # stable: committed first
+            self.window.replace(merged)
+            self._rebuild_index()
+        return len(mine)
+
+    def _drop(self, start: float) -> int:
+        """Forget the provisional keyframes of the track that began at `start`."""
+        rest = [(s, k) for s, k in self._pending if s != start]
+        n = len(self._pending) - len(rest)
+        if n:
+            self._pending.clear()
+            self._pending.extend(rest)
+        return n
 
     # --- per frame ----------------------------------------------------------------------------
 
     def observe(self, obs: TargetObservation) -> Outcome:
-        reset = self._check_reset(obs)
-        admitted = False
-        cand, reason = keyframe_from_observation(obs, self.cfg.keyframes)
-        if cand is not None:
-            admitted, reason = gate(cand, self.window.newest, self.cfg.keyframes)
-            if admitted:
-                self.window.add(cand)
-                self._rebuild_index()
-        dirty = admitted or reset is not None
-        if obs.visibility == "visible":
-            dirty = self._on_visible(obs) or dirty
-        return Outcome(self._heading(obs), admitted, reason, reset, dirty)
+        with self._lock:
+            reset = self._check_reset(obs)
+            started, dropped = self._follow_track(obs)
+            admitted, provisional, verified = False, False, 0
+            cand, reason = keyframe_from_observation(obs, self.cfg.keyframes)
+            if cand is not None:
+                admitted, reason, provisional, verified = self._admit(cand)
+            dirty = admitted or reset is not None or started or dropped > 0
+            if obs.visibility == "visible":
+                dirty = self._on_visible(obs) or dirty
+            return Outcome(self._heading(obs), admitted, reason, reset, dirty, provisional, started, verified, dropped)
 
     def _on_visible(self, obs: TargetObservation) -> bool:
         """Implementation hook: every visible frame, keyframe or not. True if state to persist changed."""
@@ -173,60 +324,149 @@ class MemoryCore(ABC):
                 source, est = "none", Estimate(_forward(obs), 0.0)
         newest = self.window.newest
         d = est.direction
+        ref = self.reference(obs)
+        target = self._target(obs)
+        track = self.track if obs.visibility == "visible" else None
         return Heading(
             stamp=obs.stamp,
             frame_id=obs.frame_id,
             seq=obs.seq,
             source=source,
             direction_world=(float(d[0]), float(d[1]), float(d[2])),
-            bearing_world=float(wrap_angle(math.atan2(d[1], d[0]))),
+            bearing_world=_bearing(d),
             confidence=float(np.clip(est.confidence, 0.0, 1.0)),
             keyframe_count=len(self.window),
             newest_keyframe_age=None if newest is None else max(obs.stamp - newest.stamp, 0.0),
             newest_keyframe_pose=None if newest is None else newest.pose,
             impl=self.name,
+            reference_bearing_world=None if ref is None else _bearing(ref.direction),
+            target_xy=None if target is None else target[0],
+            target_range_m=None if target is None else target[1],
+            target_range_sigma_m=None if target is None else target[2],
+            track_start=None if track is None else track.start,
+            track_provisional=track is not None and not track.verified,
+            provisional_count=len(self._pending),
         )
 
     @abstractmethod
     def occluded(self, obs: TargetObservation) -> Estimate | None:
-        """The heading while the target is not visible, or None when this memory has none."""
+        """The heading while the target is not visible (committed keyframes only), or None."""
+
+    def reference(self, obs: TargetObservation) -> Estimate | None:
+        """What the committed memory says, whatever the visibility (reference_bearing_world)."""
+        return self.occluded(obs)
+
+    def _target(self, obs: TargetObservation) -> tuple[tuple[float, float], float, float] | None:
+        """((x, y), range, 1-sigma range) of the committed keyframes' ray crossing, or None.
+
+        Weights: the §6 saliency s_i without the age decay: a ray stays true from its own origin
+        however old it is (the target does not move), unlike a direction taken as the heading from here."""
+        p = self.cfg.target_estimate
+        w = self.window
+        if not (p.enabled and self.estimates_target) or len(w) < 2:
+            return None
+        sal = heading_fusion.saliency(w.ratios(), w.sigmas(), self.cfg.fusion)
+        est = estimate(w.positions(), w.directions(), sal, p)
+        if est is None:
+            return None
+        rng, sigma = est.range_from(np.asarray(obs.robot_pose.position))
+        if not (math.isfinite(rng) and math.isfinite(sigma)):
+            return None
+        return (float(est.xy[0]), float(est.xy[1])), rng, sigma
 
     def _freshness(self, age: float) -> float:
         return 2.0 ** (-max(age, 0.0) / self.cfg.fusion.confidence_half_life_s)
 
     # --- re-identification --------------------------------------------------------------------
 
-    def _rebuild_index(self) -> None:
-        kfs = self.window.keyframes()
+    def _build_index(self, kfs: list[Keyframe]) -> reid.ReidIndex:
+        n = len(kfs)
         if kfs:
             enc = kfs[-1].encoder
             kfs = [k for k in kfs if k.encoder == enc]  # descriptors of one encoder only
         sal = heading_fusion.saliency(np.array([k.r for k in kfs]), np.array([k.sigma for k in kfs]),
                                       self.cfg.fusion) if kfs else None
         index = reid.ReidIndex.from_keyframes(kfs, sal)
-        self._index = dataclasses.replace(index, keyframe_count=len(self.window))
+        return reid.ReidIndex(index.descriptors, index.weights, n, index.score_ref)
+
+    def _rebuild_index(self) -> None:
+        self._index = self._build_index(self.window.keyframes())
+
+    def _reference_index(self, before: float | None) -> reid.ReidIndex:
+        """The frozen reference: committed keyframes stamped strictly before `before` (None: all)."""
+        if before is None:
+            return self._index
+        kfs = self.window.keyframes()
+        k = bisect.bisect_left([x.stamp for x in kfs], before)  # the window is in time order
+        return self._index if k == len(kfs) else self._build_index(kfs[:k])
 
     def reid(self, request: ReidRequest) -> ReidReply:
-        """Verdicts for a request; safe to call from another thread (reads one immutable snapshot).
-        Raises reid.ReidError for a request this window cannot score."""
-        index = self._index
-        v = reid.verdicts(index, request.embeddings, request.prompt_scores, self.cfg.reid)
-        return ReidReply(verdicts=v, keyframe_count=index.keyframe_count)
+        """Verdicts for a request (and its settle, if asked). Raises reid.ReidError for a request
+        this window cannot score."""
+        return self.reid_settle(request)[0]
+
+    def reid_settle(self, request: ReidRequest) -> tuple[ReidReply, Settled | None]:
+        """Verdicts against the frozen reference, then, for a settle query, the first verdict decides
+        the provisional track that began at reference_before. Returns the reply and what the settle
+        did to the persisted state ("commit", "drop", or None: nothing changed)."""
+        with self._lock:
+            index = self._reference_index(request.reference_before)
+            v = reid.verdicts(index, request.embeddings, request.prompt_scores, self.cfg.reid)
+            settled, committed, dropped = None, 0, 0
+            if request.settle and v:
+                settled, committed, dropped = self._settle(request.reference_before, v[0].is_target)
+            reply = ReidReply(verdicts=v, keyframe_count=len(self.window),
+                              reference_count=int(index.descriptors.shape[0]), committed=committed, dropped=dropped)
+            return reply, settled
+
+    def _settle(self, before: float | None, accepted: bool) -> tuple[Settled | None, int, int]:
+        """Decide the track named by `before` (None: the current one if unverified). A committed track
+        is final; an unknown start settles nothing."""
+        tol = self.cfg.tracks.settle_tolerance_s
+        t = self.track
+        if before is None:
+            start = t.start if t is not None and not t.verified else None
+        elif t is not None and tracks.same_start(before, t.start, tol):
+            start = t.start
+        else:
+            start = next((s for s, _ in self._pending if tracks.same_start(before, s, tol)), None)
+        if start is None:
+            return None, 0, 0
+        current = t is not None and t.start == start
+        if current and t.verified:
+            return None, 0, 0
+        if accepted:
+            n = self._commit(start)
+            if current:
+                self.track = tracks.with_status(t, "committed")
+            return ("commit" if n or current else None), n, 0
+        n = self._drop(start)
+        changed = n > 0 or (current and t.status != "rejected")
+        if current:
+            self.track = tracks.with_status(t, "rejected")
+        return ("drop" if changed else None), 0, n
 
 
 class FusedMemory(MemoryCore):
-    """EZREAL §6: saliency- and age-weighted fusion of the window's unit directions."""
+    """EZREAL §6: saliency- and age-weighted fusion of the committed keyframes' unit directions."""
 
     name = "fused"
 
+    def _fuse(self, obs: TargetObservation) -> heading_fusion.FusedHeading | None:
+        w = self.window
+        return heading_fusion.fuse(w.directions(), w.stamps(), w.ratios(), w.sigmas(), obs.stamp, self.cfg.fusion)
+
+    def reference(self, obs: TargetObservation) -> Estimate | None:
+        fused = self._fuse(obs)  # the §6 direction itself, not the target point (that is target_xy)
+        return None if fused is None else Estimate(fused.direction, fused.confidence)
+
     def occluded(self, obs: TargetObservation) -> Estimate | None:
         f = self.cfg.fusion
-        w = self.window
-        fused = heading_fusion.fuse(w.directions(), w.stamps(), w.ratios(), w.sigmas(), obs.stamp, f)
+        fused = self._fuse(obs)
         if fused is None:
             return None
         if f.target_point.enabled:
-            x = triangulate(w.positions(), w.directions(), fused.weights, f.target_point)
+            x = triangulate(self.window.positions(), self.window.directions(), fused.weights, f.target_point)
             if x is not None:
                 d = direction_to_point(np.asarray(obs.robot_pose.position), x)
                 if d is not None:
@@ -235,7 +475,7 @@ class FusedMemory(MemoryCore):
 
 
 class LatestMemory(MemoryCore):
-    """Ablation "w/o direction fusion": the newest keyframe's direction, nothing else."""
+    """Ablation "w/o direction fusion": the newest committed keyframe's direction, nothing else."""
 
     name = "latest"
 
@@ -250,9 +490,11 @@ class LatestMemory(MemoryCore):
 
 
 class FixedHeadingMemory(MemoryCore):
-    """Baseline Fixed-Heading: keep the last observed direction; no fusion, no re-ID."""
+    """Baseline Fixed-Heading: keep the last observed direction; no fusion, no re-ID, every track trusted."""
 
     name = "fixed-heading"
+    verifies = False
+    estimates_target = False
 
     def __init__(self, cfg: MemoryConfig, state: WindowState | None = None) -> None:
         super().__init__(cfg, state)
@@ -279,11 +521,12 @@ class FixedHeadingMemory(MemoryCore):
         d, t = self._seen
         return Estimate(d, self._freshness(obs.stamp - t))
 
-    def reid(self, request: ReidRequest) -> ReidReply:
-        return ReidReply(
+    def reid_settle(self, request: ReidRequest) -> tuple[ReidReply, Settled | None]:
+        reply = ReidReply(
             verdicts=reid.not_target_verdicts(request.prompt_scores, "fixed-heading baseline: no re-identification"),
             keyframe_count=len(self.window),
         )
+        return reply, None
 
 
 IMPLS: dict[str, type[MemoryCore]] = {c.name: c for c in (FusedMemory, LatestMemory, FixedHeadingMemory)}

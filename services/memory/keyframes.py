@@ -16,6 +16,8 @@ time, robot-position distance and direction angle between the candidate and the 
 
 So keyframes are at least `min_interval_s` apart, and a robot that neither moves nor sees the target
 move still refreshes one every `refresh_interval_s` (the freshest sighting is what decays least).
+The newest keyframe is the newest of any kind, committed or provisional (tracks.py): a track awaiting
+re-ID fills memory at the same rate as a trusted one, so committing it changes nothing about the rate.
 
 Everything here is pure: numpy and dataclasses, no Zenoh, no files.
 """
@@ -175,6 +177,11 @@ class KeyframeWindow:
 
     def clear(self) -> None:
         self._kfs.clear()
+
+    def replace(self, keyframes: list[Keyframe]) -> None:
+        """The window becomes these keyframes (oldest first); only the newest `size` are kept."""
+        self._kfs.clear()
+        self._kfs.extend(keyframes)
 
     def keyframes(self) -> list[Keyframe]:
         return list(self._kfs)

@@ -3,9 +3,11 @@
 - perception/target -> core.observe -> memory/heading, one Heading per observation, in order, with
   the observation's seq (a lockstep planner waits for the heading of frame k). The inbox is deep and
   drained every step, so a burst is queued, not collapsed to the newest message.
-- Every change of the persisted state (a new keyframe, a reset; for fixed-heading its last seen
-  direction) is saved (atomic replace) BEFORE the heading that reflects it goes out, so a kill -9 at
-  any moment loses at most the observation being processed.
+- Every change of the persisted state (a new keyframe, committed or provisional, a track's start,
+  a self-verification or drop, a reset; for fixed-heading its last seen direction) is saved (atomic
+  replace) BEFORE the heading that reflects it goes out, so a kill -9 at any moment loses at most the
+  observation being processed (a track merely extended is not saved each frame: after a restart the
+  next visible frame may begin a new track, verified like any other).
 - On start the persisted window is restored; a corrupt file is quarantined, logged and counted
   (health extra `store_corrupt`), and the service starts empty instead of crashing.
 - A repeated observation (the same seq, stamp and prompt as the one before: perception answering a
@@ -13,9 +15,20 @@
   and counted (extra `duplicate_observations`); observing it again would move the smoothed live
   direction, so the heading would depend on how often a frame happened to be re-sent.
 - goal: a new prompt or episode clears the window.
+- Tracks (impls.py, tracks.py): keyframes of a track that began while committed ones exist are
+  provisional until re-ID accepts them; health extra counts `tracks_started`, `tracks_self_verified`,
+  `tracks_dropped_unverified`, `provisional_keyframes_added` and shows `keyframes` (committed) and
+  `provisional_keyframes`.
 - ezreal/<robot>/memory/reid: a callback queryable doing only quick work (a few hundred dot products
-  against an immutable snapshot of the descriptors). A malformed query gets reply_err with the
-  reason and is counted (decode_errors, extra `reid_errors`); nothing a query holds can kill the node.
+  under the core's lock, against the committed keyframes stamped before the request's
+  reference_before). A settle query (settle=true) commits or drops the provisional track that began
+  at reference_before (extra `reid_settled_commit`, `reid_settled_drop`). The callback does not write
+  the file (an fsynced write is milliseconds to tens of them): it raises a flag, and the node loop
+  persists at its next step (within period_s) and in any case before the next heading is published;
+  that heading already reflects the settle, which changed the core at once. A kill -9 in between
+  loses the settle: the track is then provisional again and is verified again. A malformed query
+  gets reply_err with the reason and is counted (decode_errors, extra `reid_errors`); nothing a query
+  holds can kill the node.
 """
 
 from __future__ import annotations
@@ -70,8 +83,11 @@ class MemoryNode(Node):
         self.ctx = ctx
         self._rlog = RateLimitedLog(ctx.log)
         for name in ("observations", "keyframes_added", "window_resets", "store_restored", "store_corrupt",
-                     "store_write_errors", "observe_errors", "reid_queries", "reid_errors", "duplicate_observations"):
+                     "store_write_errors", "observe_errors", "reid_queries", "reid_errors", "duplicate_observations",
+                     "provisional_keyframes_added", "tracks_started", "tracks_self_verified",
+                     "tracks_dropped_unverified", "reid_settled_commit", "reid_settled_drop"):
             self._set(name, 0)
+        self._settled = threading.Event()  # a settle changed the state: persist at the next step
         self.store = WindowStore(self.state_file, fsync=self.cfg.store.fsync)
         self._set("state_file", str(self.state_file))
         stale = self.store.remove_stale_temps()
@@ -89,7 +105,7 @@ class MemoryNode(Node):
                           loaded.reason, loaded.quarantined_to or "<could not move>")
         self.core = make_core(self.impl, self.cfg, loaded.state)
         self._last: tuple[tuple, Heading] | None = None  # (observation key, the heading that answered it)
-        self._set("keyframes", len(self.core.window))
+        self._set_window_counts()
         self.targets = ctx.bus.subscribe("perception/target", depth=self.cfg.node.inbox_depth)
         self.goals = ctx.bus.subscribe("goal", depth=8)
         self.headings = ctx.bus.publisher("memory/heading")
@@ -107,6 +123,7 @@ class MemoryNode(Node):
 
     def step(self) -> None:
         assert self.core is not None
+        self._persist_settled()
         for goal in self.goals.drain():
             if isinstance(goal, Goal):
                 self._on_goal(goal)
@@ -147,14 +164,39 @@ class MemoryNode(Node):
         if out.reset:
             self._count("window_resets")
             self.ctx.log.info("window cleared: %s", out.reset)
+        if out.track_started:
+            self._count("tracks_started")
         if out.admitted:
-            self._count("keyframes_added")
+            self._count("provisional_keyframes_added" if out.provisional else "keyframes_added")
             self.ctx.log.debug("keyframe from seq %d: %s", obs.seq, out.reason)
-        if out.dirty:
+        if out.verified:
+            self._count("tracks_self_verified")
+            self.ctx.log.info("track self-verified at seq %d: %d keyframe(s) committed", obs.seq, out.verified)
+        if out.dropped:
+            self._count("tracks_dropped_unverified")
+            self.ctx.log.info("unverified track dropped at seq %d (%d keyframe(s))", obs.seq, out.dropped)
+        if self._take_settled() or out.dirty:
             self._persist()
-            self._set("keyframes", len(self.core.window))
+            self._set_window_counts()
         self.ctx.health.latency((time.perf_counter() - t0) * 1000.0)
         return out.heading
+
+    def _set_window_counts(self) -> None:
+        committed, provisional = self.core.counts()
+        self._set("keyframes", committed)
+        self._set("provisional_keyframes", provisional)
+
+    def _take_settled(self) -> bool:
+        """Clear and return the settle flag (clear first: a settle landing meanwhile sets it again)."""
+        if not self._settled.is_set():
+            return False
+        self._settled.clear()
+        return True
+
+    def _persist_settled(self) -> None:
+        if self._take_settled():
+            self._persist()
+            self._set_window_counts()
 
     def _persist(self) -> None:
         try:
@@ -171,7 +213,10 @@ class MemoryNode(Node):
             if payload is None:
                 raise DecodeError("query carries no payload", "ReidRequest")
             request = decode(payload.to_bytes(), ReidRequest)
-            reply = self.core.reid(request)
+            reply, settled = self.core.reid_settle(request)
+            if settled is not None:  # the core changed already; the loop persists it (quick callback)
+                self._settled.set()
+                self._count(f"reid_settled_{settled}")
             query.reply(query.key_expr, encode(reply))
             self._count("reid_queries")
         except DecodeError as exc:

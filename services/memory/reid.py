@@ -1,7 +1,9 @@
 """Feature-level re-identification (method §7): is this high-scoring tile the target we saw before?
 
 A candidate tile (its embedding e and its prompt score p) is checked against the descriptors D_k of
-the keyframes in the window (the anchor tiles of clear sightings). With unit vectors,
+the reference keyframes (the anchor tiles of clear sightings): the committed keyframes stamped
+before the request's reference_before, never provisional ones nor the candidate's own frame (the
+index is built by impls.MemoryCore). With unit vectors,
 
     cos_k       = <e / |e|, D_k / |D_k|>
     consistency = max_k cos_k                       (consistency = "max", the default)

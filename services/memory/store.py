@@ -2,9 +2,17 @@
 
 Format (own and versioned, so a file from another build is recognised, not misread): the file is one
 msgpack array `[FORMAT, VERSION, body, crc32(body)]`, where `body` is the msgpack bytes of
-`{"prompt", "episode_id", "keyframes": [...], "last_seen": [x, y, z, stamp] | nil}` and every
-keyframe is a map of plain numbers, lists and, for the descriptor, little-endian float32 bytes.
-The CRC catches torn or bit-flipped files that would still parse.
+`{"prompt", "episode_id", "keyframes": [...], "last_seen": [x, y, z, stamp] | nil,
+"provisional": [{"track_start", "keyframe"}, ...], "track": {"start", "last_stamp", "last_bearing",
+"status"} | nil}` and every keyframe is a map of plain numbers, lists and, for the descriptor,
+little-endian float32 bytes. The CRC catches torn or bit-flipped files that would still parse.
+
+`keyframes` are the committed keyframes only; provisional ones (of a track re-ID has not accepted,
+services/memory/tracks.py) are persisted beside them, each with the start of its track, and so is
+the current track, so a restart continues a provisional track exactly where it was: still
+provisional, still to be settled by the same reference_before. The two fields were added within
+version 1: a file without them (an older build's) loads with no provisional keyframes and no track,
+and an older build reading a newer file sees the committed window only, which is what it trusted.
 
 Writing is atomic: write a temp file in the same directory, flush, fsync, os.replace() over the old
 file, fsync the directory. A reader therefore sees the old window or the new one, never half of one.
@@ -31,6 +39,7 @@ import msgpack
 import numpy as np
 
 from services.memory.keyframes import Keyframe
+from services.memory.tracks import STATUSES, Track
 
 FORMAT = "ezreal.memory.window"
 VERSION = 1
@@ -50,6 +59,10 @@ class WindowState:
     keyframes: list[Keyframe] = field(default_factory=list)
     # The fixed-heading baseline's "last observed direction" (unit (3,), stamp); None for the others.
     last_seen: tuple[np.ndarray, float] | None = None
+    # Provisional keyframes, oldest first, each with the start stamp of the track it belongs to.
+    provisional: list[tuple[float, Keyframe]] = field(default_factory=list)
+    # The current track (the last run of visible observations), or None.
+    track: Track | None = None
 
 
 @dataclass
@@ -134,9 +147,16 @@ def encode_state(state: WindowState) -> bytes:
     seen = None
     if state.last_seen is not None:
         seen = [float(c) for c in state.last_seen[0]] + [float(state.last_seen[1])]
+    track = None
+    if state.track is not None:
+        t = state.track
+        track = {"start": float(t.start), "last_stamp": float(t.last_stamp), "last_bearing": float(t.last_bearing),
+                 "status": t.status}
     body = msgpack.packb(
         {"prompt": state.prompt, "episode_id": state.episode_id,
-         "keyframes": [_kf_to_dict(k) for k in state.keyframes], "last_seen": seen},
+         "keyframes": [_kf_to_dict(k) for k in state.keyframes], "last_seen": seen,
+         "provisional": [{"track_start": float(s), "keyframe": _kf_to_dict(k)} for s, k in state.provisional],
+         "track": track},
         use_bin_type=True,
     )
     return msgpack.packb([FORMAT, VERSION, body, zlib.crc32(body)], use_bin_type=True)
@@ -177,7 +197,40 @@ def decode_state(data: bytes) -> WindowState:
         if not 0.5 < float(np.linalg.norm(d)) < 1.5:
             raise CorruptStoreError("last_seen is not a unit direction")
         last_seen = (d / np.linalg.norm(d), v[3])
-    return WindowState(prompt=prompt, episode_id=episode, keyframes=kfs, last_seen=last_seen)
+    provisional = _provisional_from(inner.get("provisional", []))
+    return WindowState(prompt=prompt, episode_id=episode, keyframes=kfs, last_seen=last_seen,
+                       provisional=provisional, track=_track_from(inner.get("track")))
+
+
+def _provisional_from(rows: Any) -> list[tuple[float, Keyframe]]:
+    if not isinstance(rows, list):
+        raise CorruptStoreError("provisional keyframes are not a list")
+    out = []
+    for row in rows:
+        if not isinstance(row, dict) or "keyframe" not in row or "track_start" not in row:
+            raise CorruptStoreError("provisional keyframe is not {track_start, keyframe}")
+        start, kf = _number(row, "track_start"), _kf_from_dict(row["keyframe"])
+        if kf.stamp < start:
+            raise CorruptStoreError("provisional keyframe older than its track")
+        out.append((start, kf))
+    if any(b[1].stamp < a[1].stamp for a, b in itertools.pairwise(out)):
+        raise CorruptStoreError("provisional keyframes are not in time order")
+    return out
+
+
+def _track_from(d: Any) -> Track | None:
+    if d is None:
+        return None
+    if not isinstance(d, dict):
+        raise CorruptStoreError("track is not a map")
+    try:
+        status = d["status"]
+        if status not in STATUSES:
+            raise CorruptStoreError(f"track status {status!r} unknown")
+        return Track(start=_number(d, "start"), last_stamp=_number(d, "last_stamp"),
+                     last_bearing=_number(d, "last_bearing"), status=status)
+    except KeyError as exc:
+        raise CorruptStoreError(f"track lacks field {exc}") from None
 
 
 class WindowStore:
