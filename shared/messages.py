@@ -374,6 +374,9 @@ class ReidRequest(BaseModel):
     # Settle the provisional track that began at reference_before by the verdict of the first
     # candidate: accepted -> its keyframes are committed; rejected -> they are dropped.
     settle: bool = False
+    # With settle: the requester has already rejected the track on its own evidence (the planner's
+    # bearing or geometry test): drop it whatever the descriptors say.
+    reject: bool = False
 
     @model_validator(mode="after")
     def _paired(self) -> ReidRequest:

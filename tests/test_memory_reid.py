@@ -87,3 +87,17 @@ def test_prompt_threshold_is_relative_to_what_the_keyframes_scored():
     big = [keyframe_from_observation(obs(0, 0.0, 0.0, descriptor=stored, score=2.4), KeyframeParams())[0]]
     v = verdicts(ReidIndex.from_keyframes(big), np.stack([stored, stored]), [1.9, 0.3], P)
     assert [x.is_target for x in v] == [True, False]
+
+
+def test_the_keyframes_encoder_picks_its_calibrated_threshold():
+    stored = unit_desc(1)
+    idx = index_of(stored)
+    assert idx.encoder == "test-encoder"
+    cand = stored / np.linalg.norm(stored) + 0.9 * unit_desc(7) / np.linalg.norm(unit_desc(7))
+    c = float(consistency(idx, cand[None], "max")[0])
+    loose = ReidParams(min_consistency=0.99, min_consistency_by_encoder={"test-encoder": c - 0.01})
+    strict = ReidParams(min_consistency=0.0, min_consistency_by_encoder={"test-encoder": c + 0.01})
+    assert verdicts(idx, cand[None], [0.3], loose)[0].is_target
+    assert not verdicts(idx, cand[None], [0.3], strict)[0].is_target
+    assert ReidParams(min_consistency=0.5, min_consistency_by_encoder={"hf": 0.9}).threshold("hf:openai/clip") == 0.9
+    assert ReidParams(min_consistency=0.5).threshold("compact") == 0.5

@@ -302,3 +302,17 @@ def test_restart_keeps_committed_and_provisional_state(tmp_path):
     assert ra == rb and rb.dropped > 0
     o = hidden(nxt + 5, 0.1 * (nxt + 5), 0.1 * (nxt + 5))
     assert a.observe(o).heading == b.observe(o).heading
+
+
+def test_a_settle_with_reject_drops_the_track_even_when_its_descriptor_matches():
+    """The planner rejects an arrival on its own evidence (bearing, geometry): memory must drop the
+    sighting although its descriptor would re-identify."""
+    core = FusedMemory(cfg_with(self_verify=False))
+    seq = track1(core)
+    n0 = len(core.window)
+    hs = [core.observe(seen(k, 0.1 * k, 0.1 * k)).heading for k in range(seq, seq + 20)]
+    assert hs[-1].track_provisional and hs[-1].provisional_count >= 2
+    req = reid_req(D_TRUE, hs[0].track_start, settle=True).model_copy(update={"reject": True})
+    rep = core.reid(req)
+    assert rep.verdicts[0].is_target  # the descriptors agree...
+    assert rep.committed == 0 and rep.dropped == hs[-1].provisional_count and len(core.window) == n0  # ...dropped

@@ -14,9 +14,11 @@ KF = (-5.0, 0.0)
 
 
 def inp(t, x=0.0, y=0.0, yaw=0.0, vis="occluded", bearing=0.0, depth=None, fills=False, reid=None, kf=KF,
-        heading=0.0, source="fused", target=True):
+        heading=0.0, source="fused", target=True, **memory):
+    """One FSM input; `memory` are HeadingView's reference/triangulation/track fields."""
     tv = TargetView(vis, bearing, depth, fills) if target else None
-    return FsmInput(now=t, pose=SE2(x, y, yaw), target=tv, heading=HeadingView(heading, source, kf), reid=reid)
+    return FsmInput(now=t, pose=SE2(x, y, yaw), target=tv, heading=HeadingView(heading, source, kf, **memory),
+                    reid=reid)
 
 
 def fsm(**kw) -> BehaviourFSM:
@@ -266,7 +268,7 @@ CASES = [
     ("ACTIVE_SEARCH->FALLBACK", _search_to_fallback, {}, "FALLBACK", "3 frontiers searched"),
     ("FALLBACK->PURSUE", _fallback_to_pursue, {}, "PURSUE", "re-identified during the fallback"),
     ("FALLBACK->MAINTAIN", _fallback_done, {}, "MAINTAIN", "look-around finished"),
-    ("PURSUE->ARRIVED depth", _arrived_depth, {}, "ARRIVED", "depth at anchor 3.0"),
+    ("PURSUE->ARRIVED depth", _arrived_depth, {}, "ARRIVED", "target depth 3.0"),
     ("ARRIVED needs confirmation", _arrived_one_frame_only, {}, "PURSUE", "visible"),
     ("PURSUE->ARRIVED fills view", _arrived_fills_view, {}, "ARRIVED", "fills the view"),
     ("fills the view far away stays PURSUE", _fills_view_far_is_no_arrival, {}, "PURSUE", ""),
@@ -277,10 +279,10 @@ CASES = [
     ("a big target's sliding anchor keeps the track", _big_target_close_up_keeps_the_track, {}, "ARRIVED",
      "fills the view at 4.4"),
     ("an occlusion on the approach keeps the track", _reacquired_after_occlusion_continues_the_track, {}, "ARRIVED",
-     "depth at anchor 3.0"),
+     "target depth 3.0"),
     ("not ARRIVED outside radius-margin", _arrived_not_in_range, {}, "PURSUE", "visible"),
     ("any->TIMEOUT", _timeout, {}, "TIMEOUT", "time budget"),
-    ("terminal states stay", _terminal_stays, {}, "ARRIVED", "depth at anchor"),
+    ("terminal states stay", _terminal_stays, {}, "ARRIVED", "target depth"),
     ("no visibility detection: occluded trusted", _pursue_to_maintain, {"visibility_detection": False}, "PURSUE",
      "visible"),
     ("no active search: frontier to frontier", _maintain_reach, {"active_search": False}, "MAINTAIN",

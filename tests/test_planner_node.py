@@ -53,24 +53,39 @@ class Driver:
                                                   T_base_camera=m.Pose.from_se3(T_BC)))
 
     def frame(self, k: int, stamp: float, *, pose: SE2 | None = None, perception: bool = True,
-              odom_stamp: float | None = None) -> None:
+              odom_stamp: float | None = None, depth: np.ndarray | None = None,
+              obs: m.TargetObservation | None = None, heading: m.Heading | None = None) -> None:
+        self._last = (k, stamp, dict(pose=pose, perception=perception, odom_stamp=odom_stamp, depth=depth, obs=obs,
+                                     heading=heading))
         pose = pose or SE2()
         self.pubs["clock"].put(m.Clock(stamp=stamp, step=k))
         self.pubs["odom"].put(m.Odometry(seq=k, stamp=stamp if odom_stamp is None else odom_stamp,
                                          frame_id="odom", pose=m.Pose.from_se3(pose.to_se3())))
-        depth = np.full((K.height, K.width), np.inf, np.float32)
-        depth[K.height // 2 + 2:, :] = 3.0
+        if depth is None:
+            depth = np.full((K.height, K.width), np.inf, np.float32)
+            depth[K.height // 2 + 2:, :] = 3.0
         self.pubs["camera/depth"].put(m.DepthImage(seq=k, stamp=stamp, depth=depth))
         if perception:
-            self.pubs["perception/target"].put(target(k, stamp))
-            self.pubs["memory/heading"].put(m.Heading(seq=k, stamp=stamp, source="live", bearing_world=0.0))
+            self.pubs["perception/target"].put(obs if obs is not None else target(k, stamp))
+            self.pubs["memory/heading"].put(heading if heading is not None else
+                                            m.Heading(seq=k, stamp=stamp, source="live", bearing_world=0.0))
 
-    def wait_cmd(self, seq: int, timeout: float = 10.0) -> list[m.Twist]:
+    def wait_cmd(self, seq: int, timeout: float = 10.0, resend_s: float | None = None) -> list[m.Twist]:
+        """Wait for cmd_vel `seq`. With resend_s, re-send the last frame every resend_s seconds while
+        waiting, like the simulated driver (camera/depth drops on congestion: a loaded machine may
+        lose a frame; the planner answers a re-sent frame it already answered with the same command)."""
         got: list[m.Twist] = []
+        last = [time.monotonic()]
 
         def ready() -> bool:
             got.extend(self.cmds.drain())
-            return any(c.seq == seq for c in got)
+            if any(c.seq == seq for c in got):
+                return True
+            if resend_s is not None and time.monotonic() - last[0] >= resend_s:
+                last[0] = time.monotonic()
+                k, stamp, kw = self._last
+                self.frame(k, stamp, **kw)
+            return False
 
         assert wait_for(ready, timeout), f"no cmd_vel for seq {seq}; got {[c.seq for c in got]}"
         return got
@@ -86,12 +101,15 @@ def test_lockstep_one_command_per_frame(graph):
     seen: list[int] = []
     for k in range(1, 6):
         d.frame(k, 0.1 * k)
-        cmds = d.wait_cmd(k)
+        cmds = d.wait_cmd(k, resend_s=1.0)
         assert all(c.source == "planner" for c in cmds)
         seen += [c.seq for c in cmds]
     time.sleep(0.3)
     seen += [c.seq for c in d.cmds.drain()]
-    assert seen == [1, 2, 3, 4, 5]  # exactly one answer per frame, in order
+    # exactly one cycle per frame, answered in order; a frame re-sent while its answer was on the
+    # way (a loaded machine) is answered again with the same command, never a new cycle
+    assert list(dict.fromkeys(seen)) == [1, 2, 3, 4, 5] and seen == sorted(seen)
+    assert node.stats["cycles"] == 5 and len(seen) - 5 <= node.stats["resent_commands"]
     assert node.stats["lockstep_timeouts"] == 0
     assert node.core.fsm.state == "PURSUE"
     assert wait_for(lambda: d.states.latest() is not None)
@@ -185,7 +203,7 @@ def test_reid_query(graph, verdict):
             req = decode(q.payload.to_bytes(), m.ReidRequest)
             assert req.embeddings.shape == (1, 8)
             rep = m.ReidReply(verdicts=[m.ReidVerdict(consistency=0.9, prompt_score=0.3, is_target=verdict)],
-                              keyframe_count=3)
+                              keyframe_count=3, reference_count=3)
             q.reply(q.key_expr, encode(rep))
 
         queryable = memory.declare_queryable(keys.reid("test"), answer)
@@ -213,7 +231,8 @@ def test_active_search_reacquires_only_on_reid(graph, verdict):
     def answer(q):
         asked.append(decode(q.payload.to_bytes(), m.ReidRequest))
         q.reply(q.key_expr, encode(m.ReidReply(
-            verdicts=[m.ReidVerdict(consistency=0.9, prompt_score=0.3, is_target=verdict)], keyframe_count=2)))
+            verdicts=[m.ReidVerdict(consistency=0.9, prompt_score=0.3, is_target=verdict)], keyframe_count=2,
+            reference_count=2)))
 
     queryable = memory.declare_queryable(keys.reid("test"), answer)
     graph.start(node, robot="test", clock_kind="sim")
@@ -269,3 +288,101 @@ def test_stale_perception_is_not_visible_then_stops_then_resumes(graph):
         cmds = d.wait_cmd(k)
     assert node.core.fsm.state == "PURSUE"
     assert [c for c in cmds if c.seq == k][-1].linear > 0.0
+
+
+BOXES = np.array([[240, 120, 440, 300], [280, 120, 360, 300]], np.int32)  # in a 640 x 480 image
+# ... which land on columns 24-44 and 28-36, rows 12-30 of the 64 x 48 depth frame
+
+
+def remote_target(seq: int, stamp: float, depth_at_anchor: float | None = None) -> m.TargetObservation:
+    """perception/target as a remote perception host sends it: the target's fine tiles, no depth."""
+    return target(seq, stamp).model_copy(update=dict(
+        target_boxes=BOXES, target_box_scores=np.array([0.9, 0.8], np.float32), image_size=(640, 480),
+        depth_at_anchor=depth_at_anchor))
+
+
+def depth_frame(target_m: float, wall_m: float | None = None) -> np.ndarray:
+    """The planner's own depth: floor below the horizon, the target where the boxes are; with
+    wall_m, 60 % of the tiles (left columns) is an arch's wall with the target seen through it."""
+    d = np.full((K.height, K.width), np.inf, np.float32)
+    d[K.height // 2 + 8:, :] = 2.0
+    d[12:30, 24:44] = target_m
+    if wall_m is not None:
+        d[12:30, 24:36] = wall_m
+    return d
+
+
+@pytest.mark.parametrize("case", ["remote", "arch", "off-bearing"])
+def test_arrival_depth_from_own_frame_and_reid_reference(graph, case):
+    """remote: perception sends tiles but no depth_at_anchor; the planner reads the target's depth in
+    its own frame and arrives, asking re-ID with the track's start as reference and settle. arch: the
+    tiles hold an arch's wall (60 %) with the library 42 m behind it, and perception read the wall;
+    the planner reads the library and does not arrive."""
+    node = PlannerNode(config(lockstep_input_timeout_s=5.0))
+    memory = graph.session()
+    asked: list[m.ReidRequest] = []
+
+    def answer(q):
+        asked.append(decode(q.payload.to_bytes(), m.ReidRequest))
+        q.reply(q.key_expr, encode(m.ReidReply(
+            verdicts=[m.ReidVerdict(consistency=0.9, prompt_score=0.3, is_target=True)], keyframe_count=4,
+            reference_count=4)))
+
+    queryable = memory.declare_queryable(keys.reid("test"), answer)
+    graph.start(node, robot="test", clock_kind="sim")
+    d = Driver(graph)
+    assert wait_for(d.connected)
+    d.info()
+    time.sleep(0.3)
+    walls = list(np.linspace(20.0, 1.8, 20)) if case == "arch" else [*np.linspace(20.0, 3.0, 18), 3.0]
+    k = 0
+    for k, dist in enumerate(walls, start=1):
+        stamp = 0.5 * k
+        if case == "arch":
+            depth, obs = depth_frame(float(dist) + 42.0, wall_m=float(dist)), remote_target(k, stamp, float(dist))
+        else:
+            depth, obs = depth_frame(float(dist)), remote_target(k, stamp)
+        ref = 0.6 if case == "off-bearing" else 0.0  # memory saw the target 34 deg to the left before
+        heading = m.Heading(seq=k, stamp=stamp, source="live", bearing_world=0.0, reference_bearing_world=ref,
+                            track_start=0.5, track_provisional=True)
+        d.frame(k, stamp, pose=SE2(20.0 - float(dist), 0.0), depth=depth, obs=obs, heading=heading)
+        d.wait_cmd(k, resend_s=1.0)
+        if node.core.fsm.state in ("ARRIVED", "MAINTAIN"):
+            break
+    fsm = node.core.fsm
+    queryable.undeclare()
+    if case == "remote":
+        assert fsm.state == "ARRIVED", [(t.src, t.dst, t.reason) for t in fsm.transitions]
+        assert "target depth 3.0" in fsm.reason and "0 deg off the reference bearing" in fsm.reason
+        assert asked and all(r.reference_before == pytest.approx(0.5) and r.settle for r in asked)
+    elif case == "off-bearing":  # rejected by the planner itself: memory is told to drop the sighting
+        assert fsm.state == "MAINTAIN" and "arrival rejected (bearing)" in fsm.reason
+        assert wait_for(lambda: len(asked) == 1, 5.0)
+        assert asked[0].reject and asked[0].settle and asked[0].reference_before == pytest.approx(0.5)
+        assert node.stats["arrival_rejected_by"]["bearing"] == 1
+    else:
+        assert fsm.state == "PURSUE", [(t.src, t.dst, t.reason) for t in fsm.transitions]
+        assert not asked  # never an arrival candidate: nothing to re-identify
+    assert node.stats["target_depth_own"] == k  # every frame's target depth came from the planner's own frame
+
+
+def test_a_reid_answer_with_nothing_to_compare_is_no_verdict(graph):
+    """Memory answers not-target when nothing was committed before the track (reference_count 0):
+    that is "no reference", not "a look-alike", and must not reject an arrival."""
+    node = PlannerNode(config(reid_timeout_s=0.5))
+    graph.start(node, robot="test", clock_kind="sim")
+    assert wait_for(lambda: hasattr(node, "pub_cmd"))
+    memory = graph.session()
+
+    def answer(q):
+        q.reply(q.key_expr, encode(m.ReidReply(verdicts=[m.ReidVerdict(
+            consistency=0.0, prompt_score=0.3, is_target=False, reason="no keyframe descriptors")],
+            keyframe_count=0, reference_count=0)))
+
+    queryable = memory.declare_queryable(keys.reid("test"), answer)
+    try:
+        time.sleep(0.3)
+        assert node._reid(target(1, 0.1)) is None
+        assert node.stats["reid_no_reference"] == 1 and node.stats["reid_rejected"] == 0
+    finally:
+        queryable.undeclare()

@@ -9,7 +9,7 @@ field. Unknown keys are rejected everywhere (extra="forbid").
 from __future__ import annotations
 
 import math
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -76,7 +76,14 @@ class ReidParams(_Strict):
     min_prompt_score: float = Field(0.0, allow_inf_nan=False)
     prompt_score_ratio: float = Field(0.5, ge=0.0, le=10.0)
     min_consistency: float = Field(0.8, ge=-1.0, le=1.0)
+    # Per encoder kind ("compact", "oracle", "hf": the name before ':'), from `ezreal perception
+    # calibrate-reid`; an encoder not listed uses min_consistency.
+    min_consistency_by_encoder: dict[str, Annotated[float, Field(ge=-1.0, le=1.0)]] = Field(default_factory=dict)
     consistency: Literal["max", "weighted_mean"] = "max"
+
+    def threshold(self, encoder: str) -> float:
+        """min_consistency for descriptors of this encoder (e.g. "compact" or "hf:openai/clip...")."""
+        return self.min_consistency_by_encoder.get(encoder.split(":", 1)[0], self.min_consistency)
 
 
 class TrackParams(_Strict):

@@ -387,7 +387,7 @@ class MemoryCore(ABC):
         sal = heading_fusion.saliency(np.array([k.r for k in kfs]), np.array([k.sigma for k in kfs]),
                                       self.cfg.fusion) if kfs else None
         index = reid.ReidIndex.from_keyframes(kfs, sal)
-        return reid.ReidIndex(index.descriptors, index.weights, n, index.score_ref)
+        return reid.ReidIndex(index.descriptors, index.weights, n, index.score_ref, index.encoder)
 
     def _rebuild_index(self) -> None:
         self._index = self._build_index(self.window.keyframes())
@@ -414,7 +414,8 @@ class MemoryCore(ABC):
             v = reid.verdicts(index, request.embeddings, request.prompt_scores, self.cfg.reid)
             settled, committed, dropped = None, 0, 0
             if request.settle and v:
-                settled, committed, dropped = self._settle(request.reference_before, v[0].is_target)
+                accepted = v[0].is_target and not request.reject
+                settled, committed, dropped = self._settle(request.reference_before, accepted)
             reply = ReidReply(verdicts=v, keyframe_count=len(self.window),
                               reference_count=int(index.descriptors.shape[0]), committed=committed, dropped=dropped)
             return reply, settled

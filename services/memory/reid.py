@@ -10,7 +10,7 @@ index is built by impls.MemoryCore). With unit vectors,
                 | sum_k v_k cos_k                   (consistency = "weighted_mean"; v_k = the
                                                      keyframes' saliency weights, normalised)
     p_min       = max(min_prompt_score, prompt_score_ratio * sum_k v_k s_k)
-    is_target   = p >= p_min  AND  consistency >= min_consistency
+    is_target   = p >= p_min  AND  consistency >= min_consistency(encoder of the keyframes)
 
 where s_k are the keyframes' own anchor scores. The relative half of p_min is what makes the
 prompt test encoder-agnostic: the compact encoder's softmax scores, CLIP cosines and the oracle's
@@ -51,6 +51,7 @@ class ReidIndex:
     weights: np.ndarray  # (K,) float64, sum 1 (or empty)
     keyframe_count: int  # window length, including keyframes without a descriptor
     score_ref: float = 0.0  # sum_k v_k s_k: the keyframes' weighted mean anchor score
+    encoder: str = ""  # whose descriptors these are: its calibrated min_consistency applies
 
     @staticmethod
     def empty() -> ReidIndex:
@@ -69,7 +70,7 @@ class ReidIndex:
         v = np.ones(len(units)) if saliency is None else np.asarray(saliency, dtype=float)[picked]
         v = v / v.sum() if v.sum() > 0 else np.full(len(units), 1.0 / len(units))
         scores = np.array([keyframes[i].score for i in picked], dtype=float)
-        return ReidIndex(D, v, len(keyframes), float(v @ scores))
+        return ReidIndex(D, v, len(keyframes), float(v @ scores), keyframes[picked[-1]].encoder)
 
     @property
     def dim(self) -> int:
@@ -109,6 +110,7 @@ def verdicts(index: ReidIndex, embeddings: np.ndarray, prompt_scores: list[float
     """One verdict per candidate, in request order."""
     cons = consistency(index, embeddings, params.consistency)
     p_min = prompt_threshold(index, params)
+    c_min = params.threshold(index.encoder)
     out = []
     for c, p in zip(cons, prompt_scores, strict=True):
         reasons = []
@@ -116,8 +118,8 @@ def verdicts(index: ReidIndex, embeddings: np.ndarray, prompt_scores: list[float
             reasons.append("no keyframe descriptors")
         elif not np.isfinite(c):
             reasons.append("candidate embedding is zero")
-        elif c < params.min_consistency:
-            reasons.append(f"consistency {c:.3f} < {params.min_consistency}")
+        elif c < c_min:
+            reasons.append(f"consistency {c:.3f} < {c_min:.3f}")
         if p < p_min:
             reasons.append(f"prompt score {p:.3f} < {p_min:.3f}")
         c_out = float(c) if np.isfinite(c) else 0.0

@@ -115,6 +115,12 @@ class FsmParams(_Strict):
     arrival_jump_m: float = Field(2.0, ge=0.0)
     arrival_jump_fraction: float = Field(0.25, ge=0.0)
     arrival_bearing_jump_deg: float = Field(90.0, ge=0.0, le=180.0)
+    arrival_reference_bearing_deg: float = Field(20.0, gt=0.0, le=180.0)
+    arrival_range_sigma_k: float = Field(2.0, ge=0.0)
+    arrival_range_margin_m: float = Field(10.0, ge=0.0)
+    rejected_suppress_s: float = Field(60.0, ge=0.0)
+    rejected_radius_m: float = Field(2.0, ge=0.0)
+    rejected_depth_tolerance_m: float = Field(3.0, ge=0.0)
     max_time_s: float = Field(300.0, gt=0.0)
     partial_is_visible: bool = True
     occluded_grace_s: float = Field(0.3, ge=0.0)
@@ -135,6 +141,18 @@ class FsmParams(_Strict):
     accept_without_reid: bool = True
     visibility_detection: bool = True
     active_search: bool = True
+
+
+class TargetDepthParams(_Strict):
+    """The arrival depth from the target's own pixels in the planner's depth frame (target_depth.py)."""
+
+    top_boxes: int = Field(3, ge=1, le=256)
+    min_score_fraction: float = Field(0.7, ge=0.0, le=1.0)
+    min_valid_pixels: int = Field(8, ge=1)
+    min_valid_fraction: float = Field(0.25, ge=0.0, le=1.0)
+    min_mode_fraction: float = Field(0.2, gt=0.0, le=0.5)
+    far_near_ratio: float = Field(2.0, gt=1.0)
+    max_depth_m: float = Field(60.0, gt=0.0)
 
 
 class PathParams(_Strict):
@@ -206,6 +224,7 @@ class PlannerConfig(_Strict):
     frontier: FrontierParams = FrontierParams()
     selection: SelectionParams = SelectionParams()
     fsm: FsmParams = FsmParams()
+    target_depth: TargetDepthParams = TargetDepthParams()
     path: PathParams = PathParams()
     follower: FollowerParams = FollowerParams()
     node: NodeParams = NodeParams()

@@ -2,14 +2,17 @@
 
     IDLE ──first observation──> PURSUE (visible) | MAINTAIN (occluded)
     PURSUE ──occluded longer than occluded_grace_s──> MAINTAIN   (not while merely out of view)
-    MAINTAIN ──visible again──> PURSUE
+    MAINTAIN ──visible again──> PURSUE    ("visible" everywhere: not pointing at a rejected arrival's spot)
     MAINTAIN ──at the committed frontier (or its timeout)──> ACTIVE_SEARCH
     ACTIVE_SEARCH ──visible AND re-identified by memory──> PURSUE
     ACTIVE_SEARCH ──scan of +-30 deg done, < K frontiers searched──> MAINTAIN (next frontier)
     ACTIVE_SEARCH ──scan done, K frontiers searched──> FALLBACK (newest keyframe pose, then 360 deg)
     FALLBACK ──visible AND re-identified──> PURSUE
     FALLBACK ──look-around done──> MAINTAIN (search counter reset)
-    PURSUE ──own estimate within the success radius──> ARRIVED          (terminal)
+    PURSUE ──own estimate within the success radius, "visible", at the end of one approach,
+             bearing and range agree with memory, re-identified──> ARRIVED    (terminal)
+    PURSUE ──own estimate near, but the reference bearing, the triangulated range or re-ID
+             disagree──> MAINTAIN (the spot is suppressed for rejected_suppress_s)
     any ──time budget spent──> TIMEOUT                                   (terminal)
 
 Pure: inputs are the observation, memory's heading, the pose and the time; the output is a
@@ -32,8 +35,25 @@ Decisions the method leaves open (all in config, section planner.fsm):
 - the scan visits heading+30, heading-30, then the heading (around memory's fused heading, where the
   target should be), dwelling `scan_dwell_s` at each so perception gets a still view.
 - ablations: `visibility_detection=False` treats every observation as visible (always trust the
-  current direction); `active_search=False` skips ACTIVE_SEARCH/FALLBACK and keeps following the
-  fused heading from frontier to frontier.
+  current direction, for arrival too); `active_search=False` skips ACTIVE_SEARCH/FALLBACK and keeps
+  following the fused heading from frontier to frontier.
+
+Arrival, the rules in order (`_arrival_check`, then re-ID): most failed episodes ended with a false
+ARRIVED 13-63 m short of the target, in front of a gate, a wall or a passage.
+1. only a "visible" observation ends an approach: "partial" steers PURSUE but is weak evidence;
+2. the robot's own estimate: the target depth (`TargetView.depth`, the planner's reading in the
+   target's pixels, target_depth.py) below success_radius_m - arrival_margin_m, or the target filling
+   the view within fills_view_max_depth_m, at the end of one continuous depth track that began at
+   least arrival_min_approach_m farther (`_same_approach`); failing this is no rejection, PURSUE goes on;
+3. bearing: within arrival_reference_bearing_deg of memory's reference_bearing_world (the heading
+   from keyframes committed before this track), skipped (and said so) where there is none;
+4. range: not nearer than target_range_m - arrival_range_sigma_k x sigma - arrival_range_margin_m
+   where memory triangulated the target, else skipped (the depth tests above are all there is);
+5. re-ID: memory's verdict on the candidate, asked only when 1-4 pass (the query settles memory's
+   provisional track, so it must not be spent on a candidate the planner rejects anyway).
+A failure of 3-5 is a rejected arrival: back to MAINTAIN with the reason, and the spot (robot
+position + depth along the bearing) is suppressed for rejected_suppress_s (`_suppressed`): a visible
+observation pointing at it with a depth matching its distance counts as not visible.
 """
 
 from __future__ import annotations
@@ -56,7 +76,9 @@ class TargetView:
 
     visibility: str  # "visible" | "partial" | "occluded"
     bearing: float
-    depth_at_anchor: float | None = None
+    # The target's depth (m): the planner's own depth frame read in the target's tiles
+    # (target_depth.py), perception's depth_at_anchor where the planner has no depth frame.
+    depth: float | None = None
     fills_view: bool = False
 
 
@@ -67,6 +89,12 @@ class HeadingView:
     bearing: float
     source: str = "fused"  # "live" | "fused" | "none"
     keyframe_xy: tuple[float, float] | None = None
+    reference_bearing: float | None = None  # fused over keyframes committed before the current track
+    target_xy: tuple[float, float] | None = None  # triangulated target, where well posed
+    target_range_m: float | None = None  # ... its range from the robot
+    target_range_sigma_m: float | None = None  # ... and that range's 1-sigma uncertainty
+    track_start: float | None = None  # stamp where memory's current visible track began
+    track_provisional: bool = False  # that track still awaits re-ID (memory keeps its keyframes aside)
 
 
 @dataclass(frozen=True)
@@ -94,6 +122,36 @@ class Transition:
     src: State
     dst: State
     reason: str
+    rejected_by: str | None = None  # a rejected arrival: "reid" | "bearing" | "geometry"
+
+
+@dataclass(frozen=True)
+class ReidQuery:
+    """What the node sends with this frame's re-ID query: compare only with keyframes committed
+    before `reference_before` (the track being verified) and let the verdict settle that track."""
+
+    reference_before: float
+    settle: bool
+    purpose: str  # "arrival" | "reacquire"
+    reject: bool = False  # the planner rejected the track itself: memory drops it whatever it finds
+
+
+@dataclass(frozen=True)
+class ArrivalCheck:
+    """Rules 1-4 of an arrival on one frame (the module docstring); re-ID comes on top."""
+
+    candidate: bool  # rules 1-2: visible, near or filling, at the end of one approach
+    near: bool = False
+    filling: bool = False
+    depth: float | None = None
+    failure: tuple[str, str] | None = None  # (rejected_by, reason) of rules 3-4
+    notes: tuple[str, ...] = ()  # what was checked or skipped, for the ARRIVED reason
+
+
+@dataclass(frozen=True)
+class _Rejected:
+    xy: tuple[float, float]
+    t: float
 
 
 @dataclass
@@ -129,6 +187,9 @@ class BehaviourFSM:
     _spin_accum: float = 0.0
     _spin_yaw: float | None = None
     _phase_since: float = 0.0
+    _rejected: list[_Rejected] = field(default_factory=list)
+    rejections: dict[str, int] = field(default_factory=lambda: {"reid": 0, "bearing": 0, "geometry": 0})
+    suppressed: int = 0  # visible observations counted as not visible (a rejected spot)
 
     # --- queries ----------------------------------------------------------------------------
 
@@ -139,25 +200,138 @@ class BehaviourFSM:
             return True
         return t.visibility == "visible" or (t.visibility == "partial" and self.p.partial_is_visible)
 
-    def needs_reid(self, t: TargetView | None) -> bool:
-        """Should the node ask memory to re-identify this frame's candidate before update()?"""
-        if not (self.p.visibility_detection and self.p.active_search) or not self.is_visible(t):
+    def _suppressed(self, t: TargetView, pose: SE2, now: float) -> bool:
+        """Does this observation point at a spot where an arrival was rejected lately, at that
+        spot's distance? A depth far beyond the spot (or none: nothing near along the bearing) is
+        something else, e.g. the real target seen through the rejected gate."""
+        p = self.p
+        if t.depth is None:
             return False
-        if self.state == "PURSUE":  # about to declare arrival: is what is right in front the target?
-            return self.p.reid_on_arrival and any(self._arrival_candidate(t))
-        return self.state in ("ACTIVE_SEARCH", "FALLBACK") or (self.state == "MAINTAIN" and self.p.reid_in_maintain)
+        c, s = math.cos(t.bearing), math.sin(t.bearing)
+        for r in self._rejected:
+            if now - r.t > p.rejected_suppress_s:
+                continue
+            dx, dy = r.xy[0] - pose.x, r.xy[1] - pose.y
+            dist = math.hypot(dx, dy)
+            along = dx * c + dy * s
+            off = abs(-dx * s + dy * c) if along > 0 else dist  # the spot's distance from the ray
+            if off <= p.rejected_radius_m and abs(t.depth - dist) <= p.rejected_depth_tolerance_m:
+                return True
+        return False
+
+    def sees(self, t: TargetView | None, pose: SE2 | None = None, now: float | None = None) -> bool:
+        """Visible (is_visible) and not pointing at a rejected arrival's spot."""
+        if not self.is_visible(t):
+            return False
+        assert t is not None
+        return pose is None or now is None or not self._suppressed(t, pose, now)
+
+    def needs_reid(self, t: TargetView | None, *, heading: HeadingView | None = None, pose: SE2 | None = None,
+                   now: float | None = None) -> bool:
+        """Should the node ask memory to re-identify this frame's candidate before update()?"""
+        return self.reid_query(t, heading=heading, pose=pose, now=now) is not None
+
+    def reid_query(self, t: TargetView | None, *, heading: HeadingView | None = None, pose: SE2 | None = None,
+                   now: float | None = None) -> ReidQuery | None:
+        """The re-ID query this frame needs (None: none). Re-acquisition in ACTIVE_SEARCH/FALLBACK
+        (and MAINTAIN with reid_in_maintain); arrival in PURSUE (or MAINTAIN about to resume it) once
+        the planner's own rules 1-4 hold. The reference is memory's start of the current track (its
+        keyframes are the candidate's own: they must not vouch for it); without one, the start of
+        the FSM's depth track (arrival) or this frame's time (re-acquisition)."""
+        if not (self.p.visibility_detection and self.p.active_search) or not self.sees(t, pose, now):
+            return None
+        assert t is not None
+        ts = heading.track_start if heading is not None else None
+        if self.state in ("ACTIVE_SEARCH", "FALLBACK") or (self.state == "MAINTAIN" and self.p.reid_in_maintain):
+            ref = ts if ts is not None else (now if now is not None else self.since)
+            return ReidQuery(reference_before=max(float(ref), 0.0), settle=True, purpose="reacquire")
+        if self.state not in ("PURSUE", "MAINTAIN") or not self.p.reid_on_arrival:
+            return None
+        if heading is not None and ts is not None and not heading.track_provisional:
+            # Memory already holds this sighting as the target (the episode's first, or verified by
+            # re-ID): asking again would only compare it with older, farther views of itself.
+            return None
+        t_now = now if now is not None else self.since
+        track = self._next_track(t, t_now, self._odometer_at(pose))
+        check = self._arrival_check(t, heading, track)
+        if not check.candidate or check.failure is not None:
+            return None
+        ref = ts if ts is not None else (track[0][0] if track else self.since)
+        return ReidQuery(reference_before=max(float(ref), 0.0), settle=True, purpose="arrival")
+
+    def _odometer_at(self, pose: SE2 | None) -> float:
+        """The odometer as update() will have it for `pose` (it adds the step from the last pose)."""
+        if pose is None or self._last_pose is None:
+            return self._odometer
+        return self._odometer + math.hypot(pose.x - self._last_pose.x, pose.y - self._last_pose.y)
+
+    def _next_track(self, t: TargetView, now: float, odometer: float) -> list[tuple[float, float, float, float]]:
+        """The depth track with this reading added (a new track if it cannot be the same approach),
+        readings older than arrival_history_s dropped. Pure: update() stores it, reid_query peeks."""
+        track = list(self._depth_track)
+        if t.depth is not None:
+            reading = (now, t.depth, t.bearing, odometer)
+            if track and not self._same_approach(track, reading):
+                track = []
+            track.append(reading)
+        return [r for r in track if now - r[0] <= self.p.arrival_history_s]
 
     def _arrival_candidate(self, t: TargetView | None) -> tuple[bool, bool]:
         """(near by depth, filling the view close up): the robot's own estimate that it is there."""
         p = self.p
         if t is None:
             return False, False
-        depth = t.depth_at_anchor
+        depth = t.depth
         near = depth is not None and depth < p.success_radius_m - p.arrival_margin_m
         # A big target (a library) fills the view from tens of metres: filling alone is no arrival,
         # only together with a depth that is at least close.
         filling = t.fills_view and depth is not None and depth <= p.fills_view_max_depth_m
         return near, filling
+
+    def _arrival_check(self, t: TargetView, heading: HeadingView | None,
+                       track: list[tuple[float, float, float, float]]) -> ArrivalCheck:
+        """Rules 1-4 of the module docstring on this frame's observation and depth track."""
+        p = self.p
+        # 1. "partial" is evidence enough to steer by, not to stop: only "visible" ends an approach
+        # (with visibility detection ablated every observation counts, as everywhere else).
+        if p.visibility_detection and t.visibility != "visible":
+            return ArrivalCheck(False)
+        # 2. The target is approached, not stumbled upon: a close reading must end one continuous
+        # depth track that began at least arrival_min_approach_m farther (a pole of a gate that
+        # jumps into the anchor tile, or a false detection close by, starts a new track).
+        near, filling = self._arrival_candidate(t)
+        depth = t.depth
+        if not (near or filling) or depth is None or not track:
+            return ArrivalCheck(False)
+        if max(r[1] for r in track) - depth < p.arrival_min_approach_m:
+            return ArrivalCheck(False)
+        notes: list[str] = []
+        # 3. What was seen before this track: the bearing must agree with it.
+        ref = heading.reference_bearing if heading is not None else None
+        if ref is None:
+            notes.append("no reference bearing (bearing test skipped)")
+        else:
+            off = math.degrees(abs(float(wrap_angle(t.bearing - ref))))
+            if off > p.arrival_reference_bearing_deg:
+                return ArrivalCheck(True, near, filling, depth, (
+                    "bearing", f"arrival rejected (bearing): the reading at {depth:.1f} m lies {off:.0f} deg off "
+                    f"memory's reference bearing (> {p.arrival_reference_bearing_deg:.0f} deg): not the target seen "
+                    "before this track; following the fused heading"))
+            notes.append(f"{off:.0f} deg off the reference bearing")
+        # 4. Where memory triangulated the target, the reading must not be far nearer than that.
+        rng = heading.target_range_m if heading is not None else None
+        sig = heading.target_range_sigma_m if heading is not None else None
+        if rng is None or sig is None:
+            notes.append("no triangulated range (geometry test skipped)")
+        else:
+            floor = rng - p.arrival_range_sigma_k * sig - p.arrival_range_margin_m
+            if depth < floor:
+                return ArrivalCheck(True, near, filling, depth, (
+                    "geometry", f"arrival rejected (geometry): the reading at {depth:.1f} m is nearer than the "
+                    f"triangulated target at {rng:.1f} +- {sig:.1f} m allows ({floor:.1f} m): something in front; "
+                    "following the fused heading"))
+            notes.append(f"triangulated range {rng:.1f} +- {sig:.1f} m agrees")
+        return ArrivalCheck(True, near, filling, depth, None, tuple(notes))
 
     def _same_approach(self, track: list[tuple[float, float, float, float]], new: tuple[float, float, float, float]
                        ) -> bool:
@@ -193,12 +367,31 @@ class BehaviourFSM:
 
     # --- the machine --------------------------------------------------------------------------
 
-    def _go(self, dst: State, reason: str, now: float) -> None:
-        self.transitions.append(Transition(now, self.state, dst, reason))
+    def _go(self, dst: State, reason: str, now: float, rejected_by: str | None = None) -> None:
+        self.transitions.append(Transition(now, self.state, dst, reason, rejected_by))
         self.state, self.reason, self.since = dst, reason, now
         self._phase_since = now
         self.goal = None  # MAINTAIN picks a fresh frontier for the current heading
         self._arrive_count = 0
+
+    def _reject(self, failure: tuple[str, str], t: TargetView, depth: float | None, pose: SE2, now: float) -> None:
+        """A failed arrival check: remember the spot (so the same thing does not pull the robot
+        straight back), end the depth track, and go back to following memory's heading."""
+        kind, reason = failure
+        d = depth if depth is not None else 0.0
+        self._rejected.append(_Rejected((pose.x + d * math.cos(t.bearing), pose.y + d * math.sin(t.bearing)), now))
+        self.rejections[kind] = self.rejections.get(kind, 0) + 1
+        self._depth_track = []
+        self._go("MAINTAIN", reason, now, rejected_by=kind)
+
+    def _arrival_reason(self, check: ArrivalCheck, reid: bool | None) -> str:
+        p, depth = self.p, check.depth
+        assert depth is not None
+        what = (f"target fills the view at {depth:.1f} m (<= {p.fills_view_max_depth_m:.1f} m)"
+                if check.filling and not check.near
+                else f"target depth {depth:.1f} m (< {p.success_radius_m - p.arrival_margin_m:.1f} m)")
+        who = {True: "re-identified", False: "", None: "no re-ID verdict"}[reid]
+        return "; ".join([what, *check.notes, *([who] if who else [])])
 
     def _out_of_view(self, inp: FsmInput) -> bool:
         """Is the last live bearing outside the camera's field of view? Then not seeing the target
@@ -272,7 +465,11 @@ class BehaviourFSM:
         if now - self.start_time > p.max_time_s:
             self._go("TIMEOUT", f"time budget of {p.max_time_s:.0f} s spent", now)
             return Directive("stop")
+        self._rejected = [r for r in self._rejected if now - r.t <= p.rejected_suppress_s]
         visible = self.is_visible(inp.target)
+        if visible and inp.target is not None and self._suppressed(inp.target, pose, now):
+            visible = False  # pointing at a rejected arrival's spot: not the target
+            self.suppressed += 1
         if visible:
             assert inp.target is not None
             self._live_bearing = self._smooth_bearing(inp.target.bearing, now)
@@ -352,32 +549,21 @@ class BehaviourFSM:
         if self.state == "PURSUE" and visible:
             t = inp.target
             assert t is not None
-            depth = t.depth_at_anchor
-            if depth is not None:
-                reading = (now, depth, t.bearing, self._odometer)
-                if self._depth_track and not self._same_approach(self._depth_track, reading):
-                    self._depth_track = []
-                self._depth_track.append(reading)
-            self._depth_track = [r for r in self._depth_track if now - r[0] <= p.arrival_history_s]
-            near, filling = self._arrival_candidate(t)
-            # The target is approached, not stumbled upon: a close reading must end one continuous
-            # depth track that began at least arrival_min_approach_m farther (a pole of a gate that
-            # jumps into the anchor tile, or a false detection close by, starts a new track).
-            if (near or filling) and depth is not None:
-                tracked = max(r[1] for r in self._depth_track) - depth
-                if tracked < p.arrival_min_approach_m:
-                    near = filling = False
-            # Something close in front that memory does not recognise (a gate on the approach) is
-            # not the target: arrival needs the re-identification too, when it is asked for.
-            rejected = inp.reid is False or (inp.reid is None and not p.accept_without_reid
-                                              and self.needs_reid(t))
-            if (near or filling) and not rejected:
+            self._depth_track = self._next_track(t, now, self._odometer)
+            check = self._arrival_check(t, inp.heading, self._depth_track)
+            failure = check.failure
+            if check.candidate and failure is None and inp.reid is False:
+                # Something close in front that memory does not recognise (a gate on the approach).
+                failure = ("reid", f"arrival rejected (re-ID): memory does not recognise what is {check.depth:.1f} m "
+                           "in front as the target; following the fused heading")
+            waiting = (inp.reid is None and not p.accept_without_reid and p.reid_on_arrival
+                       and p.visibility_detection and p.active_search)
+            if check.candidate and failure is not None:
+                self._reject(failure, t, check.depth, pose, now)
+            elif check.candidate and not waiting:
                 self._arrive_count += 1
                 if self._arrive_count >= p.arrival_confirm_frames:
-                    what = (f"target fills the view at {depth:.1f} m (<= {p.fills_view_max_depth_m:.1f} m)"
-                            if filling and not near
-                            else f"depth at anchor {depth:.1f} m (< {p.success_radius_m - p.arrival_margin_m:.1f} m)")
-                    self._go("ARRIVED", what, now)
+                    self._go("ARRIVED", self._arrival_reason(check, inp.reid), now)
             else:
                 self._arrive_count = 0
         return self.directive(inp)

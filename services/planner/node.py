@@ -17,6 +17,11 @@ Two timing modes, the same core:
 - wall clock: it runs at control_rate_hz on the newest inputs; the command carries the seq of the
   newest depth frame. A stale odom (older than odom_timeout_s) gives a zero command.
 Per-seq buffers hold at most `seq_buffer` frames; older ones are dropped.
+
+Arrival depth: the planner reads the target's depth itself, in its own depth frame (frame k in
+lockstep; in wall-clock mode the buffered frame of the observation's seq, else the newest) inside the
+observation's target_boxes (target_depth.py), so arrival works with a remote perception that gets no
+depth; only without a depth frame or boxes does perception's depth_at_anchor stand in.
 """
 
 from __future__ import annotations
@@ -28,9 +33,10 @@ from typing import Any
 
 import numpy as np
 
-from services.planner.config import PlannerConfig
+from services.planner import target_depth
+from services.planner.config import PlannerConfig, TargetDepthParams
 from services.planner.core import CycleOutput, PlannerCore
-from services.planner.fsm import FsmInput, HeadingView, TargetView
+from services.planner.fsm import FsmInput, HeadingView, ReidQuery, TargetView
 from shared import keys
 from shared import messages as m
 from shared.codec import decode, encode
@@ -40,11 +46,19 @@ from shared.runner import Node, NodeContext
 INPUTS = ("depth", "odom", "target", "heading")
 
 
-def target_view(obs: m.TargetObservation | None) -> TargetView | None:
+def arrival_depth(obs: m.TargetObservation, frame: np.ndarray | None, p: TargetDepthParams) -> float | None:
+    """The target's depth for the FSM: the planner's own depth frame read in the target's tiles where
+    it has both; perception's depth_at_anchor only where it has no frame or perception sent no tiles
+    (never as a fallback for a None reading: that is the very reading this replaces)."""
+    if frame is None or obs.target_boxes.shape[0] == 0 or obs.image_size is None:
+        return obs.depth_at_anchor
+    return target_depth.target_depth(frame, obs.target_boxes, obs.target_box_scores, obs.image_size, p)
+
+
+def target_view(obs: m.TargetObservation | None, depth: float | None = None) -> TargetView | None:
     if obs is None:
         return None
-    return TargetView(visibility=obs.visibility, bearing=obs.bearing_world, depth_at_anchor=obs.depth_at_anchor,
-                      fills_view=obs.fills_view)
+    return TargetView(visibility=obs.visibility, bearing=obs.bearing_world, depth=depth, fills_view=obs.fills_view)
 
 
 def heading_view(h: m.Heading | None) -> HeadingView | None:
@@ -52,7 +66,10 @@ def heading_view(h: m.Heading | None) -> HeadingView | None:
         return None
     kf = h.newest_keyframe_pose
     return HeadingView(bearing=h.bearing_world, source=h.source,
-                       keyframe_xy=(kf.position[0], kf.position[1]) if kf is not None else None)
+                       keyframe_xy=(kf.position[0], kf.position[1]) if kf is not None else None,
+                       reference_bearing=h.reference_bearing_world, target_xy=h.target_xy,
+                       target_range_m=h.target_range_m, target_range_sigma_m=h.target_range_sigma_m,
+                       track_start=h.track_start, track_provisional=h.track_provisional)
 
 
 class PlannerNode(Node):
@@ -80,8 +97,11 @@ class PlannerNode(Node):
         self.lockstep = False
         self.stats = {"cycles": 0, "lockstep_timeouts": 0, "lockstep_missing": {}, "skipped_frames": 0,
                       "stale_odom_stops": 0, "no_camera_info": 0, "reid_queries": 0, "reid_unanswered": 0,
-                      "reid_rejected": 0, "stuck_recoveries": 0, "seq_restarts": 0, "resent_commands": 0,
-                      "stale_targets": 0, "stale_headings": 0, "perception_lost_stops": 0, "cycle_ms": 0.0}
+                      "reid_no_reference": 0, "reid_rejected": 0, "stuck_recoveries": 0, "seq_restarts": 0,
+                      "resent_commands": 0,
+                      "stale_targets": 0, "stale_headings": 0, "perception_lost_stops": 0, "cycle_ms": 0.0,
+                      "arrival_rejected_by": {"reid": 0, "bearing": 0, "geometry": 0}, "suppressed_observations": 0,
+                      "target_depth_own": 0}
 
     # --- wiring -------------------------------------------------------------------------------
 
@@ -223,6 +243,8 @@ class PlannerNode(Node):
             odom = self._latest["odom"]
             odom_for_depth = self._bufs["odom"][depth.seq] if new_depth and depth.seq in self._bufs["odom"] else odom
             target, heading = self._latest["target"], self._latest["heading"]
+            # The depth frame the target's tiles were cut from, while it is buffered; else the newest.
+            view = self._bufs["depth"].get(target.seq, depth) if target is not None else depth
         fresh = odom is not None and now - odom.stamp <= self.cfg.node.odom_timeout_s
         if not fresh:
             self.stats["stale_odom_stops"] += 1
@@ -235,7 +257,7 @@ class PlannerNode(Node):
                 self._answered = depth.seq
             self._integrate(depth, odom_for_depth)
         seq = depth.seq if depth is not None else 0
-        self._cycle(seq, now, None, odom, target, heading)
+        self._cycle(seq, now, None, odom, target, heading, view=view)
 
     # --- one cycle ----------------------------------------------------------------------------
 
@@ -252,12 +274,16 @@ class PlannerNode(Node):
             return None
         return CameraIntrinsics.from_matrix(np.array(info.K).reshape(3, 3), info.width, info.height).hfov
 
-    def _reid(self, obs: m.TargetObservation) -> bool | None:
-        """Ask memory whether this frame's anchor tile is the target seen in the keyframes."""
+    def _reid(self, obs: m.TargetObservation, query: ReidQuery | None = None) -> bool | None:
+        """Ask memory whether this frame's candidate is the target seen in the keyframes recorded
+        before the track being verified (query.reference_before), settling that track by the verdict."""
         if obs.descriptor.size == 0:
             return None
         self.stats["reid_queries"] += 1
-        req = m.ReidRequest(embeddings=obs.descriptor.reshape(1, -1), prompt_scores=[obs.anchor_score])
+        req = m.ReidRequest(embeddings=obs.descriptor.reshape(1, -1), prompt_scores=[obs.anchor_score],
+                            reference_before=query.reference_before if query is not None else None,
+                            settle=query.settle if query is not None else False,
+                            reject=query.reject if query is not None else False)
         try:
             # In lockstep nothing waits on the wall clock, so the query may take its time: an answer
             # that depended on machine load would make the episode depend on it too.
@@ -267,6 +293,11 @@ class PlannerNode(Node):
                 if reply.ok is None:
                     continue
                 rep = decode(reply.ok.payload.to_bytes(), m.ReidReply)
+                if rep.verdicts and rep.reference_count == 0 and not rep.verdicts[0].is_target:
+                    # Nothing committed before the track to compare with: no verdict either way
+                    # (a not-target here would only mean "memory knew nothing older").
+                    self.stats["reid_no_reference"] += 1
+                    return None
                 if rep.verdicts:
                     ok = bool(rep.verdicts[0].is_target)
                     self.stats["reid_rejected"] += not ok
@@ -277,7 +308,10 @@ class PlannerNode(Node):
         return None
 
     def _cycle(self, seq: int, now: float, depth: m.DepthImage | None, odom: m.Odometry | None,
-               target: m.TargetObservation | None, heading: m.Heading | None) -> None:
+               target: m.TargetObservation | None, heading: m.Heading | None,
+               view: m.DepthImage | None = None) -> None:
+        """One control cycle. `depth` is integrated into the map (lockstep: frame k); the target's
+        depth is read in `view` (wall clock), else in `depth`."""
         t0 = time.perf_counter()
         if odom is None or self.info.latest() is None:
             # No fresh pose, or no camera model yet (so no obstacle map): never move blind.
@@ -297,14 +331,31 @@ class PlannerNode(Node):
             self.pub_state.put(m.PlannerState(stamp=now, frame_id="odom", seq=seq, state=self.core.fsm.state,
                                               reason=reason, frontiers_searched=self.core.fsm.frontiers_searched))
             return
-        tv = target_view(target)
-        reid = self._reid(target) if (target is not None and self.core.fsm.needs_reid(tv)) else None
-        out = self.core.step(FsmInput(now=now, pose=pose, target=tv, heading=heading_view(heading), reid=reid,
-                                      hfov=self._hfov()))
+        frame = view if view is not None else depth
+        tdepth = None
+        if target is not None:
+            tdepth = arrival_depth(target, frame.depth if frame is not None else None, self.cfg.target_depth)
+            self.stats["target_depth_own"] += frame is not None and target.target_boxes.shape[0] > 0
+        tv = target_view(target, tdepth)
+        hv = heading_view(heading)
+        fsm = self.core.fsm
+        query = fsm.reid_query(tv, heading=hv, pose=pose, now=now) if target is not None else None
+        reid = self._reid(target, query) if (target is not None and query is not None) else None
+        suppressed = fsm.suppressed
+        out = self.core.step(FsmInput(now=now, pose=pose, target=tv, heading=hv, reid=reid, hfov=self._hfov()))
+        self.stats["suppressed_observations"] += fsm.suppressed - suppressed
         self._send(m.Twist(stamp=now, frame_id="base_link", linear=float(out.linear),
                            angular=float(out.angular), seq=seq, source="planner"))
         for tr in out.transitions:
             self.ctx.log.info("%s -> %s at t=%.1f: %s", tr.src, tr.dst, tr.t, tr.reason)
+            if tr.rejected_by is not None:
+                by = self.stats["arrival_rejected_by"]
+                by[tr.rejected_by] = by.get(tr.rejected_by, 0) + 1
+                if tr.rejected_by != "reid" and target is not None and hv is not None and hv.track_provisional:
+                    # The planner's own evidence rejected what memory keeps aside as unverified:
+                    # tell memory to drop that sighting (a re-ID reject already did so itself).
+                    self._reid(target, ReidQuery(reference_before=max(float(hv.track_start or now), 0.0),
+                                                 settle=True, purpose="arrival", reject=True))
         self.stats["cycles"] += 1
         self.stats["stuck_recoveries"] = self.core.stuck.recoveries
         self._publish_state(seq, now, out)
@@ -326,7 +377,8 @@ class PlannerNode(Node):
         elif target is not None:
             self.stats["stale_targets"] += 1
             target = target.model_copy(update={"visibility": "occluded", "depth_at_anchor": None,
-                                               "fills_view": False})
+                                               "fills_view": False, "target_boxes": np.zeros((0, 4), np.int32),
+                                               "target_box_scores": np.zeros(0, np.float32)})
         if heading is not None and now - heading.stamp > nc.heading_timeout_s:
             self.stats["stale_headings"] += 1
             heading = None

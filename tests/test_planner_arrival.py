@@ -1,0 +1,158 @@
+"""The arrival rules of the behaviour FSM (issue 12): "visible" only, the reference bearing, the
+triangulated range, re-ID with a frozen reference, and the rejection path back to MAINTAIN with the
+rejected spot suppressed."""
+
+from __future__ import annotations
+
+import math
+
+from services.planner.config import FsmParams
+from services.planner.fsm import BehaviourFSM, FsmInput, HeadingView, TargetView
+from shared.geometry import SE2
+
+
+def step(f: BehaviourFSM, t: float, x: float, depth: float | None, *, vis: str = "visible", bearing: float = 0.0,
+         reid: bool | None = None, **memory) -> FsmInput:
+    i = FsmInput(now=t, pose=SE2(x, 0.0), target=TargetView(vis, bearing, depth), reid=reid,
+                 heading=HeadingView(0.0, "fused", None, **memory))
+    f.update(i)
+    return i
+
+
+def approach(f: BehaviourFSM, start_m: float = 20.0, end_m: float = 6.0, bearing: float = 0.0, **memory
+             ) -> tuple[float, float]:
+    """Drive along +x toward a target ahead, one visible reading per metre; returns (t, x)."""
+    n = round(start_m - end_m)
+    for i in range(n + 1):
+        step(f, 0.5 * i, float(i), start_m - i, bearing=bearing, **memory)
+    return 0.5 * n, float(n)
+
+
+def why(f: BehaviourFSM) -> list[tuple[str, str, str]]:
+    return [(t.src, t.dst, t.reason) for t in f.transitions]
+
+
+def test_partial_never_ends_an_approach():
+    f = BehaviourFSM(FsmParams())
+    t, x = approach(f, 20.0, 6.0)
+    for i in range(1, 6):  # partial evidence right in front: keeps pursuing (partial_is_visible) but never arrives
+        step(f, t + 0.1 * i, x + 0.5 * i, 3.0, vis="partial")
+    assert f.state == "PURSUE", why(f)
+    step(f, t + 1.0, x + 3.0, 3.0)
+    step(f, t + 1.1, x + 3.0, 3.0)
+    assert f.state == "ARRIVED", why(f)
+
+
+def test_bearing_off_the_reference_is_rejected():
+    """The anchor slid onto something 27 deg off what memory saw before the track: not the target."""
+    f = BehaviourFSM(FsmParams())
+    off = math.radians(-27.1)
+    t, x = approach(f, 20.0, 6.0, bearing=off, reference_bearing=0.0)
+    step(f, t + 0.5, x + 3.0, 3.0, bearing=off, reference_bearing=0.0)
+    assert f.state == "MAINTAIN", why(f)
+    assert "arrival rejected (bearing)" in f.reason and "27 deg" in f.reason
+    assert f.transitions[-1].rejected_by == "bearing" and f.rejections["bearing"] == 1
+
+
+def test_bearing_near_the_reference_arrives_and_a_missing_reference_is_said():
+    f = BehaviourFSM(FsmParams())
+    b = math.radians(0.1)
+    t, x = approach(f, 20.0, 6.0, bearing=b, reference_bearing=math.radians(5.0))
+    for i in (1, 2):
+        step(f, t + 0.1 * i, x + 3.0, 3.0, bearing=b, reference_bearing=math.radians(5.0))
+    assert f.state == "ARRIVED" and "5 deg off the reference bearing" in f.reason, why(f)
+    g = BehaviourFSM(FsmParams())
+    t, x = approach(g, 20.0, 6.0)
+    for i in (1, 2):
+        step(g, t + 0.1 * i, x + 3.0, 3.0)
+    assert g.state == "ARRIVED" and "bearing test skipped" in g.reason and "geometry test skipped" in g.reason
+
+
+def _geometry(range_m: float, sigma_m: float) -> BehaviourFSM:
+    f = BehaviourFSM(FsmParams(arrival_margin_m=0.5))  # 4 m is inside 5 - 0.5
+    t, x = approach(f, 20.0, 6.0)
+    for i in (1, 2):
+        step(f, t + 0.5 * i, x + 1.0, 4.0, target_xy=(x + 1.0 + range_m, 0.0), target_range_m=range_m,
+             target_range_sigma_m=sigma_m)
+    return f
+
+
+def test_depth_far_nearer_than_the_triangulated_range_is_rejected():
+    f = _geometry(40.0, 8.0)  # 4 m in front while the target is 40 +- 8 m away
+    assert f.state == "MAINTAIN", why(f)
+    assert "arrival rejected (geometry)" in f.reason and "40.0 +- 8.0" in f.reason
+    assert f.rejections == {"reid": 0, "bearing": 0, "geometry": 1}
+    g = _geometry(5.0, 2.0)  # 4 m while 5 +- 2: that is it
+    assert g.state == "ARRIVED" and "triangulated range 5.0 +- 2.0 m agrees" in g.reason, why(g)
+
+
+def test_reid_rejection_goes_back_to_maintain():
+    f = BehaviourFSM(FsmParams())
+    t, x = approach(f, 20.0, 6.0)
+    step(f, t + 0.5, x + 3.0, 3.0, reid=False)
+    assert f.state == "MAINTAIN" and "arrival rejected (re-ID)" in f.reason, why(f)
+    assert f.transitions[-1].rejected_by == "reid"
+
+
+def _rejected_gate() -> tuple[BehaviourFSM, float, float]:
+    """Rejected (geometry) at x = 17 with a gate 3 m ahead: the spot is (20, 0)."""
+    f = BehaviourFSM(FsmParams())
+    t, x = approach(f, 20.0, 6.0)
+    step(f, t + 0.5, x + 3.0, 3.0, target_range_m=40.0, target_range_sigma_m=5.0)
+    assert f.state == "MAINTAIN" and f.rejections["geometry"] == 1, why(f)
+    return f, t + 0.5, x + 3.0
+
+
+def test_rejected_spot_is_suppressed_but_not_a_target_beyond_it():
+    f, t, x = _rejected_gate()
+    for i in range(1, 4):  # the gate again, a little to the side and a bit nearer: not visible
+        step(f, t + 0.1 * i, x + 0.2 * i, 3.0 - 0.2 * i, bearing=0.05)
+    assert f.state == "MAINTAIN" and f.suppressed == 3, why(f)
+    # the real target seen through the gate along the same bearing: a far reading is not suppressed
+    step(f, t + 0.5, x + 0.6, 37.0, bearing=0.0)
+    assert f.state == "PURSUE" and f.suppressed == 3, why(f)
+
+
+def test_rejected_spot_does_not_hide_an_observation_without_depth():
+    f, t, x = _rejected_gate()
+    step(f, t + 0.1, x, None, bearing=0.0)
+    assert f.state == "PURSUE" and f.suppressed == 0
+
+
+def test_suppression_ends_after_rejected_suppress_s():
+    f, t, x = _rejected_gate()
+    step(f, t + 1.0, x, 3.0)
+    assert f.state == "MAINTAIN"
+    step(f, t + f.p.rejected_suppress_s + 1.0, x, 3.0)
+    assert f.state == "PURSUE"
+
+
+def test_reid_query_at_arrival_uses_memory_track_start_and_settles():
+    f = BehaviourFSM(FsmParams())
+    t, x = approach(f, 20.0, 6.0)
+    close = TargetView("visible", 0.0, 3.0)
+    pose = SE2(x + 3.0, 0.0)
+    q = f.reid_query(close, heading=HeadingView(0.0, track_start=1.5, track_provisional=True), pose=pose, now=t + 0.5)
+    assert q is not None and q.purpose == "arrival" and q.reference_before == 1.5 and q.settle
+    # a sighting memory already holds as the target (its first, or verified) needs no second opinion
+    assert f.reid_query(close, heading=HeadingView(0.0, track_start=1.5), pose=pose, now=t + 0.5) is None
+    q = f.reid_query(close, heading=HeadingView(0.0), pose=pose, now=t + 0.5)
+    assert q is not None and q.reference_before == 0.0  # no track start from memory: the FSM's depth track's
+    # a candidate the planner rejects itself (bearing) is not sent: re-ID would settle memory's track
+    assert f.reid_query(close, heading=HeadingView(0.0, reference_bearing=0.6), pose=pose, now=t + 0.5) is None
+    # nor is a partial one, nor a far reading
+    assert f.reid_query(TargetView("partial", 0.0, 3.0), heading=HeadingView(0.0), pose=pose, now=t + 0.5) is None
+    assert f.reid_query(TargetView("visible", 0.0, 9.0), heading=HeadingView(0.0), pose=pose, now=t + 0.5) is None
+
+
+def test_reid_query_in_active_search_uses_track_start():
+    f = BehaviourFSM(FsmParams())
+    f.update(FsmInput(now=0.0, pose=SE2(), target=TargetView("occluded", 0.0), heading=HeadingView(0.0)))
+    f.commit_goal((5.0, 0.0), 0.0, SE2())
+    f.update(FsmInput(now=1.0, pose=SE2(4.0, 0.0), target=TargetView("occluded", 0.0), heading=HeadingView(0.0)))
+    assert f.state == "ACTIVE_SEARCH"
+    vis = TargetView("visible", 0.0)
+    q = f.reid_query(vis, heading=HeadingView(0.0, track_start=1.2), pose=SE2(4.0, 0.0), now=1.3)
+    assert q is not None and q.purpose == "reacquire" and q.reference_before == 1.2 and q.settle
+    q = f.reid_query(vis, heading=HeadingView(0.0), pose=SE2(4.0, 0.0), now=1.3)
+    assert q is not None and q.reference_before == 1.3  # memory sees no track yet: this frame
