@@ -25,3 +25,16 @@ def test_open_episode_arrives(tmp_path):
     assert {"perception/pyramid", "memory/fused", "planner/default"} <= set(health)
     assert health["planner/default"]["extra"]["lockstep_timeouts"] == 0
     assert health["perception/pyramid"]["extra"]["counts"]["frames_without_goal"] == 0  # goal before frame 0
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+def test_arrives_when_perception_sends_no_depth(tmp_path):
+    """Remote perception subscribes no camera/depth (a frame is 1.2 MB on the link) and sends no
+    depth_at_anchor: the planner reads the target's depth from its own depth frame, in the boxes of
+    the target's fine tiles, and still arrives (before issue 12 it pursued and never declared)."""
+    spec = EpisodeSpec(seed=1, scenario="open", max_sim_time_s=200.0, overrides=["perception.node.use_depth=false"])
+    result = run_episode(spec, tmp_path)
+    assert result["success"] is True and result["final_state"] == "ARRIVED", result["end_reason"]
+    health = result["services_health"]
+    assert health["planner/default"]["extra"]["target_depth_own"] > 100
