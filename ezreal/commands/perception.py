@@ -66,8 +66,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--worlds", type=int, default=24, help="simulator worlds, kinds in turn (default %(default)s)")
     r.add_argument("--seed", type=int, default=0,
                    help=f"seed; worlds use seeds seed+{REID_SEED_OFFSET}.. (default %(default)s)")
+    r.add_argument("--rule", choices=["youden", "far"], default="youden",
+                   help="threshold rule: youden = max TAR - FAR; far = lowest threshold with FAR <= --max-far "
+                        "(default %(default)s)")
     r.add_argument("--max-far", type=float, default=0.05,
-                   help="largest false-accept rate the chosen threshold may have (default %(default)s)")
+                   help="with --rule far: the largest false-accept rate allowed (default %(default)s)")
     r.add_argument("--out", default=None, metavar="FILE.json",
                    help=f"report path (default {WEIGHTS_DIR}/reid_<encoder>.json, + .md)")
     add_config_arguments(r)
@@ -266,7 +269,7 @@ def _calibrate_reid(args: argparse.Namespace) -> int:
             for d in descriptors:
                 queries[d].append(rc.Query(world, desc[d], False, "other target",
                                            {"kind": kind, "shown": k, "distance": fr.get("distance")}))
-    reports = {d: rc.report(refs[d], queries[d], args.max_far) for d in descriptors}
+    reports = {d: rc.report(refs[d], queries[d], args.max_far, args.rule) for d in descriptors}
     kindname = encoder_kind(args.encoder)
     out = Path(args.out or f"{WEIGHTS_DIR}/reid_{kindname}.json")
     full = {"encoder": args.encoder, "descriptor_in_use": pc.descriptor.source, "worlds": args.worlds,
@@ -274,7 +277,8 @@ def _calibrate_reid(args: argparse.Namespace) -> int:
             "references": {d: sum(len(v) for v in refs[d].values()) for d in descriptors},
             "seconds": round(time.time() - t0, 1), "descriptors": reports,
             "command": f"ezreal perception calibrate-reid --encoder {args.encoder} --worlds {args.worlds} "
-                       f"--seed {args.seed} --max-far {args.max_far}",
+                       f"--seed {args.seed} --rule {args.rule}" + (f" --max-far {args.max_far}" if args.rule == "far"
+                                                                  else ""),
             "queries": [{**q.meta, "class": q.kind, "positive": q.positive} for q in queries["target"]]}
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(full, indent=1))
@@ -284,19 +288,25 @@ def _calibrate_reid(args: argparse.Namespace) -> int:
     return 0
 
 
+def _rule_text(r: dict[str, Any]) -> str:
+    if r["rule"] == "youden":
+        return (f"the threshold maximises TAR - FAR (Youden); \"other rule\" = the lowest threshold with "
+                f"FAR <= {r['max_far']}")
+    return f"the threshold is the lowest with FAR <= {r['max_far']}; \"other rule\" = Youden (max TAR - FAR)"
+
+
 def _reid_markdown(rep: dict[str, Any]) -> str:
     lines = [f"# Re-identification calibration: {rep['encoder']}", "",
              f"`{rep['command']}` ({rep['seconds']:.0f} s): {rep['worlds']} worlds, seeds {rep['seeds'][0]}.."
              f"{rep['seeds'][1]}. Accept iff consistency (max cosine with the world's reference descriptors) "
-             f">= threshold; the threshold is the lowest with a false-accept rate <= "
-             f"{rep['descriptors']['target']['max_far']}.",
-             "", "| descriptor | references | positives | negatives | AUC | threshold | TAR | FAR |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|"]
+             f">= threshold; {_rule_text(rep['descriptors']['target'])}.",
+             "", "| descriptor | references | positives | negatives | AUC | threshold | TAR | FAR | other rule: "
+             "threshold (TAR, FAR) |", "|---|---:|---:|---:|---:|---:|---:|---:|---|"]
     for d, r in rep["descriptors"].items():
-        c = r["chosen"]
+        c, o = r["chosen"], r["other_rule"]
         lines.append(f"| {d}{' (in use)' if d == rep['descriptor_in_use'] else ''} | {rep['references'][d]} | "
                      f"{r['n_positive']} | {r['n_negative']} | {r['auc']:.3f} | {c['threshold']:.3f} | "
-                     f"{c['tar']:.3f} | {c['far']:.3f} |")
+                     f"{c['tar']:.3f} | {c['far']:.3f} | {o['threshold']:.3f} ({o['tar']:.3f}, {o['far']:.3f}) |")
     lines += ["", "Accepted at the chosen threshold, per kind of query (target descriptor / coarse tile):", "",
               "| query | n | accepted (target) | median consistency (target) | accepted (coarse) | "
               "median consistency (coarse) |", "|---|---:|---:|---:|---:|---:|"]

@@ -10,10 +10,12 @@ Each query's consistency is memory's "max" rule, max_k <q, D_k> over its world's
 (a look-alike is scored against the references of the target it is mistaken for).
 
 The ROC over thresholds t (accept iff consistency >= t) gives the true-accept rate TAR(t) on
-positives and the false-accept rate FAR(t) on negatives. The chosen threshold is the lowest t with
-FAR(t) <= max_far (a false ARRIVED in front of the wrong thing costs the episode; a missed
-re-sighting only a scan), and, where none reaches it, the t of the smallest FAR. Pure: numpy in,
-numbers out.
+positives and the false-accept rate FAR(t) on negatives. Two rules choose a threshold:
+- "youden" (the default): the t maximising TAR - FAR (Youden's J). Both errors cost an episode
+  here: a false accept is a false ARRIVED in front of the wrong thing, a false reject sends the
+  robot away from the real target and suppresses that spot for a minute;
+- "far": the lowest t with FAR(t) <= max_far, where a false accept must be bounded.
+Pure: numpy in, numbers out.
 """
 
 from __future__ import annotations
@@ -74,31 +76,40 @@ def auc(points: list[dict[str, float]]) -> float:
     return float(np.trapezoid(tar[order], far[order]))
 
 
-def choose(points: list[dict[str, float]], max_far: float) -> dict[str, float]:
-    """The lowest threshold whose FAR stays within max_far (most true accepts at that cost); else
-    the threshold of the smallest FAR. Thresholds sit halfway to the next lower score, so a
-    descriptor that scored exactly like a calibration one is not on a knife edge."""
+def choose(points: list[dict[str, float]], max_far: float, rule: str = "far") -> dict[str, float]:
+    """rule "far": the lowest threshold whose FAR stays within max_far (most true accepts at that
+    cost), else the threshold of the smallest FAR; rule "youden": the threshold of the largest
+    TAR - FAR. Thresholds sit halfway to the next lower score, so a descriptor that scored exactly
+    like a calibration one is not on a knife edge."""
     finite = [p for p in points if np.isfinite(p["threshold"])]
-    ok = [p for p in finite if p["far"] <= max_far]
-    pick = min(ok, key=lambda p: p["threshold"]) if ok else min(finite, key=lambda p: (p["far"], -p["tar"]))
+    if rule == "youden":
+        pick = max(finite, key=lambda p: (p["tar"] - p["far"], p["threshold"]))
+    elif rule == "far":
+        ok = [p for p in finite if p["far"] <= max_far]
+        pick = min(ok, key=lambda p: p["threshold"]) if ok else min(finite, key=lambda p: (p["far"], -p["tar"]))
+    else:
+        raise ValueError(f"rule {rule!r} must be 'youden' or 'far'")
     lower = [p["threshold"] for p in finite if p["threshold"] < pick["threshold"]]
     t = (pick["threshold"] + max(lower)) / 2 if lower else pick["threshold"]
     return {"threshold": float(t), "tar": pick["tar"], "far": pick["far"]}
 
 
-def report(references: dict[str, Sequence[np.ndarray]], queries: Sequence[Query], max_far: float
-           ) -> dict[str, Any]:
-    """ROC, AUC, the chosen threshold with its TAR/FAR, and FAR per negative kind at it."""
+def report(references: dict[str, Sequence[np.ndarray]], queries: Sequence[Query], max_far: float,
+           rule: str = "youden") -> dict[str, Any]:
+    """ROC, AUC, the chosen threshold (by `rule`) with its TAR/FAR, the other rule's pick beside
+    it, and the accepts per kind of query at the chosen threshold."""
     c = consistencies(references, queries)
     pos = np.array([q.positive for q in queries])
     pts = roc(c, pos)
-    pick = choose(pts, max_far)
+    pick = choose(pts, max_far, rule)
+    other = choose(pts, max_far, "far" if rule == "youden" else "youden")
     by_kind = {}
     for kind in dict.fromkeys(q.kind for q in queries):
         idx = np.array([q.kind == kind for q in queries]) & np.isfinite(c)
         by_kind[kind] = {"n": int(idx.sum()), "accepted": int((c[idx] >= pick["threshold"]).sum()),
                          "median_consistency": float(np.median(c[idx])) if idx.any() else None}
     return {"n_positive": int((pos & np.isfinite(c)).sum()), "n_negative": int((~pos & np.isfinite(c)).sum()),
-            "auc": auc(pts), "max_far": max_far, "chosen": pick, "by_kind": by_kind,
+            "auc": auc(pts), "rule": rule, "max_far": max_far, "chosen": pick, "other_rule": other,
+            "by_kind": by_kind,
             "roc": [{k: round(v, 4) for k, v in p.items()} for p in pts if np.isfinite(p["threshold"])],
             "consistency": [None if not np.isfinite(x) else round(float(x), 4) for x in c]}
