@@ -25,8 +25,10 @@ def test_roc_and_the_chosen_threshold_keep_false_accepts_within_the_bound():
     assert [(p["tar"], p["far"]) for p in pts] == [(0.0, 0.0), (1.0, 0.0), (1.0, 0.5), (1.0, 1.0)]
     assert rc.choose(pts, 0.05)["threshold"] == pytest.approx(0.85)  # halfway to the next lower score
     assert rc.choose(pts, 0.05, "youden")["threshold"] == pytest.approx(0.85)  # TAR 1 - FAR 0 is the best J
-    wide = rc.roc(np.array([0.9, 0.7, 0.6, 0.5]), np.array([True, False, True, False]))
-    assert rc.choose(wide, 0.05, "youden")["tar"] == 1.0 and rc.choose(wide, 0.05, "far")["tar"] == 0.5
+    wide = rc.roc(np.array([0.9, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3]),
+                  np.array([True, False, True, True, False, False, False]))
+    assert rc.choose(wide, 0.05, "youden")["tar"] == 1.0  # J = 1 - 1/4 at 0.6
+    assert rc.choose(wide, 0.05, "far")["tar"] == pytest.approx(1 / 3)  # no false accept allowed: only 0.9
     with pytest.raises(ValueError):
         rc.choose(wide, 0.05, "best")
     # a query of a world without references has no consistency and is left out
