@@ -316,3 +316,15 @@ def test_a_settle_with_reject_drops_the_track_even_when_its_descriptor_matches()
     rep = core.reid(req)
     assert rep.verdicts[0].is_target  # the descriptors agree...
     assert rep.committed == 0 and rep.dropped == hs[-1].provisional_count and len(core.window) == n0  # ...dropped
+
+
+def test_self_verification_uses_its_stricter_per_encoder_threshold():
+    """A sighting memory commits alone becomes everyone's reference: it needs more than a settle."""
+    d = (D_TRUE + 0.6 * D_FAKE).astype(np.float32)  # consistency ~0.86 with the target's descriptor
+    lenient = FusedMemory(cfg_with())
+    strict = FusedMemory(cfg_with(self_verify_min_consistency={"test-encoder": 0.95}))
+    for core in (lenient, strict):
+        seq = track1(core)
+        core.observe(seen(seq, 0.1 * seq, 0.1 * seq, desc=d))
+    assert not lenient.observe(seen(81, 8.1, 8.1, desc=d)).heading.track_provisional
+    assert strict.observe(seen(81, 8.1, 8.1, desc=d)).heading.track_provisional

@@ -156,3 +156,16 @@ def test_reid_query_in_active_search_uses_track_start():
     assert q is not None and q.purpose == "reacquire" and q.reference_before == 1.2 and q.settle
     q = f.reid_query(vis, heading=HeadingView(0.0), pose=SE2(4.0, 0.0), now=1.3)
     assert q is not None and q.reference_before == 1.3  # memory sees no track yet: this frame
+
+
+def test_the_bearing_test_guards_unverified_sightings_only():
+    """Close to a big target (the library, 28 m wide, at 4 m) a real arrival lies 25-33 deg off the
+    bearing recorded from afar; a sighting memory has verified is not held to it."""
+    for provisional, arrived in ((True, False), (False, True)):
+        f = BehaviourFSM(FsmParams())
+        t, x = approach(f, 20.0, 6.0)
+        h = HeadingView(0.0, reference_bearing=math.radians(30), track_start=1.0, track_provisional=provisional)
+        for k in range(4):
+            f.update(FsmInput(now=t + 0.1 * (k + 1), pose=SE2(x + 3.0, 0.0), target=TargetView("visible", 0.0, 3.0),
+                              heading=h))
+        assert (f.state == "ARRIVED") is arrived, (provisional, f.state, f.reason)

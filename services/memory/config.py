@@ -78,7 +78,8 @@ class ReidParams(_Strict):
     min_consistency: float = Field(0.8, ge=-1.0, le=1.0)
     # Per encoder kind ("compact", "oracle", "hf": the name before ':'), from `ezreal perception
     # calibrate-reid`; an encoder not listed uses min_consistency.
-    min_consistency_by_encoder: dict[str, Annotated[float, Field(ge=-1.0, le=1.0)]] = Field(default_factory=dict)
+    min_consistency_by_encoder: dict[str, Annotated[float, Field(ge=-1.0, le=1.0)]] = Field(
+        default_factory=lambda: {"compact": 0.797})
     consistency: Literal["max", "weighted_mean"] = "max"
 
     def threshold(self, encoder: str) -> float:
@@ -97,6 +98,11 @@ class TrackParams(_Strict):
     gap_s: float = Field(1.0, gt=0.0, allow_inf_nan=False)
     bearing_jump_deg: float = Field(15.0, gt=0.0, le=180.0)
     self_verify: bool = True
+    # Self-verification commits a sighting with nobody's second opinion, and a false commit
+    # contaminates the reference every later decision rests on: a stricter consistency threshold
+    # than the planner's settle queries (per encoder kind; one not listed uses reid's own).
+    self_verify_min_consistency: dict[str, Annotated[float, Field(ge=-1.0, le=1.0)]] = Field(
+        default_factory=lambda: {"compact": 0.952})
     drop_unverified_on_new_track: bool = True
     settle_tolerance_s: float = Field(1e-3, ge=0.0, le=1.0)
 

@@ -255,8 +255,11 @@ class MemoryCore(ABC):
         index = self._reference_index(before)
         if index.dim == 0:
             return False
+        strict = self.cfg.tracks.self_verify_min_consistency.get(kf.encoder.split(":", 1)[0])
+        params = self.cfg.reid if strict is None else self.cfg.reid.model_copy(
+            update={"min_consistency": strict, "min_consistency_by_encoder": {}})
         try:
-            v = reid.verdicts(index, kf.descriptor[None, :], [kf.score], self.cfg.reid)
+            v = reid.verdicts(index, kf.descriptor[None, :], [kf.score], params)
         except reid.ReidError:  # a descriptor of another size (encoder change): cannot verify
             return False
         return bool(v[0].is_target)

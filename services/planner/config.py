@@ -116,6 +116,7 @@ class FsmParams(_Strict):
     arrival_jump_fraction: float = Field(0.25, ge=0.0)
     arrival_bearing_jump_deg: float = Field(90.0, ge=0.0, le=180.0)
     arrival_reference_bearing_deg: float = Field(20.0, gt=0.0, le=180.0)
+    arrival_bearing_test_unverified_only: bool = True
     arrival_range_sigma_k: float = Field(2.0, ge=0.0)
     arrival_range_margin_m: float = Field(10.0, ge=0.0)
     rejected_suppress_s: float = Field(60.0, ge=0.0)

@@ -306,10 +306,16 @@ class BehaviourFSM:
         if max(r[1] for r in track) - depth < p.arrival_min_approach_m:
             return ArrivalCheck(False)
         notes: list[str] = []
-        # 3. What was seen before this track: the bearing must agree with it.
+        # 3. What was seen before this track: the bearing must agree with it, for a sighting memory has
+        # not verified. A verified one (the episode's first, or re-identified) is the target memory
+        # knows; close to a big target (a library 28 m wide at 4 m) its wall spans far more than any
+        # bound around the bearing recorded from afar, so the test would reject real arrivals.
         ref = heading.reference_bearing if heading is not None else None
+        verified = heading is not None and heading.track_start is not None and not heading.track_provisional
         if ref is None:
             notes.append("no reference bearing (bearing test skipped)")
+        elif verified and p.arrival_bearing_test_unverified_only:
+            notes.append("a sighting memory verified (bearing test skipped)")
         else:
             off = math.degrees(abs(float(wrap_angle(t.bearing - ref))))
             if off > p.arrival_reference_bearing_deg:
