@@ -386,3 +386,69 @@ def test_a_reid_answer_with_nothing_to_compare_is_no_verdict(graph):
         assert node.stats["reid_no_reference"] == 1 and node.stats["reid_rejected"] == 0
     finally:
         queryable.undeclare()
+
+
+# --- perception outage policy (services/planner/outage.py) -------------------------------------
+
+def test_outage_policy_counts_frames_and_seconds_from_the_last_fresh_output():
+    from services.planner import outage
+    from services.planner.config import OutageParams
+
+    p = OutageParams()
+    assert (p.crawl_after_frames, p.crawl_speed_mps, p.hold_after_s) == (5, 0.3, 2.0)
+    s = outage.OutageState()
+    modes = []
+    for k in range(1, 40):
+        alive = k <= 10 or k >= 35
+        s, v = outage.assess(s, 0.1 * k, k, k if alive else 10, alive, p, stop_s=5.0)
+        modes.append(v.mode)
+    assert modes[:10] == ["normal"] * 10
+    assert modes[10:14] == ["normal"] * 4            # frames 11-14: 1-4 frames without a fresh output
+    assert set(modes[14:30]) == {"crawl"}            # frame 15 (5 frames) .. 2.0 s after frame 10
+    assert set(modes[30:34]) == {"hold"}             # more than 2.0 s: hold still
+    assert modes[34:] == ["normal"] * 5              # perception back
+    # an old output re-used is not fresh output, however fresh its stamp looks
+    s = outage.OutageState()
+    for k in range(1, 12):
+        s, v = outage.assess(s, 0.1 * k, k, 1, True, p, stop_s=5.0)
+    assert v.mode == "crawl" and v.lost_frames == 10
+    # the older node.perception_lost_stop_s still bounds the hold
+    s = outage.OutageState()
+    s, _ = outage.assess(s, 0.0, 0, 0, True, p, stop_s=1.0)
+    s, v = outage.assess(s, 1.1, 11, 0, False, p, stop_s=1.0)
+    assert v.mode == "hold"
+    assert outage.crawl(1.0, 0.4, 0.3) == pytest.approx((0.3, 0.12))  # curvature kept
+    assert outage.crawl(0.0, 0.8, 0.3) == (0.0, 0.8) and outage.crawl(-1.0, 0.0, 0.3) == (-0.3, 0.0)
+
+
+def test_perception_outage_crawls_then_holds_then_resumes(graph):
+    """Perception dead (its process gone): after 5 frames without a fresh output the planner caps the
+    speed at the crawl (0.3 m/s) on memory's heading, after 2 s of sim time it holds still, and a
+    fresh output brings full speed back. The old planner drove on at full speed for 5 s."""
+    node = PlannerNode(config(lockstep_input_timeout_s=0.2, target_max_seq_lag=2, target_timeout_s=0.25))
+    graph.start(node, robot="test", clock_kind="sim")
+    d = Driver(graph)
+    assert wait_for(d.connected)
+    d.info()
+    time.sleep(0.2)
+    speed: dict[int, float] = {}
+
+    def answer(k: int, perception: bool) -> None:
+        d.frame(k, 0.1 * k, perception=perception)
+        if not perception:  # memory still answers with its fused heading
+            d.pubs["memory/heading"].put(m.Heading(seq=k, stamp=0.1 * k, source="fused", bearing_world=0.0,
+                                                   confidence=0.8))
+        speed[k] = [c for c in d.wait_cmd(k, resend_s=1.0) if c.seq == k][-1].linear
+
+    for k in range(1, 11):  # perception alive: pursuing, speeding up at the follower's 1 m/s^2
+        answer(k, True)
+    assert speed[10] > 0.6 and node.core.fsm.state == "PURSUE"
+    for k in range(11, 34):  # perception silent from frame 11 on
+        answer(k, False)
+    assert all(speed[k] <= 0.3 + 1e-9 for k in range(15, 31)), speed  # 5 frames on: the crawl
+    assert any(speed[k] > 0.0 for k in range(15, 31))  # ... still moving, on the stored heading
+    assert all(speed[k] == 0.0 for k in range(31, 34)), speed  # > 2.0 s since frame 10: hold
+    assert node.stats["perception_crawl_cycles"] >= 16 and node.stats["perception_lost_stops"] >= 3
+    for k in range(34, 40):  # perception back
+        answer(k, True)
+    assert speed[39] > 0.3

@@ -6,6 +6,7 @@ import argparse
 
 import pytest
 
+from services.base_driver.config import FailsafeConfig, load_failsafe_config
 from services.base_driver.scout import node
 from services.base_driver.scout.config import ScoutConfig, load_scout_config
 from shared.config import ConfigError, load_config
@@ -15,11 +16,13 @@ def test_defaults_file_matches_the_model():
     cfg = load_scout_config(load_config())
     assert cfg == ScoutConfig()  # every default in the JSON5 file is the model's default, and vice versa
     assert cfg.can.interface == "socketcan" and cfg.can.channel == "can0" and cfg.can.bitrate == 500000
-    assert cfg.control.period_s == 0.02 and cfg.control.cmd_timeout_s == 0.25
+    assert cfg.control.period_s == 0.02
+    fs = load_failsafe_config(load_config())
+    assert fs == FailsafeConfig() and fs.cmd_timeout_s == 0.25 and fs.commander_role == "planner"
 
 
 @pytest.mark.parametrize(("override", "field"), [
-    ("base_driver.scout.control.cmd_timeout_s=0.6", "base_driver.scout.control"),
+    ("base_driver.scout.control.cmd_timeout_s=0.2", "base_driver.scout.control.cmd_timeout_s"),  # moved
     ("base_driver.scout.limits.max_linear_mps=4.0", "base_driver.scout.limits.max_linear_mps"),
     ("base_driver.scout.can.interface=socketcann", "base_driver.scout.can.interface"),
     ("base_driver.scout.control.contrl_mode_dlc=1", "base_driver.scout.control.contrl_mode_dlc"),

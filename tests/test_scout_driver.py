@@ -123,8 +123,8 @@ def test_watchdog_zeroes_within_timeout_plus_one_period(h):
             break
     assert zero_at is not None
     latency = zero_at - t_last
-    assert latency <= h.cfg.control.cmd_timeout_s + PERIOD + 1e-9
-    assert latency > h.cfg.control.cmd_timeout_s - PERIOD  # and not early either
+    assert latency <= h.core.failsafe.cmd_timeout_s + PERIOD + 1e-9
+    assert latency > h.core.failsafe.cmd_timeout_s - PERIOD  # and not early either
     assert h.core.counters.watchdog_stops == 1
 
 
@@ -448,3 +448,57 @@ def test_output_always_within_limits_and_ramp(seq):
             prev = f
     finally:
         h.core.shutdown()
+
+
+def test_commander_loss_zeroes_at_once_and_refuses_its_late_commands(h):
+    """The planner's liveliness token vanishing (kill -9) stops the base now, not a watchdog later:
+    the zero 0x111 goes out from the thread that reported it, before the next tick."""
+    h.activate()
+    h.core.set_commander(True, h.t)
+    for _ in range(60):
+        h.core.submit_command(0.5, 0.0, h.t, "planner")
+        h.tick()
+    assert h.last_motion() == (0.5, 0.0)
+    h.core.set_commander(False, h.t)
+    assert h.last_motion() == (0.0, 0.0)  # already on the bus, no tick in between
+    assert h.core.counters.commander_stops == 1
+    assert h.core.submit_command(0.5, 0.0, h.t, "planner") is False  # the dead planner's last message
+    h.tick(3)
+    assert h.last_motion() == (0.0, 0.0)
+    assert any(f.startswith("commander_lost") for f in h.core.status().faults)
+    assert h.core.submit_command(0.2, 0.0, h.t, "") is True  # an operator still drives
+    h.core.set_commander(True, h.t)
+    h.drive(0.3, 30)
+    assert h.last_motion()[0] == 0.3
+
+
+def test_bus_loss_zeroes_at_once_and_resumes_only_on_a_fresh_command(h):
+    h.activate()
+    h.core.set_bus(True, h.t)
+    h.drive(0.4, 40)
+    assert h.last_motion() == (0.4, 0.0)
+    h.core.set_bus(False, h.t)
+    assert h.last_motion() == (0.0, 0.0) and h.core.counters.bus_stops == 1
+    assert h.cmd(0.4) is False
+    h.core.set_bus(True, h.t)
+    h.tick(5)
+    assert h.last_motion() == (0.0, 0.0)  # nothing held across the loss
+    h.drive(0.4, 40)
+    assert h.last_motion() == (0.4, 0.0)
+
+
+def test_brake_check_flags_a_base_slower_to_stop_than_the_stop_deceleration():
+    from services.base_driver.scout.testing import Rig
+
+    for decel, faulty in ((None, False), ((1.0, 3.0), True)):  # as configured; a base braking at 1 m/s^2
+        rig = Rig(emulator_decel=decel)
+        try:
+            rig.drive(1.0, 0.0, 2.5)
+            assert rig.emu.v == pytest.approx(1.0)
+            rig.core.set_estop(True, "test", rig.t)
+            rig.run(1.2)
+            assert rig.emu.v == 0.0
+            assert (rig.core.counters.brake_faults > 0) is faulty
+            assert any(f.startswith("base_not_braking") for f in rig.core.faults()) is faulty
+        finally:
+            rig.close()

@@ -105,7 +105,7 @@ def test_watchdog_zero_within_300ms_of_last_command(rig):
     moving = [(t, f) for t, f in rig.motion_frames(last_cmd_t) if f.linear != 0.0]
     first_zero = next(t for t, f in rig.motion_frames(last_cmd_t) if f.linear == 0.0 and f.angular == 0.0)
     latency = first_zero - last_cmd_t
-    assert latency <= rig.cfg.control.cmd_timeout_s + rig.cfg.control.period_s + 1e-9 < 0.3
+    assert latency <= rig.failsafe.cmd_timeout_s + rig.cfg.control.period_s + 1e-9 < 0.3
     assert moving and max(t for t, _ in moving) < first_zero
     rig.run(0.6)
     assert rig.emu.v == 0.0  # and the base itself came to rest
@@ -182,3 +182,34 @@ def test_v1_base_is_refused_and_never_commanded():
         assert max(s.t for s in r.sent) <= r.cfg.emulator.system_state_period_s + 1e-9
     finally:
         r.close()
+
+
+def test_emulated_base_brakes_like_the_simulated_one():
+    """One braking model (base_driver.failsafe.stop_decel_mps2): the emulated Scout-Mini and the
+    simulated base lose speed at the same rate after a stop, 1 m/s to rest in 0.4 s."""
+    from services.base_driver.config import FailsafeConfig
+    from services.base_driver.sim.config import RobotConfig
+    from services.base_driver.sim.robot import KinematicBase
+    from shared.geometry import SE2
+
+    fs = FailsafeConfig()
+    r = Rig()
+    try:
+        r.drive(1.0, 0.0, 2.5)
+        assert r.emu.v == pytest.approx(1.0)
+        r.core.set_estop(True, "test", r.t)
+        t0, emu = r.t, []
+        while r.emu.v > 0.0 and r.t < t0 + 2.0:
+            r.run(r.cfg.emulator.tick_period_s)
+            emu.append((r.t - t0, r.emu.v))
+    finally:
+        r.close()
+    base = KinematicBase(RobotConfig(), SE2(), linear=1.0)
+    h = r.cfg.emulator.tick_period_s
+    sim = []
+    for i in range(len(emu)):
+        base.linear, _ = base.limited(0.0, 0.0, h, fs.stop_decel)
+        sim.append(((i + 1) * h, base.linear))
+    assert emu[-1][0] == pytest.approx(1.0 / fs.stop_decel_mps2, abs=2 * h)  # at rest after v0/decel
+    for (_, ve), (_, vs) in zip(emu[1:], sim, strict=False):  # (the emulator's first tick still sees the old command)
+        assert ve == pytest.approx(vs, abs=fs.stop_decel_mps2 * h + 1e-9)

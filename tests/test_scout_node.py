@@ -128,3 +128,81 @@ def test_control_loop_keeps_50hz_and_the_watchdog_on_the_wall_clock():
         emu_loop.stop()
         emu.bus.shutdown()
         sniffer.close()
+
+
+def _drive_scout(channel: str, graph) -> ScoutNode:
+    """A ScoutNode with its emulator on a virtual `channel`, running on the graph."""
+    cfg = ScoutConfig.model_validate({"can": {"interface": "virtual", "channel": channel}})
+    node = ScoutNode(cfg, emulate=True)
+    graph.start(node, robot="test")
+    return node
+
+
+def _first_zero_after(sniffer: Sniffer, t: float) -> float | None:
+    return next((ts for ts, f in list(sniffer.frames) if ts >= t and f.linear == 0.0 and f.angular == 0.0), None)
+
+
+def test_commander_token_loss_zeroes_the_base_within_100ms(graph):
+    """kill -9 of the planner: its liveliness token vanishes ~10 ms later and the driver puts a zero
+    0x111 on the bus at once (the old driver waited for its 250 ms watchdog: ~265 ms)."""
+    from shared import keys
+
+    channel = unique_channel("scout-node-cmdr")
+    sniffer = Sniffer(channel)
+    node = _drive_scout(channel, graph)
+    planner = graph.session()
+    token = planner.liveliness().declare_token(keys.alive("test", "planner", "test"))
+    pbus = Bus(planner, "test", HealthCounters("planner", "test"))
+    pub = pbus.publisher("cmd_vel")
+    status = Bus(graph.session(), "test", HealthCounters("x", "y")).subscribe("base/status")
+    try:
+        assert wait_for(lambda: pub.has_subscribers() and node.core is not None
+                        and node.core.state.value == "active", timeout=15)
+        end = time.monotonic() + 1.5
+        while time.monotonic() < end:
+            pub.put(m.Twist(linear=0.8, source="planner"))
+            time.sleep(0.05)
+        assert node.emulator is not None and node.emulator.v > 0.7
+        t_kill = time.time()
+        token.undeclare()
+        planner.close()
+        assert wait_for(lambda: _first_zero_after(sniffer, t_kill) is not None, timeout=2)
+        latency = _first_zero_after(sniffer, t_kill) - t_kill
+        print(f"zero 0x111 {latency * 1000:.0f} ms after the commander's token vanished")
+        assert latency <= 0.1, f"zero command {latency * 1000:.0f} ms after the token vanished"
+        assert node.core.counters.commander_stops == 1
+        assert wait_for(lambda: status.latest() is not None
+                        and any(f.startswith("commander_lost") for f in status.latest().faults), timeout=3)
+    finally:
+        graph.close()
+        sniffer.close()
+
+
+def test_router_loss_zeroes_the_base_within_100ms():
+    """The router gone (its session closed under the driver's): the driver's last link closes and it
+    stops at once, not after the watchdog."""
+    from shared.testing import LocalGraph
+
+    channel = unique_channel("scout-node-bus")
+    sniffer = Sniffer(channel)
+    graph = LocalGraph()
+    try:
+        node = _drive_scout(channel, graph)
+        pub = Bus(graph.session(), "test", HealthCounters("x", "y")).publisher("cmd_vel")
+        assert wait_for(lambda: pub.has_subscribers() and node.core is not None
+                        and node.core.state.value == "active", timeout=15)
+        end = time.monotonic() + 1.5
+        while time.monotonic() < end:
+            pub.put(m.Twist(linear=0.8))
+            time.sleep(0.05)
+        assert node.emulator is not None and node.emulator.v > 0.7
+        t_cut = time.time()
+        graph.router.close()
+        assert wait_for(lambda: _first_zero_after(sniffer, t_cut) is not None, timeout=2)
+        latency = _first_zero_after(sniffer, t_cut) - t_cut
+        print(f"zero 0x111 {latency * 1000:.0f} ms after the router closed")
+        assert latency <= 0.1, f"zero command {latency * 1000:.0f} ms after the router closed"
+        assert node.core.counters.bus_stops == 1
+    finally:
+        graph.close()
+        sniffer.close()

@@ -220,6 +220,14 @@ class NodeParams(_Strict):
     perception_lost_stop_s: float = Field(5.0, gt=0.0)
 
 
+class OutageParams(_Strict):
+    """Perception outage: crawl on the stored heading, then hold still (outage.py)."""
+
+    crawl_after_frames: int = Field(5, ge=1, le=1000)
+    crawl_speed_mps: float = Field(0.3, ge=0.0, le=5.0)
+    hold_after_s: float = Field(2.0, gt=0.0)
+
+
 class PlannerConfig(_Strict):
     grid: GridParams = GridParams()
     frontier: FrontierParams = FrontierParams()
@@ -229,6 +237,7 @@ class PlannerConfig(_Strict):
     path: PathParams = PathParams()
     follower: FollowerParams = FollowerParams()
     node: NodeParams = NodeParams()
+    outage: OutageParams = OutageParams()
 
     def with_fsm(self, **changes: Any) -> PlannerConfig:
         """A copy with FSM fields changed (CLI ablation switches), validated again."""

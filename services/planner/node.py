@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from services.planner import target_depth
+from services.planner import outage, target_depth
 from services.planner.config import PlannerConfig, TargetDepthParams
 from services.planner.core import CycleOutput, PlannerCore
 from services.planner.fsm import FsmInput, HeadingView, ReidQuery, TargetView
@@ -85,7 +85,7 @@ class PlannerNode(Node):
         self._arrival: dict[int, float] = {}
         self._latest: dict[str, Any] = {k: None for k in INPUTS}
         self._answered = -1
-        self._last_fresh_target: float | None = None  # service-clock time of the last fresh target
+        self._outage = outage.OutageState()  # the perception outage policy's memory (outage.py)
         self._last_cycle = -math.inf
         self._last_grid = -math.inf
         self._last_state = -math.inf
@@ -99,7 +99,8 @@ class PlannerNode(Node):
                       "stale_odom_stops": 0, "no_camera_info": 0, "reid_queries": 0, "reid_unanswered": 0,
                       "reid_no_reference": 0, "reid_rejected": 0, "stuck_recoveries": 0, "seq_restarts": 0,
                       "resent_commands": 0,
-                      "stale_targets": 0, "stale_headings": 0, "perception_lost_stops": 0, "cycle_ms": 0.0,
+                      "stale_targets": 0, "stale_headings": 0, "perception_lost_stops": 0,
+                      "perception_crawl_cycles": 0, "cycle_ms": 0.0,
                       "arrival_rejected_by": {"reid": 0, "bearing": 0, "geometry": 0}, "suppressed_observations": 0,
                       "target_depth_own": 0}
 
@@ -171,7 +172,7 @@ class PlannerNode(Node):
             if self._episode is not None and key != self._episode:
                 self.ctx.log.info("new goal %r (episode %s): resetting map and behaviour", g.prompt, g.episode_id)
                 self.core.reset()
-                self._last_fresh_target = None
+                self._outage = outage.OutageState()
             self._episode = key
             self.ctx.health.extra["goal"] = key  # the episode runner starts the simulator once all hold it
 
@@ -182,7 +183,7 @@ class PlannerNode(Node):
         if restart:
             self.ctx.log.info("camera sequence restarted: new episode, resetting map and behaviour")
             self.core.reset()
-            self._last_fresh_target = None
+            self._outage = outage.OutageState()
         if resend and self._last_cmd is not None:
             self.stats["resent_commands"] += 1
             self.pub_cmd.put(self._last_cmd)
@@ -323,13 +324,13 @@ class PlannerNode(Node):
             self._integrate(depth, odom)
         pose3: SE3 = odom.pose.to_se3()
         pose = pose3.to_se2()
-        target, heading, lost_s = self._freshen(seq, now, target, heading)
-        if lost_s is not None:
+        target, heading, lost = self._freshen(seq, now, target, heading)
+        if lost.mode == "hold":
             self.core.follower.reset()
             self._send(m.Twist(stamp=now, frame_id="base_link", seq=seq, source="planner"))
-            reason = f"perception lost for {lost_s:.1f} s: holding still until it is back"
-            self.pub_state.put(m.PlannerState(stamp=now, frame_id="odom", seq=seq, state=self.core.fsm.state,
-                                              reason=reason, frontiers_searched=self.core.fsm.frontiers_searched))
+            fsm = self.core.fsm
+            self.pub_state.put(m.PlannerState(stamp=now, frame_id="odom", seq=seq, state=fsm.state,
+                                              reason=lost.reason(), frontiers_searched=fsm.frontiers_searched))
             return
         frame = view if view is not None else depth
         tdepth = None
@@ -344,6 +345,12 @@ class PlannerNode(Node):
         suppressed = fsm.suppressed
         out = self.core.step(FsmInput(now=now, pose=pose, target=tv, heading=hv, reid=reid, hfov=self._hfov()))
         self.stats["suppressed_observations"] += fsm.suppressed - suppressed
+        if lost.mode == "crawl" and lost.max_linear is not None:
+            out.linear, out.angular = outage.crawl(out.linear, out.angular, lost.max_linear)
+            # The follower ramps from what was sent, so the speed comes back gently with perception.
+            self.core.follower.v, self.core.follower.w = out.linear, out.angular
+            out.reason = f"{out.reason}; {lost.reason()}" if out.reason else lost.reason()
+            self.stats["perception_crawl_cycles"] += 1
         self._send(m.Twist(stamp=now, frame_id="base_link", linear=float(out.linear),
                            angular=float(out.angular), seq=seq, source="planner"))
         for tr in out.transitions:
@@ -365,16 +372,14 @@ class PlannerNode(Node):
         self.ctx.health.latency(ms)
 
     def _freshen(self, seq: int, now: float, target: m.TargetObservation | None, heading: m.Heading | None
-                 ) -> tuple[m.TargetObservation | None, m.Heading | None, float | None]:
+                 ) -> tuple[m.TargetObservation | None, m.Heading | None, outage.OutageVerdict]:
         """Stale inputs lose their authority: an old target counts as not visible (the FSM falls back
-        to memory's heading), an old heading as none, and with no fresh perception for
-        perception_lost_stop_s the robot stops (the third value: seconds without perception)."""
+        to memory's heading), an old heading as none; and the outage policy (outage.py) says whether
+        the silence of perception means crawling or holding still."""
         nc = self.cfg.node
-        fresh = target is not None and (now - target.stamp) <= nc.target_timeout_s and (
-            seq - target.seq) <= nc.target_max_seq_lag
-        if fresh:
-            self._last_fresh_target = now
-        elif target is not None:
+        fresh = target is not None and outage.is_fresh(target.stamp, target.seq, now, seq, nc.target_timeout_s,
+                                                       nc.target_max_seq_lag)
+        if target is not None and not fresh:
             self.stats["stale_targets"] += 1
             target = target.model_copy(update={"visibility": "occluded", "depth_at_anchor": None,
                                                "fills_view": False, "target_boxes": np.zeros((0, 4), np.int32),
@@ -382,13 +387,11 @@ class PlannerNode(Node):
         if heading is not None and now - heading.stamp > nc.heading_timeout_s:
             self.stats["stale_headings"] += 1
             heading = None
-        if self._last_fresh_target is None:
-            self._last_fresh_target = now  # the loss clock starts at the first cycle
-        lost = now - self._last_fresh_target
-        if lost > nc.perception_lost_stop_s:
+        self._outage, verdict = outage.assess(self._outage, now, seq, target.seq if target is not None else None,
+                                              fresh, self.cfg.outage, nc.perception_lost_stop_s)
+        if verdict.mode == "hold":
             self.stats["perception_lost_stops"] += 1
-            return target, heading, lost
-        return target, heading, None
+        return target, heading, verdict
 
     def _send(self, cmd: m.Twist) -> None:
         self._last_cmd = cmd

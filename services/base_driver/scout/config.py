@@ -13,7 +13,8 @@ from typing import Annotated, Any, Literal
 import can
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from shared.config import section
+from services.base_driver.config import BASE_CMD_TIMEOUT_S, FailsafeConfig
+from shared.config import ConfigError, section
 
 Pos = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
 NonNeg = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
@@ -21,7 +22,6 @@ NonNeg = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
 # The DBC's 0x111 ranges (scout_mini_v2.dbc); config limits may not exceed what the wire can carry.
 DBC_MAX_LINEAR = 3.0
 DBC_MAX_ANGULAR = 2.5235
-BASE_CMD_TIMEOUT_S = 0.5
 
 
 class _Strict(BaseModel):
@@ -44,23 +44,16 @@ class CanConfig(_Strict):
 
 
 class ControlConfig(_Strict):
+    """The CAN side's timing. The cmd_vel watchdog is part of the fail-safe contract of every driver:
+    base_driver.failsafe.cmd_timeout_s (services/base_driver/config.py), below the base's own 500 ms."""
+
     period_s: Annotated[float, Field(gt=0.0, le=0.1)] = 0.02
-    cmd_timeout_s: Pos = 0.25
     handshake_retry_s: Pos = 0.1
     control_mode_dlc: Literal[1, 8] = 8
     link_timeout_s: Pos = 0.5
     shutdown_zero_frames: int = Field(default=5, ge=1, le=50)
     shutdown_frame_spacing_s: NonNeg = 0.02
     standby_on_shutdown: bool = False
-
-    @model_validator(mode="after")
-    def _watchdog_below_base_timeout(self) -> ControlConfig:
-        if self.cmd_timeout_s >= BASE_CMD_TIMEOUT_S:
-            raise ValueError(f"cmd_timeout_s {self.cmd_timeout_s} must be below the base's own "
-                             f"{BASE_CMD_TIMEOUT_S} s timeout, or the host watchdog adds nothing")
-        if self.cmd_timeout_s < self.period_s:
-            raise ValueError(f"cmd_timeout_s {self.cmd_timeout_s} is shorter than period_s {self.period_s}")
-        return self
 
 
 class LimitsConfig(_Strict):
@@ -134,3 +127,10 @@ class BaseDriverSection(BaseModel):
 def load_scout_config(cfg: dict[str, Any]) -> ScoutConfig:
     """Validate base_driver.scout; a bad value raises ConfigError naming base_driver.scout.<field>."""
     return section(cfg, "base_driver", BaseDriverSection).scout
+
+
+def check_failsafe(scout: ScoutConfig, failsafe: FailsafeConfig) -> None:
+    """The values that only make sense together: a watchdog shorter than one CAN period cannot be kept."""
+    if failsafe.cmd_timeout_s < scout.control.period_s:
+        raise ConfigError(f"config field base_driver.failsafe.cmd_timeout_s: {failsafe.cmd_timeout_s} is shorter "
+                          f"than base_driver.scout.control.period_s {scout.control.period_s}")

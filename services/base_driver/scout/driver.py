@@ -13,8 +13,15 @@ States (`LinkState`):
   refused    a protocol V1 base (0x151 seen): send nothing, ever, and say why
 
 Safety rules, each of which a test pins down:
-- the command is zero unless the state is active, the base reports vehicle_state normal, the
-  e-stop latch is clear and a valid cmd_vel arrived within cmd_timeout_s;
+- the command is zero unless the state is active, the base reports vehicle_state normal and the
+  fail-safe gate (services/base_driver/failsafe.py, the contract every driver keeps) holds a
+  command: a valid cmd_vel within cmd_timeout_s, the e-stop clear, the commander's liveliness token
+  not lost, the Zenoh bus not lost;
+- a stop for the commander, the e-stop or the bus also puts a zero 0x111 on the bus at once, from
+  the thread that reported it, instead of waiting up to a period for the next tick;
+- after a safety stop the base must brake at least as hard as the stop deceleration
+  (base_driver.failsafe.stop_decel_mps2, the model of services/base_driver/motion.py): a 0x221
+  speed above that envelope is the fault `base_not_braking`;
 - every interruption (restart, reconnect, fault, e-stop clear, RC handing back) drops the held
   command, so motion restarts from zero on the next fresh cmd_vel, never from a stale one;
 - safety stops go to zero at once; only commanded changes are rate-limited;
@@ -34,6 +41,9 @@ from enum import StrEnum
 
 import can
 
+from services.base_driver.config import FailsafeConfig
+from services.base_driver.failsafe import CommandGate, StopCause
+from services.base_driver.motion import ramp, stop_envelope
 from services.base_driver.scout import protocol as p
 from services.base_driver.scout.config import ScoutConfig
 from services.base_driver.scout.odometry import OdometryIntegrator, PoseEstimate
@@ -83,7 +93,11 @@ class DriverCounters:
     commands_accepted: int = 0
     commands_rejected: int = 0
     commands_clamped: int = 0
+    commands_refused: int = 0
     watchdog_stops: int = 0
+    commander_stops: int = 0
+    bus_stops: int = 0
+    brake_faults: int = 0
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
@@ -105,26 +119,15 @@ class DriverStatus:
     counters: dict[str, int] = field(default_factory=dict)
 
 
-def _approach(current: float, target: float, accel: float, decel: float, dt: float) -> float:
-    """Move toward target by at most accel*dt when speeding up, decel*dt when slowing down."""
-    if current == target:
-        return target
-    if target * current < 0.0:  # reversing: brake to zero first (at the decel rate), then accelerate
-        step = decel * dt
-        return 0.0 if abs(current) <= step else current - math.copysign(step, current)
-    step = (decel if abs(target) < abs(current) else accel) * dt
-    if abs(target - current) <= step:
-        return target
-    return current + math.copysign(step, target - current)
-
-
 class ScoutDriverCore:
     """See the module docstring. Thread-safe: cmd_vel/e-stop arrive on Zenoh threads, tick() on
     the control thread, status() on the node thread; one lock serialises them (all short)."""
 
     def __init__(self, cfg: ScoutConfig, bus_factory: BusFactory, protocol: p.ScoutProtocol | None = None,
-                 sleep: Callable[[float], None] = time.sleep) -> None:
+                 sleep: Callable[[float], None] = time.sleep, failsafe: FailsafeConfig | None = None) -> None:
         self.cfg = cfg
+        self.failsafe = failsafe or FailsafeConfig()
+        self.gate = CommandGate(self.failsafe)
         self.proto = protocol or p.ScoutProtocol()
         self._bus_factory = bus_factory
         self._sleep = sleep
@@ -145,13 +148,9 @@ class ScoutDriverCore:
         self._next_handshake_at = -math.inf
         self._last_tick: float | None = None
 
-        self._cmd: tuple[float, float] | None = None
-        self._cmd_time = -math.inf
         self._out = (0.0, 0.0)
-        self._watchdog_tripped = False
-
-        self._estop = False
-        self._estop_reason = ""
+        self._brake: tuple[float, float] | None = None  # (start, base speed then) of that stop
+        self._base_speed = 0.0  # the base's own linear speed (0x221)
 
         self._sys: p.SystemState | None = None
         self._last_link_rx: float | None = None
@@ -165,8 +164,9 @@ class ScoutDriverCore:
 
     # --- inputs (any thread) ----------------------------------------------------------------
 
-    def submit_command(self, linear: float, angular: float, now: float) -> bool:
-        """A cmd_vel. Returns False (and stops the motion) if rejected."""
+    def submit_command(self, linear: float, angular: float, now: float, source: str = "") -> bool:
+        """A cmd_vel. Returns False if rejected (invalid: this also stops the motion) or refused by the
+        fail-safe gate (e-stop latched, from a lost commander, bus lost)."""
         with self._lock:
             reason = self._reject_reason(linear, angular)
             if reason is not None:
@@ -180,9 +180,11 @@ class ScoutDriverCore:
             ang = max(-lim.max_angular_rps, min(lim.max_angular_rps, angular))
             if (lin, ang) != (linear, angular):
                 self.counters.commands_clamped += 1
-            self._cmd = (lin, ang)
-            self._cmd_time = now
-            self._watchdog_tripped = False
+            refused = self.gate.command(lin, ang, now, source)
+            if refused is not None:
+                self.counters.commands_refused += 1
+                self._rlog.warning("cmd_refused", "cmd_vel refused: %s", refused)
+                return False
             self.counters.commands_accepted += 1
             return True
 
@@ -200,16 +202,39 @@ class ScoutDriverCore:
         """Engage latches until an explicit clear; clearing never resumes the old command."""
         with self._lock:
             if engage:
-                if not self._estop:
+                if not self.gate.estop_latched:
                     log.warning("emergency stop engaged: %s", reason or "(no reason given)")
-                self._estop = True
-                self._estop_reason = reason
-                self._drop_command(immediate=True)
-            elif self._estop:
+                self.gate.estop(True, reason, now)
+                self._stop_now(now)
+            elif self.gate.estop_latched:
                 log.warning("emergency stop cleared: %s", reason or "(no reason given)")
-                self._estop = False
-                self._estop_reason = ""
-                self._drop_command(immediate=True)
+                self.gate.estop(False, reason, now)
+                self._out = (0.0, 0.0)
+
+    def set_commander(self, present: bool, now: float) -> None:
+        """The commander's liveliness (services/base_driver/watch.py): its loss stops at once."""
+        with self._lock:
+            if self.gate.commander(present, now):
+                self.counters.commander_stops += 1
+                log.warning("commander %s gone (liveliness token deleted): stopping", self.failsafe.commander_role)
+            if not present:
+                self._stop_now(now)
+
+    def set_bus(self, up: bool, now: float) -> None:
+        """The Zenoh session's link state: losing the last link stops at once."""
+        with self._lock:
+            if self.gate.bus(up, now):
+                self.counters.bus_stops += 1
+                log.warning("Zenoh bus lost (no link to a router or peer): stopping")
+            if not up and self.gate.bus_lost:
+                self._stop_now(now)
+
+    def _stop_now(self, now: float) -> None:
+        """A safety stop from an input thread: zero in the core and on the bus now, not at the next tick."""
+        moving = self._out != (0.0, 0.0)
+        self._out = (0.0, 0.0)
+        if moving and self._bus is not None and self.state is LinkState.ACTIVE:
+            self._send(self.proto.encode_motion(0.0, 0.0), now)
 
     # --- the 50 Hz step ---------------------------------------------------------------------
 
@@ -240,33 +265,53 @@ class ScoutDriverCore:
                 self.counters.handshakes_sent += 1
             self._out = self._next_output(now, dt)
             self._send(self.proto.encode_motion(*self._out), now)
+            self._check_braking(now)
 
     def _next_output(self, now: float, dt: float) -> tuple[float, float]:
         target = self._target(now)
         if target is None:  # a safety stop: zero at once, no ramp
             return (0.0, 0.0)
         lim = self.cfg.limits
-        lin = _approach(self._out[0], target[0], lim.max_linear_accel, lim.max_linear_decel, dt)
-        ang = _approach(self._out[1], target[1], lim.max_angular_accel, lim.max_angular_decel, dt)
+        lin = ramp(self._out[0], target[0], lim.max_linear_accel, lim.max_linear_decel, dt)
+        ang = ramp(self._out[1], target[1], lim.max_angular_accel, lim.max_angular_decel, dt)
         return (lin, ang)
 
     def _target(self, now: float) -> tuple[float, float] | None:
         """The command to ramp toward, or None when motion is refused (a safety stop)."""
-        if self.state is not LinkState.ACTIVE or self._estop or self._link_lost:
+        held = self.gate.holding
+        verdict = self.gate.verdict(now)
+        if held and verdict.cause is StopCause.CMD_TIMEOUT:
+            self.counters.watchdog_stops += 1
+            log.info("cmd_vel watchdog: no command for %.0f ms, stopping", self.failsafe.cmd_timeout_s * 1000)
+        if self.state is not LinkState.ACTIVE or self._link_lost:
             return None
         if self._sys is None or self._sys.vehicle_state != p.VehicleState.NORMAL:
             return None
-        if self._cmd is None:
-            return None
-        if now - self._cmd_time > self.cfg.control.cmd_timeout_s:
-            if not self._watchdog_tripped:
-                self._watchdog_tripped = True
-                self.counters.watchdog_stops += 1
-                log.info("cmd_vel watchdog: no command for %.0f ms, stopping",
-                         (now - self._cmd_time) * 1000)
-            self._cmd = None
-            return None
-        return self._cmd
+        return verdict.command
+
+    def _check_braking(self, now: float) -> None:
+        """After a safety stop from motion, the base's own speed (0x221) must stay inside the braking
+        envelope of the stop deceleration, after a lag for the frames in flight."""
+        stopping = self._out == (0.0, 0.0) and not self.gate.holding
+        if not stopping or self.state is not LinkState.ACTIVE:  # (an RC in control drives the base itself)
+            self._brake = None
+            return
+        if self._brake is None:
+            if abs(self._base_speed) > 0.0:
+                self._brake = (now, self._base_speed)
+            return
+        t0, v0 = self._brake
+        fs = self.failsafe
+        allowed = stop_envelope(v0, now - t0 - fs.brake_check_lag_s, fs.stop_decel_mps2) + fs.brake_check_tolerance_mps
+        if abs(self._base_speed) > allowed:
+            self.counters.brake_faults += 1
+            self._note_fault("base_not_braking", f"{abs(self._base_speed):.2f} m/s {now - t0:.2f} s into a stop "
+                             f"from {abs(v0):.2f} m/s (at most {allowed:.2f} at {fs.stop_decel_mps2} m/s^2)", now)
+            self._rlog.warning("not_braking", "base not braking as the stop deceleration requires: %.2f m/s "
+                               "%.2f s into a stop from %.2f m/s", abs(self._base_speed), now - t0, abs(v0))
+            self._brake = (now, self._base_speed)  # one fault per lapse, then judge from here
+        elif self._base_speed == 0.0:
+            self._brake = None
 
     # --- receive side -----------------------------------------------------------------------
 
@@ -304,6 +349,7 @@ class ScoutDriverCore:
             self._on_system_state(frame, now)
         elif isinstance(frame, p.MotionState):
             self._last_link_rx = now
+            self._base_speed = frame.linear
             self.odom.on_motion_state(frame.linear, frame.angular, stamp)
         elif isinstance(frame, p.WheelOdometry):
             self.odom.on_wheels(frame.left_mm, frame.right_mm, stamp)
@@ -469,9 +515,7 @@ class ScoutDriverCore:
         self._drop_command(immediate=True)
 
     def _drop_command(self, immediate: bool = False) -> None:
-        self._cmd = None
-        self._cmd_time = -math.inf
-        self._watchdog_tripped = True
+        self.gate.drop(self._now)
         if immediate:
             self._out = (0.0, 0.0)
 
@@ -507,8 +551,7 @@ class ScoutDriverCore:
                 if self._sys.error_code:
                     bits = ", ".join(p.bit_names(self._sys.error_code, p.ERROR_BITS))
                     out.append(f"base_error_code: 0x{self._sys.error_code:04X} ({bits})")
-            if self._estop:
-                out.append(f"estop_latched: {self._estop_reason or 'no reason given'}")
+            out.extend(self.gate.faults())
             return out
 
     def status(self, now: float | None = None) -> DriverStatus:
@@ -523,7 +566,7 @@ class ScoutDriverCore:
                 error_code=s.error_code if s is not None else 0,
                 error_bits=p.bit_names(s.error_code, p.ERROR_BITS) if s is not None else [],
                 rc_override=s is not None and s.control_mode == p.ControlMode.RC,
-                estop=self._estop or (s is not None and s.vehicle_state == p.VehicleState.ESTOP),
+                estop=self.gate.estop_latched or (s is not None and s.vehicle_state == p.VehicleState.ESTOP),
                 faults=self.faults(now),
                 commanded_linear=self._out[0],
                 commanded_angular=self._out[1],

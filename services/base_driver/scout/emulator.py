@@ -4,7 +4,9 @@ It behaves as the vendor documents the base (docs/base_driver.md), including the
 gets wrong: it starts in standby and ignores 0x111 until it receives 0x421 (CAN mode); it stops on
 its own 500 ms after the last 0x111 (communication protection); with the RC transmitter in control
 it ignores the host. It reports 0x211 every 100 ms and 0x221, 0x231, 0x251-0x254, 0x261-0x264 and
-0x311 every 20 ms, with wheel odometry integrated from its own (accel-limited) motion.
+0x311 every 20 ms, with wheel odometry integrated from its own (accel-limited) motion. It speeds up
+at `max_linear_accel` and brakes at the stop deceleration of base_driver.failsafe, the model the
+simulated base uses for a fail-safe stop too (services/base_driver/motion.py).
 
 Faults are injected by method: `restart()` (a power cycle: silent for a moment, back in standby,
 counters at zero), `set_battery()`/`battery_fault()`, `set_rc_override()`, `set_vehicle_state()`,
@@ -25,6 +27,8 @@ from collections.abc import Callable
 
 import can
 
+from services.base_driver.config import FailsafeConfig
+from services.base_driver.motion import ramp
 from services.base_driver.scout import protocol as p
 from services.base_driver.scout.config import EmulatorConfig
 
@@ -36,9 +40,12 @@ PULSES_PER_REV = 4096
 
 class ScoutEmulator:
     def __init__(self, bus: can.BusABC, cfg: EmulatorConfig, protocol: p.ScoutProtocol | None = None,
-                 protocol_v1: bool = False) -> None:
+                 protocol_v1: bool = False, stop_decel: tuple[float, float] | None = None) -> None:
         self.bus = bus
         self.cfg = cfg
+        self.stop_decel = stop_decel or FailsafeConfig().stop_decel  # (m/s^2, rad/s^2) when slowing down
+        # Called after every tick with (now, emulator): the fail-safe bench's probe watches the base through it.
+        self.observer: Callable[[float, ScoutEmulator], None] | None = None
         self.proto = protocol or p.ScoutProtocol()
         self.protocol_v1 = protocol_v1
         self.control_mode = p.ControlMode.RC if cfg.start_in_rc else p.ControlMode.STANDBY
@@ -122,6 +129,8 @@ class ScoutEmulator:
             if now - self._last_cmd_time > self.cfg.cmd_timeout_s:
                 self.cmd = (0.0, 0.0)  # communication protection
             self._move(dt)
+            if self.observer is not None:
+                self.observer(now, self)
             if silent:
                 return
             if now >= self._next_fast - 1e-9:
@@ -160,8 +169,8 @@ class ScoutEmulator:
             target = (0.0, 0.0)
         else:
             target = self.cmd
-        self.v = _toward(self.v, target[0], self.cfg.max_linear_accel * dt)
-        self.w = _toward(self.w, target[1], self.cfg.max_angular_accel * dt)
+        self.v = ramp(self.v, target[0], self.cfg.max_linear_accel, self.stop_decel[0], dt)
+        self.w = ramp(self.w, target[1], self.cfg.max_angular_accel, self.stop_decel[1], dt)
         half = 0.5 * self.cfg.track_width_m
         self.left_m += (self.v - self.w * half) * dt
         self.right_m += (self.v + self.w * half) * dt
@@ -210,12 +219,6 @@ def _next_slot(previous: float, period: float, now: float) -> float:
     """Fixed-rate schedule that never bursts to catch up after a stall."""
     nxt = previous + period
     return nxt if nxt > now else now + period
-
-
-def _toward(current: float, target: float, step: float) -> float:
-    if abs(target - current) <= step:
-        return target
-    return current + math.copysign(step, target - current)
 
 
 def _int32(v: int) -> int:

@@ -1,10 +1,11 @@
 """`ezreal run base_driver --driver scout`: the Scout-Mini driver core bound to the Zenoh bus.
 
-Thin on purpose. Zenoh callbacks hand cmd_vel and base/estop straight to the core (which takes a
-lock for microseconds); the 50 Hz CAN loop runs in its own thread (`ControlLoop`), so the watchdog
-and the 0x111 stream keep their timing however Zenoh or this node's loop behaves; `step()` only
-publishes odom and base/status from the core's snapshots. With `--emulate` an emulated Scout-Mini
-runs in a third thread on the same virtual CAN channel.
+Thin on purpose. Zenoh callbacks hand cmd_vel, base/estop, the commander's liveliness and the
+session's link state (watch.BusWatch) straight to the core (which takes a lock for microseconds; a
+safety stop puts its zero frame on the bus from that thread); the 50 Hz CAN loop runs in its own
+thread (`ControlLoop`), so the watchdog and the 0x111 stream keep their timing however Zenoh or this
+node's loop behaves; `step()` only publishes odom and base/status from the core's snapshots. With
+`--emulate` an emulated Scout-Mini runs in a third thread on the same virtual CAN channel.
 """
 
 from __future__ import annotations
@@ -16,9 +17,11 @@ from typing import Any, ClassVar
 
 import can
 
-from services.base_driver.scout.config import ScoutConfig, load_scout_config
+from services.base_driver.config import FailsafeConfig, load_failsafe_config
+from services.base_driver.scout.config import ScoutConfig, check_failsafe, load_scout_config
 from services.base_driver.scout.driver import ControlLoop, ScoutDriverCore
 from services.base_driver.scout.emulator import EmulatorLoop, ScoutEmulator
+from services.base_driver.watch import BusWatch
 from shared.config import ConfigError
 from shared.messages import BaseStatus, EmergencyStop, Odometry, Pose, Twist
 from shared.runner import Node, NodeContext
@@ -74,9 +77,12 @@ class ScoutNode(Node):
     # Wall clock always: the CAN side runs in real time whatever the rest of the graph does.
     follows_sim_clock: ClassVar[bool] = False
 
-    def __init__(self, cfg: ScoutConfig, emulate: bool = False) -> None:
+    def __init__(self, cfg: ScoutConfig, emulate: bool = False, failsafe: FailsafeConfig | None = None) -> None:
         self.cfg = cfg
+        self.failsafe = failsafe or FailsafeConfig()
+        check_failsafe(cfg, self.failsafe)
         self.emulate = emulate
+        self.watch: BusWatch | None = None
         self.period_s = min(cfg.publish.odom_period_s, cfg.publish.status_period_s)
         self.core: ScoutDriverCore | None = None
         self.loop: ControlLoop | None = None
@@ -92,21 +98,25 @@ class ScoutNode(Node):
             check_emulation_target(self.cfg)
             # preserve_timestamps: frames carry the emulator's monotonic time, as socketcan's do the kernel's
             extra = {"preserve_timestamps": True} if self.cfg.can.interface == "virtual" else {}
-            self.emulator = ScoutEmulator(open_bus(self.cfg, **extra), self.cfg.emulator)
+            self.emulator = ScoutEmulator(open_bus(self.cfg, **extra), self.cfg.emulator,
+                                          stop_decel=self.failsafe.stop_decel)
             self._emu_loop = EmulatorLoop(self.emulator, self.cfg.emulator.tick_period_s)
             self._emu_loop.start()
             ctx.log.info("Scout-Mini emulator running on %s %s", self.cfg.can.interface, self.cfg.can.channel)
-        self.core = ScoutDriverCore(self.cfg, lambda: open_bus(self.cfg))
+        self.core = ScoutDriverCore(self.cfg, lambda: open_bus(self.cfg), failsafe=self.failsafe)
         self._odom_pub = ctx.bus.publisher("odom")
         self._status_pub = ctx.bus.publisher("base/status")
         ctx.bus.subscribe("cmd_vel", depth=4, on_message=self._on_cmd_vel)
         ctx.bus.subscribe("base/estop", depth=4, on_message=self._on_estop)
         self.loop = ControlLoop(self.core, self.cfg.control.period_s)
         self.loop.start()
+        core = self.core
+        self.watch = BusWatch(ctx.bus.session, ctx.robot, self.failsafe.commander_role,
+                              on_commander=core.set_commander, on_bus=core.set_bus)
 
     def _on_cmd_vel(self, msg: Any) -> None:
         if isinstance(msg, Twist) and self.core is not None:
-            self.core.submit_command(msg.linear, msg.angular, time.monotonic())
+            self.core.submit_command(msg.linear, msg.angular, time.monotonic(), msg.source)
 
     def _on_estop(self, msg: Any) -> None:
         if isinstance(msg, EmergencyStop) and self.core is not None:
@@ -137,6 +147,8 @@ class ScoutNode(Node):
                 commanded_linear=st.commanded_linear, commanded_angular=st.commanded_angular))
 
     def teardown(self) -> None:
+        if self.watch is not None:
+            self.watch.close()
         if self.loop is not None:
             self.loop.stop()
         if self.core is not None:
@@ -155,4 +167,4 @@ def build_node(args: argparse.Namespace, cfg: dict) -> Node:
     emulate = bool(getattr(args, "emulate", False))
     if emulate:
         check_emulation_target(scout)
-    return ScoutNode(scout, emulate=emulate)
+    return ScoutNode(scout, emulate=emulate, failsafe=load_failsafe_config(cfg))

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import can
 
+from services.base_driver.config import FailsafeConfig
 from services.base_driver.scout import protocol as p
 from services.base_driver.scout.config import ScoutConfig
 from services.base_driver.scout.driver import ScoutDriverCore
@@ -109,15 +110,20 @@ class Rig:
     bus sniffs what the driver sends, tagged with the fake time, for timing assertions.
     """
 
-    def __init__(self, cfg: ScoutConfig | None = None, protocol_v1: bool = False) -> None:
+    def __init__(self, cfg: ScoutConfig | None = None, protocol_v1: bool = False,
+                 failsafe: FailsafeConfig | None = None, emulator_decel: tuple[float, float] | None = None) -> None:
+        """`emulator_decel` makes the emulated base brake differently from what the driver expects."""
         self.cfg = cfg or ScoutConfig()
+        self.failsafe = failsafe or FailsafeConfig()
         self.channel = unique_channel()
         self.proto = p.ScoutProtocol()
         self.emu = ScoutEmulator(can.Bus(interface="virtual", channel=self.channel, preserve_timestamps=True),
-                                 self.cfg.emulator, self.proto, protocol_v1=protocol_v1)
+                                 self.cfg.emulator, self.proto, protocol_v1=protocol_v1,
+                                 stop_decel=emulator_decel or self.failsafe.stop_decel)
         self.sniffer = can.Bus(interface="virtual", channel=self.channel)
         self.core = ScoutDriverCore(
-            self.cfg, lambda: can.Bus(interface="virtual", channel=self.channel), self.proto, sleep=lambda s: None)
+            self.cfg, lambda: can.Bus(interface="virtual", channel=self.channel), self.proto, sleep=lambda s: None,
+            failsafe=self.failsafe)
         self.t = 0.0
         self._next_driver = 0.0
         self.sent: list[Sent] = []
@@ -147,8 +153,8 @@ class Rig:
                 out.append((s.t, f))
         return out
 
-    def command(self, linear: float, angular: float = 0.0) -> bool:
-        return self.core.submit_command(linear, angular, self.t)
+    def command(self, linear: float, angular: float = 0.0, source: str = "") -> bool:
+        return self.core.submit_command(linear, angular, self.t, source)
 
     def drive(self, linear: float, angular: float, seconds: float, rate_hz: float = 20.0) -> None:
         """Publish a command at rate_hz for `seconds`, as a planner would."""

@@ -126,7 +126,7 @@ class NodeConfig(_Strict):
     """Zenoh node timing (see node.py)."""
 
     camera_hz: float = Field(10.0, gt=0.0, le=100.0)
-    cmd_timeout_s: float = Field(0.5, gt=0.0)
+    max_catchup_s: float = Field(0.5, gt=0.0)
     lockstep_timeout_s: float = Field(20.0, gt=0.0)
     lockstep_republish_s: float = Field(1.0, gt=0.0)
     info_period_s: float = Field(1.0, gt=0.0)

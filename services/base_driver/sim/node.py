@@ -12,8 +12,13 @@ only. Waiting is a state of this node, not a blocking call: step() returns at on
 bus wake-up brings it back when a command arrives. While waiting, frame k is re-sent every
 lockstep_republish_s (a consumer that joined late still gets it); after lockstep_timeout_s the node
 applies zero velocity, counts health.extra["lockstep_timeouts"] and moves on.
-Wall clock (default): frames at camera_hz in real time under the latest cmd_vel; no cmd_vel for
-cmd_timeout_s means zero velocity, as the real base's watchdog does.
+Wall clock (default): the base follows the monotonic clock in physics sub-steps (sim/wall.py) and
+frames go out at camera_hz. It keeps the fail-safe contract of every base driver
+(base_driver.failsafe, services/base_driver/failsafe.py): no cmd_vel for cmd_timeout_s (250 ms),
+the commander's liveliness token gone, base/estop engaged or the bus lost -> a stop, braking at the
+stop deceleration, applied within one sub-step of the input's arrival. Lockstep is exempt from the
+wall-clock parts (the world waits for its command anyway) and keeps its behaviour; only an engaged
+base/estop stops it (zero command for every frame while latched).
 
 The Simulator (and its GL context) is created in the first step(), i.e. on the node loop thread
 that renders every later frame.
@@ -22,13 +27,19 @@ that renders every later frame.
 from __future__ import annotations
 
 import argparse
-import math
 import random
+import threading
 import time
+from collections.abc import Callable
+from typing import Any
 
+from services.base_driver.config import FailsafeConfig, load_failsafe_config
+from services.base_driver.failsafe import CommandGate, Event, StopCause
 from services.base_driver.sim.config import SimConfig, load_sim_config
 from services.base_driver.sim.scenarios import SCENARIOS
 from services.base_driver.sim.targets import CLASS_NAMES, TARGET_KINDS
+from services.base_driver.sim.wall import SubStep, WallDrive
+from services.base_driver.watch import BusWatch
 from shared import messages as m
 from shared.runner import Node, NodeContext
 
@@ -61,8 +72,19 @@ class SimDriverNode(Node):
     follows_sim_clock = False
 
     def __init__(self, cfg: SimConfig, *, seed: int, scenario: str, target: str | None, lockstep: bool,
-                 publish_segmentation: bool, max_sim_time: float, goal_prompt: str | None) -> None:
+                 publish_segmentation: bool, max_sim_time: float, goal_prompt: str | None,
+                 failsafe: FailsafeConfig | None = None) -> None:
         self.cfg = cfg
+        self.failsafe = failsafe or FailsafeConfig()
+        self.gate = CommandGate(self.failsafe)
+        self.drive = WallDrive(self.gate, cfg.robot.physics_dt_s, cfg.node.max_catchup_s)
+        self.watch: BusWatch | None = None
+        self._events: list[Event] = []
+        self._events_lock = threading.Lock()
+        self.stop_cause = StopCause.NO_COMMAND
+        # Called after every wall-clock physics sub-step with the sub-step and the base's (v, w):
+        # the fail-safe bench's probe measures stops through it (services/base_driver/failsafe_probe.py).
+        self.on_substep: Callable[[SubStep, tuple[float, float]], None] | None = None
         self.seed, self.scenario, self.target = seed, scenario, target
         self.lockstep = lockstep
         self.publish_segmentation = publish_segmentation
@@ -84,9 +106,36 @@ class SimDriverNode(Node):
             self.pub["camera/segmentation"] = b.publisher("camera/segmentation")
         if self.goal_prompt:
             self.pub["goal"] = b.publisher("goal")
-        self.cmds = b.subscribe("cmd_vel", depth=256)
+        if self.lockstep:
+            self.cmds = b.subscribe("cmd_vel", depth=256)
+        else:  # the wall-clock base takes every command at its arrival time, through the event queue
+            b.subscribe("cmd_vel", depth=1, on_message=self._on_cmd)
+            self.watch = BusWatch(b.session, ctx.robot, self.failsafe.commander_role,
+                                  on_commander=lambda up, t: self._push(Event(t, "commander", flag=up)),
+                                  on_bus=lambda up, t: self._push(Event(t, "bus", flag=up)))
+        b.subscribe("base/estop", depth=1, on_message=self._on_estop)
         ctx.health.extra["lockstep_timeouts"] = 0
         ctx.health.extra["stale_cmds"] = 0
+
+    # --- inputs (Zenoh threads: stamp and hand off) -----------------------------------------
+
+    def _push(self, ev: Event) -> None:
+        with self._events_lock:
+            self._events.append(ev)
+        self.ctx.bus.wake()
+
+    def _take_events(self) -> list[Event]:
+        with self._events_lock:
+            out, self._events = self._events, []
+        return out
+
+    def _on_cmd(self, msg: Any) -> None:
+        if isinstance(msg, m.Twist):
+            self._push(Event(time.monotonic(), "cmd", linear=msg.linear, angular=msg.angular, source=msg.source))
+
+    def _on_estop(self, msg: Any) -> None:
+        if isinstance(msg, m.EmergencyStop):
+            self._push(Event(time.monotonic(), "estop", flag=msg.engage, reason=msg.reason))
 
     def _start(self) -> None:
         from services.base_driver.sim.simulator import Simulator
@@ -109,9 +158,10 @@ class SimDriverNode(Node):
         self.ctx.health.extra.update(seed=self.seed, scenario=self.scenario, target_kind=spec.target_kind,
                                      occlusion_intervals=spec.occlusion_intervals)
         self.cmd = (0.0, 0.0)
-        self.cmd_wall = -math.inf
         self.next_info = self.next_status = self.next_goal = 0.0
         self._publish_frame()
+        self.drive.start(self.frame_wall)
+        self.next_frame = self.frame_wall + self.dt
 
     def step(self) -> None:
         if self._ended:
@@ -125,6 +175,8 @@ class SimDriverNode(Node):
             self._step_wall()
 
     def teardown(self) -> None:
+        if self.watch is not None:
+            self.watch.close()
         if self.sim is not None:
             self.sim.close()
 
@@ -153,26 +205,35 @@ class SimDriverNode(Node):
                 return
             else:
                 return
-        self.cmd = (got.linear, got.angular)
-        self.sim.step(got.linear, got.angular, self.dt)
+        for ev in self._take_events():  # lockstep takes only base/estop from the queue
+            self.gate.apply(ev)
+        if self.gate.estop_latched:
+            self.cmd, self.stop_cause = (0.0, 0.0), StopCause.ESTOP
+            self.sim.step(0.0, 0.0, self.dt, self.failsafe.stop_decel)
+        else:
+            self.cmd = (got.linear, got.angular)
+            self.sim.step(got.linear, got.angular, self.dt)
         self.k += 1
         self._publish_frame()
 
     def _step_wall(self) -> None:
-        cmds = self.cmds.drain()
-        if cmds:
-            self.cmd = (cmds[-1].linear, cmds[-1].angular)
-            self.cmd_wall = time.monotonic()
-        now = time.monotonic()
-        if now < self.frame_wall + self.dt:
+        for s in self.drive.advance(time.monotonic(), self._take_events()):
+            self.sim.step(s.linear, s.angular, s.dt, self.failsafe.stop_decel if s.stop else None)
+            self.cmd, self.stop_cause = (s.linear, s.angular), s.cause
+            if self.on_substep is not None:
+                self.on_substep(s, self.sim.velocity())
+        t = self.drive.t
+        if t is None or t < self.next_frame - 1e-9:
             return
-        fresh = now - self.cmd_wall <= self.cfg.node.cmd_timeout_s
-        v, w = self.cmd if fresh else (0.0, 0.0)
-        if not fresh:
-            self.cmd = (0.0, 0.0)
-        self.sim.step(v, w, self.dt)
         self.k += 1
-        self._publish_frame(self.frame_wall + self.dt if now - self.frame_wall < 2 * self.dt else now)
+        self._publish_frame()
+        self.next_frame += self.dt
+        if self.next_frame <= t:  # rendering fell behind: skip frames, never burst
+            self.next_frame = t + self.dt
+        h = self.ctx.health.extra
+        h["failsafe_stops"] = dict(self.gate.stops)
+        h["stop_cause"] = self.stop_cause.value
+        h["skipped_s"] = round(self.drive.skipped_s, 3)
 
     # --- publishing -------------------------------------------------------------------------
 
@@ -243,7 +304,8 @@ class SimDriverNode(Node):
             self._out.append(("base/status", m.BaseStatus(
                 stamp=stamp, frame_id="base_link", driver="sim", battery_voltage=nc.battery_voltage,
                 control_mode="lockstep" if self.lockstep else "wall", commanded_linear=self.cmd[0],
-                commanded_angular=self.cmd[1], faults=["collision"] if sim.collision else [])))
+                commanded_angular=self.cmd[1], estop=self.gate.estop_latched,
+                faults=(["collision"] if sim.collision else []) + self.gate.faults())))
         if self.goal_prompt and t >= self.next_goal - 1e-9:
             self.next_goal = t + nc.goal_period_s
             self._out.append(("goal", m.Goal(stamp=stamp, prompt=self.goal_prompt,
@@ -258,4 +320,4 @@ def build_node(args: argparse.Namespace, cfg: dict) -> Node:
     max_t = sim_cfg.node.max_sim_time_s if args.max_sim_time is None else float(args.max_sim_time)
     return SimDriverNode(sim_cfg, seed=args.seed, scenario=args.scenario, target=args.target,
                          lockstep=args.lockstep, publish_segmentation=args.publish_segmentation,
-                         max_sim_time=max_t, goal_prompt=args.goal_prompt)
+                         max_sim_time=max_t, goal_prompt=args.goal_prompt, failsafe=load_failsafe_config(cfg))

@@ -131,8 +131,9 @@ class Simulator:
             raise ValueError(f"pose {pose} collides with the world")
         self.base.pose, self.base.linear, self.base.angular = pose, 0.0, 0.0
 
-    def step(self, linear: float, angular: float, dt: float) -> None:
-        """Advance by dt sim seconds under the command (limits applied), in physics_dt sub-steps.
+    def step(self, linear: float, angular: float, dt: float, decel: tuple[float, float] | None = None) -> None:
+        """Advance by dt sim seconds under the command (limits applied), in physics_dt sub-steps;
+        `decel` (a fail-safe stop) is the braking rate, see KinematicBase.limited.
 
         A sub-step that would end in contact is refused; turning on the spot is still allowed when
         that alone is free, so the robot can turn away from a wall it ran into."""
@@ -143,7 +144,7 @@ class Simulator:
         blocked = False
         b = self.base
         for _ in range(n):
-            v, w = b.limited(linear, angular, h)
+            v, w = b.limited(linear, angular, h, decel)
             # Mean velocity over the sub-step: exact distance under constant acceleration.
             new = b.integrate(0.5 * (v + b.linear), 0.5 * (w + b.angular), h)
             if self._try(new):
