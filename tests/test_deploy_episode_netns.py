@@ -43,9 +43,9 @@ if __name__ == "__main__":  # script mode, run by the test inside a namespace
 import pytest
 
 STEADY_S = 10.0        # link up, robot pursuing: bandwidth and latency window, intruders active
-CUT_S = 9.0            # link down: longer than planner.node.perception_lost_stop_s (5 s) + a few seconds
+CUT_S = 9.0            # link down: longer than planner.outage.hold_after_s (2 s) + a few seconds
 MAINTAIN_WITHIN_S = 2.0
-LOST_WITHIN_S = (4.0, 7.5)
+LOST_WITHIN_S = (1.5, 4.5)  # the outage policy holds 2 s after the last fresh target (was 5 s: 4.0-7.5)
 STILL_M = 0.02         # "stands still": odom moves less than this (and < STILL_RAD) once stopped
 STILL_RAD = 0.01
 # The robot's own loop (base driver -> router -> planner, all local) must not wait on the dead link:
@@ -397,7 +397,7 @@ def test_episode_across_the_link(tmp_path, capsys):
     assert left is not None and left["state"] == "MAINTAIN", report
     assert left["t"] - t_cut <= MAINTAIN_WITHIN_S, report
     assert "heading" in left["reason"], report
-    assert maintain_m >= 0.5, report  # MAINTAIN drives on along memory's heading
+    assert maintain_m >= 0.2, report  # MAINTAIN drives on along memory's heading (crawling after 5 frames)
     assert lost is not None and LOST_WITHIN_S[0] <= lost["t"] - t_cut <= LOST_WITHIN_S[1], report
     assert t_up - lost["t"] >= 2.0, report  # the stop was observed for a while
     assert len(stopped_cmds) >= 10 and not moving_cmds, (report, moving_cmds[:3])
