@@ -12,6 +12,13 @@ pi (180 deg) if not. Decisions the paper leaves open, taken here:
 - the error is the horizontal (yaw) bearing error in the camera frame, wrapped to [0, 180] deg so a
   -179 vs +179 answer counts as 2 deg, not 358 deg.
 - the truth is the simulator's bearing of the target's centre (services/base_driver/sim truth).
+
+False detections: e_avg is measured only on views that show the target, so an encoder that says
+"detected" everywhere is never penalised there. Each planned target view therefore gets a
+target-absent twin at the same distance, under the same prompt (plan_negatives): the same world
+with the camera turned away ("turned"), another target kind's world ("other"), or a view of a
+target-coloured distractor ("distractor"). A twin that still shows the prompted kind's pixels is
+redrawn by the benchmark; the false-detection rate is the share of twins called detected.
 """
 
 from __future__ import annotations
@@ -27,6 +34,9 @@ from ezreal.stats import mean_ci, wilson
 DISTANCES_M: tuple[float, ...] = (10.0, 25.0, 50.0, 100.0, 150.0)
 PENALTY_DEG = 180.0
 DETECTED_STATES = frozenset({"visible", "partial"})
+TARGET_ROLE = "target"
+NEGATIVE_ROLES: tuple[str, ...] = ("turned", "other", "distractor")
+TURNED_MIN_DEG = 75.0   # a turned-away view puts the target at least this far off the optical axis
 
 # Variant -> the perception Options fields it changes (services/perception/pipeline.py). "full" is the
 # paper-faithful configuration; "refined" is the project's extension (saliency-weighted centroid).
@@ -90,6 +100,12 @@ class View:
     bearing_deg: float
     prompt: str
     lighting: Lighting
+    role: str = TARGET_ROLE   # "target", or a NEGATIVE_ROLES kind (target-absent)
+    shown: str = ""           # role "other": the target kind whose world is rendered
+
+    @property
+    def negative(self) -> bool:
+        return self.role != TARGET_ROLE
 
 
 @dataclass(frozen=True)
@@ -162,6 +178,35 @@ def plan_views(targets: Sequence[str], distances: Sequence[float], views: int, s
     return out
 
 
+def plan_negatives(views: Sequence[View], kinds: Sequence[str], roles: Sequence[str] = NEGATIVE_ROLES
+                   ) -> list[View]:
+    """One target-absent twin per planned view, its role cycling through `roles` in plan order.
+
+    The twin keeps the view's distance, prompt, lighting and seed (the same world for "turned" and
+    "distractor"); "turned" puts the target 75-180 deg off the axis, "other" renders the world of
+    another kind (cycled) at that distance, "distractor" stands that far from a distractor with it
+    at the view's bearing. Deterministic from the views.
+    """
+    out: list[View] = []
+    for k, v in enumerate(views):
+        if not roles:
+            break
+        role = roles[k % len(roles)]
+        if role not in NEGATIVE_ROLES:
+            raise ValueError(f"negative view kind {role!r}: use {', '.join(NEGATIVE_ROLES)}")
+        rng = random.Random(f"ezreal-bench-range-negative/{v.seed}/{role}")
+        bearing, shown = v.bearing_deg, ""
+        if role == "turned":
+            bearing = round(rng.uniform(TURNED_MIN_DEG, 180.0) * rng.choice((-1, 1)), 3)
+        elif role == "other":
+            others = [t for t in kinds if t != v.target]
+            if not others:
+                continue
+            shown = others[(v.index + k) % len(others)]
+        out.append(View(v.target, v.distance_m, v.index, v.seed, bearing, v.prompt, v.lighting, role, shown))
+    return out
+
+
 def snapshot_distance_m(distance_m: float, target_radius_m: float, measure: str = "edge") -> float:
     """Distance from the target's footprint centre that puts the camera `distance_m` away.
 
@@ -184,19 +229,39 @@ def aggregate(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     apart from "always detected but imprecise" versus "precise when it fires").
     """
     keys: dict[tuple[str, str, float], list[dict[str, Any]]] = {}
+    negs: dict[tuple[str, str, float], list[dict[str, Any]]] = {}
     for r in rows:
-        keys.setdefault((r["encoder"], r["variant"], float(r["distance_m"])), []).append(r)
+        key = (r["encoder"], r["variant"], float(r["distance_m"]))
+        if r.get("role", TARGET_ROLE) == TARGET_ROLE:
+            keys.setdefault(key, []).append(r)
+        elif r.get("target_absent", True):
+            negs.setdefault(key, []).append(r)
     cells = []
-    for (enc, var, dist), rs in keys.items():
+    for key in dict.fromkeys([*keys, *negs]):
+        enc, var, dist = key
+        rs, ns = keys.get(key, []), negs.get(key, [])
         pen = [float(r["penalised_error_deg"]) for r in rs]
         det = [r for r in rs if r["detected"]]
         cells.append({
             "encoder": enc, "variant": var, "distance_m": dist, "n": len(rs),
             "e_avg": e_avg(pen), "e_avg_ci": _clipped(mean_ci(pen)),
-            "detection_rate": wilson(len(det), len(rs)),
+            "detection_rate": wilson(len(det), len(rs)) if rs else (None, None, None),
             "error_detected_deg": e_avg(float(r["abs_error_deg"]) for r in det),
+            **false_detections(ns),
         })
     return cells
+
+
+def false_detections(negatives: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """False-detection rate (Wilson interval) over target-absent rows, overall and per role."""
+    if not negatives:
+        return {"n_negative": 0, "false_detection_rate": (None, None, None), "false_detection_by_role": {}}
+    by_role: dict[str, list[bool]] = {}
+    for r in negatives:
+        by_role.setdefault(r["role"], []).append(bool(r["detected"]))
+    return {"n_negative": len(negatives),
+            "false_detection_rate": wilson(sum(bool(r["detected"]) for r in negatives), len(negatives)),
+            "false_detection_by_role": {k: (sum(v) / len(v), len(v)) for k, v in by_role.items()}}
 
 
 def _clipped(ci: tuple[float | None, float | None, float | None]) -> tuple[float | None, ...]:

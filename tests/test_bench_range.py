@@ -109,6 +109,38 @@ def test_view_plan_covers_the_fov_with_distinct_seeds():
     assert {v.lighting for v in off} == {rev.Lighting()} and off[0].lighting.is_identity
 
 
+def test_negative_twins_keep_distance_prompt_and_world():
+    prompts = {"statue": ["a statue"], "library": ["the library"]}
+    views = rev.plan_views(["statue", "library"], [25.0, 150.0], 3, 1000, 37.6, prompts)
+    negs = rev.plan_negatives(views, ["library", "radio_mast", "statue"])
+    assert len(negs) == len(views) and all(n.negative for n in negs) and not any(v.negative for v in views)
+    assert [n.role for n in negs[:3]] == list(rev.NEGATIVE_ROLES)
+    for v, n in zip(views, negs, strict=True):
+        assert (n.target, n.distance_m, n.seed, n.prompt, n.lighting) == (v.target, v.distance_m, v.seed, v.prompt,
+                                                                           v.lighting)
+        if n.role == "turned":
+            assert abs(n.bearing_deg) >= rev.TURNED_MIN_DEG
+        if n.role == "other":
+            assert n.shown and n.shown != n.target
+    assert rev.plan_negatives(views, ["statue"], ["turned"]) == rev.plan_negatives(views, ["statue"], ["turned"])
+    with pytest.raises(ValueError):
+        rev.plan_negatives(views, ["statue"], ["sideways"])
+
+
+def test_false_detection_rate_counts_only_target_absent_rows():
+    rows = [_row("compact", "full", 150.0, 1.0, 0.0, "visible")]
+    for state, role, absent in [("partial", "turned", True), ("occluded", "other", True),
+                                ("occluded", "distractor", True), ("visible", "other", False)]:
+        rows.append({"encoder": "compact", "variant": "full", "distance_m": 150.0, "target": "statue",
+                     "role": role, "target_absent": absent, "detected": rev.is_detected(state),
+                     "abs_error_deg": None, "penalised_error_deg": None})
+    (cell,) = rev.aggregate(rows)
+    assert cell["n"] == 1 and cell["e_avg"] == pytest.approx(1.0)     # negatives never enter e_avg
+    assert cell["n_negative"] == 3                                     # the one still showing the target is out
+    assert cell["false_detection_rate"][0] == pytest.approx(1 / 3)
+    assert cell["false_detection_by_role"] == {"turned": (1.0, 1), "other": (0.0, 1), "distractor": (0.0, 1)}
+
+
 def test_bearings_stay_inside_a_tiny_fov():
     assert all(b == 0.0 for b in rev.bearings(4, 3.0, 6.0, random.Random(0)))
     assert rev.bearings(0, 30.0, 6.0, random.Random(0)) == []
@@ -204,8 +236,24 @@ def test_tiny_run_end_to_end(tmp_path, capsys):
     assert max(fig["e_avg"]["oracle"]["full"].values()) < 40.0
     assert fig["paper_e_avg"]["full"]["150"] == 51.0
 
-    rows = list(csv.DictReader((out / "range.csv").read_text().splitlines()))
+    # False detections: one target-absent twin per view (turned, other, distractor in turn), scored
+    # under the same prompt; the oracle sees no target pixel in them, so it never fires.
+    assert fig["negative_views"] == 5
+    for e in encs:
+        for v in rev.VARIANTS:
+            fd = fig["false_detection_rate"][e][v]
+            assert set(fd) == {"10", "25", "50", "100", "150"} and all(0.0 <= x <= 1.0 for x in fd.values())
+            assert all(n == 1 for n in fig["n_negative"][e][v].values())
+    assert set(fig["false_detection_rate"]["oracle"]["full"].values()) == {0.0}
+
+    all_rows = list(csv.DictReader((out / "range.csv").read_text().splitlines()))
+    rows = [r for r in all_rows if r["role"] == "target"]
+    negs = [r for r in all_rows if r["role"] != "target"]
     assert len(rows) == 5 * len(encs) * len(rev.VARIANTS)         # one row per view per encoder per variant
+    assert len(negs) == len(rows)
+    assert {r["role"] for r in negs} == set(rev.NEGATIVE_ROLES)
+    assert all(r["target_absent"] == "True" and r["abs_error_deg"] == "" for r in negs)
+    assert {r["shown_kind"] for r in negs if r["role"] == "other"} <= set(sim.TARGET_KINDS) - {"water_tower"}
     assert {r["variant"] for r in rows} == set(rev.VARIANTS)
     for r in rows:
         pen, err = float(r["penalised_error_deg"]), float(r["abs_error_deg"])
@@ -216,6 +264,7 @@ def test_tiny_run_end_to_end(tmp_path, capsys):
         assert len(same) == 1
     md = (out / "range.md").read_text()
     assert "| oracle | full method |" in md and "(26.0)" in md and "frames/s" in md
+    assert "False detections %" in md and "| oracle | water_tower | full |" in md
     assert (out / "range.png").stat().st_size > 10_000
 
 

@@ -81,3 +81,28 @@ def test_perceive_on_a_50m_sim_snapshot_is_within_one_coarse_tile(snapshot_50m, 
     assert out["truth"]["within_one_coarse_tile"], out["truth"]
     assert abs(out["truth"]["target_bearing_camera_deg"] + 15.0) < 1.0
     assert out["visibility"] != "occluded"
+
+
+def test_avgmax_head_roundtrips_and_folds(tmp_path):
+    import torch
+
+    from services.perception.encoders.compact import (
+        CompactCLIP,
+        Vocabulary,
+        fold_batchnorm,
+        load_checkpoint,
+        save_checkpoint,
+    )
+
+    torch.manual_seed(0)
+    vocab = Vocabulary.build(["a statue", "the sky"])
+    model = CompactCLIP(len(vocab.tokens), 16, (8, 8, 8), 8, pool="avgmax").eval()
+    x = torch.randn(3, 3, 48, 48)
+    want = model.encode_image(x)
+    arch = {"input_size": 48, "dim": 16, "channels": [8, 8, 8], "word_dim": 8, "pool": "avgmax"}
+    save_checkpoint(tmp_path / "c.pt", model, vocab, {"arch": arch})
+    loaded, _, ck = load_checkpoint(tmp_path / "c.pt")
+    assert ck["arch"]["pool"] == "avgmax"
+    torch.testing.assert_close(fold_batchnorm(loaded).encode_image(x), want, atol=1e-5, rtol=1e-4)
+    with pytest.raises(ValueError):
+        CompactCLIP(4, pool="median")

@@ -24,6 +24,34 @@ def test_without_scenario_frames_the_plan_is_the_shipped_one():
     assert plan == _plan(scenario_every=0)  # the shipped weights' data stay reproducible
 
 
+def test_far_share_and_distractor_frames_leave_the_rest_of_the_plan_alone():
+    shipped = _plan()
+    far = _plan(far_share=0.5)
+    changed = [i for i, (a, b) in enumerate(zip(shipped, far, strict=True)) if a != b]
+    assert changed and all(100.0 <= far[i]["distance"] <= 150.0 for i in changed)
+    assert all({k: v for k, v in a.items() if k != "distance"} == {k: v for k, v in b.items() if k != "distance"}
+               for a, b in zip(shipped, far, strict=True))
+    hard = _plan(distractor_every=4)
+    for i, (a, b) in enumerate(zip(shipped, hard, strict=True)):
+        if i % 4 == 2:
+            assert 4.0 <= b["distractor_m"] <= 40.0 and b["negative"] and b["seed"] == a["seed"]
+        else:
+            assert a == b
+
+
+@pytest.mark.timeout(120)
+def test_a_distractor_view_looks_at_a_distractor_from_the_asked_distance():
+    from services.base_driver.sim import LABEL
+    from services.perception.train_compact import distractor_view
+
+    sim = distractor_view(7, "water_tower", 12.0, 0.0, SimConfig())
+    try:
+        labels = sim.render(segmentation=True).labels
+        assert (labels == LABEL["distractor"]).sum() > 200   # a close distractor fills part of the frame
+    finally:
+        sim.close()
+
+
 def test_every_nth_frame_is_a_scenario_view_on_seeds_away_from_the_benchmark():
     shipped, mixed = _plan(), _plan(scenario_every=3)
     for i, (a, b) in enumerate(zip(shipped, mixed, strict=True)):

@@ -20,8 +20,15 @@ another seed (it has no right answer). Lighting: per view the world's sun is tur
 tinted, the ambient fill scaled, and the camera's exposure varied (ezreal/range_eval.py Lighting);
 --lighting 0 keeps the simulator's own light rig.
 
+False detections: every target view gets one target-absent twin at the same distance under the
+same prompt (--negatives: the camera turned away, another target kind's world, a target-coloured
+distractor; ezreal/range_eval.py plan_negatives), and the report gives the false-detection rate
+beside the detection rate. --render-cache DIR keeps every rendered view so that candidate encoders
+are compared on the very same frames without re-rendering. OUT/range_<D>m.png shows the missed and
+the hardest detected views at the farthest distance (--gallery-encoder).
+
 Writes OUT/range.md (e_avg per encoder/variant and distance beside the paper's numbers, detection
-rates, per-target figures), OUT/range.csv (one row per view per encoder per variant), OUT/range.png
+and false-detection rates, per-target figures), OUT/range.csv (one row per view per encoder per variant), OUT/range.png
 (e_avg against distance, one line per variant, one panel per encoder) and OUT/range.json, the object
 --json prints (written and printed before the picture: a plotting error is only a warning).
 """
@@ -30,11 +37,14 @@ from __future__ import annotations
 
 import argparse
 import csv
+import hashlib
 import json
 import math
+import pickle
 import statistics
 import sys
 import time
+import zlib
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, is_dataclass
 from pathlib import Path
@@ -78,6 +88,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-redraws", type=int, default=6, help="redraws per view before keeping it anyway")
     p.add_argument("--distance-from", choices=("edge", "centre"), default="edge",
                    help="measure distance to the footprint's near edge or its centre (default %(default)s)")
+    p.add_argument("--negatives", default=",".join(rev.NEGATIVE_ROLES),
+                   help="target-absent twin per view, kinds cycled: comma list of turned, other, distractor; "
+                        "'none' = no negatives (default %(default)s)")
+    p.add_argument("--render-cache", type=Path, default=None, metavar="DIR",
+                   help="keep rendered views here and reuse them (compare encoders on the same frames)")
+    p.add_argument("--gallery-encoder", default=None,
+                   help="encoder whose missed / hardest detected views at the farthest distance are drawn in "
+                        "OUT/range_<D>m.png (default: the first encoder other than oracle)")
     p.add_argument("--jobs", type=int, default=1, help="worker processes (one GL context each; default %(default)s)")
     p.add_argument("--threads", type=int, default=1, help="torch/OpenCV threads per process (default %(default)s)")
     p.add_argument("--out", type=Path, default=Path("out/bench_range"), help="output folder (default %(default)s)")
@@ -225,6 +243,8 @@ def render_view(view: rev.View, sim_cfg: Any, distance_from: str, min_visible_fr
     """Render a planned view; redraw from another seed while the target is mostly hidden."""
     from services.base_driver.sim import TARGET_KINDS, Simulator, snapshot_world
 
+    if view.negative:
+        return render_negative(view, sim_cfg, distance_from, max_redraws)
     t0 = time.perf_counter()
     radius = TARGET_KINDS[view.target].radius_m
     dist = rev.snapshot_distance_m(view.distance_m, radius, distance_from)
@@ -257,6 +277,67 @@ def render_view(view: rev.View, sim_cfg: Any, distance_from: str, min_visible_fr
                             unocc, seed, k, time.perf_counter() - t0)
     raise RuntimeError(f"view {view.target}/{view.distance_m:g} m/{view.index}: no usable world in "
                        f"{max_redraws + 1} draws (last: {last_error})")
+
+
+def render_negative(view: rev.View, sim_cfg: Any, distance_from: str, max_redraws: int) -> Rendered:
+    """Render a target-absent twin (role turned / other / distractor); redraw from another seed while
+    any pixel of the prompted kind is in view (another world's landmark, the library's corner).
+    visible_px holds the prompted kind's pixel count: 0 unless every draw showed some."""
+    from services.base_driver.sim import LABEL, TARGET_KINDS, Simulator, snapshot_world
+    from services.perception.train_compact import distractor_view
+
+    t0 = time.perf_counter()
+    last: Rendered | None = None
+    for k in range(max_redraws + 1):
+        seed = view.seed + k * REDRAW_STRIDE
+        try:
+            if view.role == "distractor":
+                sim = distractor_view(seed, view.target, view.distance_m, view.bearing_deg, sim_cfg)
+            else:
+                kind = view.shown if view.role == "other" else view.target
+                dist = rev.snapshot_distance_m(view.distance_m, TARGET_KINDS[kind].radius_m, distance_from)
+                sim = Simulator(snapshot_world(seed, kind, dist, view.bearing_deg, cfg=sim_cfg), sim_cfg)
+        except (RuntimeError, ValueError):   # no free pose / too close for that kind: another world
+            continue
+        try:
+            if not view.lighting.is_identity:
+                apply_scene_lighting(sim.model, sim.data, view.lighting)
+            fr = sim.render(segmentation=True)
+            rgb, labels, K = np.ascontiguousarray(fr.rgb).copy(), np.ascontiguousarray(fr.labels).copy(), sim.intrinsics
+        finally:
+            sim.close()
+        px = int((labels == LABEL[view.target]).sum())
+        last = Rendered(apply_exposure(rgb, view.lighting.exposure), labels, K, math.nan, px, None, None, seed, k,
+                        time.perf_counter() - t0)
+        if px == 0:
+            return last
+    if last is None:
+        raise RuntimeError(f"negative view {view.role} {view.target}/{view.distance_m:g} m/{view.index}: "
+                           f"no usable world in {max_redraws + 1} draws")
+    return last
+
+
+def cached_render(view: rev.View, sim_cfg: Any, settings: dict[str, Any]) -> Rendered:
+    """render_view through the optional on-disk cache (settings["render_cache"]), keyed by everything
+    the frame depends on: the view, the sim config and the redraw rules."""
+    args = (view, sim_cfg, settings["distance_from"], settings["min_visible_fraction"], settings["max_redraws"])
+    folder = settings.get("render_cache")
+    if not folder:
+        return render_view(*args)
+    key = json.dumps({"format": 1, "view": asdict(view), "sim": sim_cfg.model_dump(mode="json"),
+                      "distance_from": settings["distance_from"], "min_visible": settings["min_visible_fraction"],
+                      "max_redraws": settings["max_redraws"]}, sort_keys=True, default=str)
+    path = Path(folder) / f"{hashlib.sha1(key.encode()).hexdigest()[:24]}.pkl.z"
+    if path.is_file():
+        r = pickle.loads(zlib.decompress(path.read_bytes()))
+        r.render_s = 0.0
+        return r
+    r = render_view(*args)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(f".tmp{id(r)}")
+    tmp.write_bytes(zlib.compress(pickle.dumps(r, protocol=pickle.HIGHEST_PROTOCOL), 3))
+    tmp.replace(path)
+    return r
 
 
 class Evaluator:
@@ -304,13 +385,18 @@ class Evaluator:
                     first_ms = (time.perf_counter() - t0) * 1e3
                 hat = math.degrees(res.bearing_camera)
                 det = rev.is_detected(res.visibility)
+                neg = view.negative
                 rows.append({
                     "encoder": name, "variant": variant, "target": view.target, "distance_m": view.distance_m,
-                    "view": view.index, "seed": r.seed, "redraws": r.redraws, "prompt": view.prompt,
-                    "bearing_planned_deg": view.bearing_deg, "bearing_truth_deg": round(r.bearing_truth_deg, 4),
+                    "view": view.index, "role": view.role, "shown_kind": view.shown or view.target,
+                    "target_absent": (r.visible_px == 0) if neg else False,
+                    "seed": r.seed, "redraws": r.redraws, "prompt": view.prompt,
+                    "bearing_planned_deg": view.bearing_deg,
+                    "bearing_truth_deg": None if neg else round(r.bearing_truth_deg, 4),
                     "bearing_hat_deg": round(hat, 4), "visibility": res.visibility, "detected": det,
-                    "abs_error_deg": round(rev.angle_error_deg(hat, r.bearing_truth_deg), 4),
-                    "penalised_error_deg": round(rev.penalised_error_deg(hat, r.bearing_truth_deg, det), 4),
+                    "abs_error_deg": None if neg else round(rev.angle_error_deg(hat, r.bearing_truth_deg), 4),
+                    "penalised_error_deg": (None if neg else
+                                            round(rev.penalised_error_deg(hat, r.bearing_truth_deg, det), 4)),
                     "anchor_row": res.anchor[0], "anchor_col": res.anchor[1],
                     "anchor_score": round(res.anchor_score, 5),
                     "target_visible_px": r.visible_px,
@@ -331,7 +417,8 @@ _WORKER: dict[str, Any] = {}
 def _settings(args: argparse.Namespace, encoders: list[str], variants: list[str]) -> dict[str, Any]:
     return {"config": args.config, "overrides": list(args.overrides), "encoders": encoders, "variants": variants,
             "threads": args.threads, "corridor_m": args.corridor_m, "distance_from": args.distance_from,
-            "min_visible_fraction": args.min_visible_fraction, "max_redraws": args.max_redraws}
+            "min_visible_fraction": args.min_visible_fraction, "max_redraws": args.max_redraws,
+            "render_cache": str(args.render_cache) if args.render_cache else None}
 
 
 def _configs(settings: dict[str, Any]) -> tuple[Any, Any]:
@@ -359,8 +446,7 @@ def _init_worker(settings: dict[str, Any]) -> None:
 
 
 def _work(view: rev.View) -> tuple[list[dict[str, Any]], dict[str, Any]]:
-    s = _WORKER["settings"]
-    r = render_view(view, _WORKER["sim_cfg"], s["distance_from"], s["min_visible_fraction"], s["max_redraws"])
+    r = cached_render(view, _WORKER["sim_cfg"], _WORKER["settings"])
     rows, timing = _WORKER["evaluator"].evaluate(view, r)
     return rows, {"render_s": r.render_s, "redraws": r.redraws, "encoders": timing}
 
@@ -439,7 +525,8 @@ def markdown(cells: Sequence[dict[str, Any]], rows: Sequence[dict[str, Any]], en
     out = ["# Long-range perception: e_avg (deg) by distance", "",
            f"Command: `{meta['command']}`  ", f"Commit: {meta.get('commit', 'unknown')}  ",
            f"Views per target kind and distance: {meta['views']}; target kinds: "
-           f"{', '.join(meta['targets'])}; {meta['n_views']} rendered views; wall time {meta['wall_s']:.0f} s.", "",
+           f"{', '.join(meta['targets'])}; {meta['n_views']} rendered views ({meta.get('n_negative', 0)} "
+           f"target-absent); wall time {meta['wall_s']:.0f} s.", "",
            "Cell = ours (paper). e_avg = mean over views of |bearing error| if detected (visibility visible or "
            "partial), 180 if not. Paper: its CLIP pipeline on its own images (method §10a); it has no refined variant.",
            "", f"| encoder | variant | {dh} | mean |", sep]
@@ -477,14 +564,61 @@ def markdown(cells: Sequence[dict[str, Any]], rows: Sequence[dict[str, Any]], en
                 c = _cell(cells, enc, var, d)
                 txt.append("–" if not c else f"{_pct(c['detection_rate'][0])} / {_f(c['error_detected_deg'])}")
             out.append(f"| {enc} | {var} | {' | '.join(txt)} |")
+    if any(c.get("n_negative") for c in cells):
+        out += ["", "False detections % on target-absent views (the same prompt; detected = visible or partial), "
+                "and the number of such views per cell; by kind of view for the full method below:", "",
+                f"| encoder | variant | {dh} |", "|---" * (len(distances) + 2) + "|"]
+        for enc in encoders:
+            for var in variants:
+                txt = []
+                for d in distances:
+                    c = _cell(cells, enc, var, d)
+                    fd = c["false_detection_rate"][0] if c else None
+                    txt.append("–" if fd is None else f"{_pct(fd)} (n {c['n_negative']})")
+                out.append(f"| {enc} | {var} | {' | '.join(txt)} |")
+        roles = [ro for ro in rev.NEGATIVE_ROLES if any(r.get("role") == ro for r in rows)]
+        out += ["", f"| encoder | view kind | {dh} |", "|---" * (len(distances) + 2) + "|"]
+        for enc in encoders:
+            for ro in roles:
+                txt = []
+                for d in distances:
+                    det = [r["detected"] for r in rows if r["encoder"] == enc and r["variant"] == "full"
+                           and r.get("role") == ro and r.get("target_absent") and r["distance_m"] == d]
+                    txt.append("–" if not det else f"{_pct(sum(det) / len(det))} (n {len(det)})")
+                out.append(f"| {enc} | {ro} | {' | '.join(txt)} |")
+        skipped = sum(1 for r in rows if r.get("role", rev.TARGET_ROLE) != rev.TARGET_ROLE
+                      and not r.get("target_absent"))
+        if skipped:
+            out.append(f"\n{skipped} negative rows still showed the prompted kind after every redraw and are "
+                       "left out of the rates.")
     targets = list(dict.fromkeys(r["target"] for r in rows))
+    pos = [r for r in rows if r.get("role", rev.TARGET_ROLE) == rev.TARGET_ROLE]
+    out += ["", "Per target kind, full method / refined direction: detection % / e_avg (deg) / false detections % "
+            "(target-absent views under that kind's prompt):", "",
+            f"| encoder | target | variant | {dh} |", "|---" * (len(distances) + 3) + "|"]
+    for enc in encoders:
+        for t in targets:
+            for var in [v for v in ("full", "refined") if v in variants]:
+                txt = []
+                for d in distances:
+                    sel = [r for r in pos if r["encoder"] == enc and r["variant"] == var and r["target"] == t
+                           and r["distance_m"] == d]
+                    neg = [r["detected"] for r in rows if r["encoder"] == enc and r["variant"] == var
+                           and r["target"] == t and r["distance_m"] == d and r.get("target_absent")]
+                    if not sel:
+                        txt.append("–")
+                        continue
+                    fd = f" / {_pct(sum(neg) / len(neg))}" if neg else ""
+                    txt.append(f"{_pct(sum(r['detected'] for r in sel) / len(sel))} / "
+                               f"{_f(rev.e_avg(r['penalised_error_deg'] for r in sel))}{fd}")
+                out.append(f"| {enc} | {t} | {var} | {' | '.join(txt)} |")
     out += ["", "Full method, e_avg per target kind (deg):", "",
             f"| encoder | target | {dh} |", "|---" * (len(distances) + 2) + "|"]
     for enc in encoders:
         for t in targets:
             txt = []
             for d in distances:
-                pen = [r["penalised_error_deg"] for r in rows if r["encoder"] == enc and r["variant"] == "full"
+                pen = [r["penalised_error_deg"] for r in pos if r["encoder"] == enc and r["variant"] == "full"
                        and r["target"] == t and r["distance_m"] == d]
                 txt.append(_f(rev.e_avg(pen)))
             out.append(f"| {enc} | {t} | {' | '.join(txt)} |")
@@ -505,7 +639,8 @@ def markdown(cells: Sequence[dict[str, Any]], rows: Sequence[dict[str, Any]], en
     return "\n".join(out) + "\n"
 
 
-CSV_FIELDS = ["encoder", "variant", "target", "distance_m", "view", "seed", "redraws", "prompt",
+CSV_FIELDS = ["encoder", "variant", "target", "distance_m", "view", "role", "shown_kind", "target_absent",
+              "seed", "redraws", "prompt",
               "bearing_planned_deg", "bearing_truth_deg", "bearing_hat_deg", "visibility", "detected",
               "abs_error_deg", "penalised_error_deg", "anchor_row", "anchor_col", "anchor_score",
               "target_visible_px", "target_visible_fraction", "target_unoccluded_fraction",
@@ -565,10 +700,74 @@ def figures(cells: Sequence[dict[str, Any]], encoders: Sequence[str], variants: 
     return {"e_avg": table(lambda c: c["e_avg"]),
             "e_avg_ci": table(lambda c: [c["e_avg_ci"][1], c["e_avg_ci"][2]]),
             "detection_rate": table(lambda c: c["detection_rate"][0]),
+            "false_detection_rate": table(lambda c: c["false_detection_rate"][0]),
+            "n_negative": table(lambda c: c["n_negative"]),
             "error_detected_deg": table(lambda c: c["error_detected_deg"]),
             "n": table(lambda c: c["n"]),
             "paper_e_avg": {v: dict(zip([f"{d:g}" for d in rev.DISTANCES_M], p, strict=True))
                             for v, p in rev.PAPER_E_AVG.items()}}
+
+
+def gallery(rows: Sequence[dict[str, Any]], views: Sequence[rev.View], settings: dict[str, Any], encoder: str,
+            distance: float, path: Path, hardest: int = 4, max_missed: int = 8) -> None:
+    """The missed and the `hardest` detected (largest error) target views of `encoder` (full method)
+    at `distance`: each frame with the truth (green) and estimated (red) bearing, over a 4x crop of
+    the target. Views are re-rendered (from --render-cache when given): the rows keep no pixels."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from services.base_driver.sim import LABEL
+
+    sel = [r for r in rows if r["encoder"] == encoder and r["variant"] == "full" and r["distance_m"] == distance
+           and r.get("role", rev.TARGET_ROLE) == rev.TARGET_ROLE]
+    by_t: dict[str, list[dict[str, Any]]] = {}
+    for r in sel:
+        if not r["detected"]:
+            by_t.setdefault(r["target"], []).append(r)
+    # Round-robin over the target kinds, so every kind's misses show, not only the first kind's.
+    missed = [g[i] for i in range(max((len(g) for g in by_t.values()), default=0)) for g in by_t.values()
+              if i < len(g)][:max_missed]
+    n_missed = sum(len(g) for g in by_t.values())
+    det = sorted((r for r in sel if r["detected"]), key=lambda r: -float(r["abs_error_deg"]))[:hardest]
+    picks = [(r, "missed") for r in missed] + [(r, "detected") for r in det]
+    if not picks:
+        return
+    by_key = {(v.target, v.distance_m, v.index): v for v in views if not v.negative}
+    _, sim_cfg = _configs(settings)
+    cols = min(4, len(picks))
+    vrows = math.ceil(len(picks) / cols)
+    fig, axes = plt.subplots(2 * vrows, cols, figsize=(4.0 * cols, 5.6 * vrows), dpi=90, squeeze=False,
+                             gridspec_kw={"height_ratios": [3, 2] * vrows})
+    for ax in axes.ravel():
+        ax.axis("off")
+    for i, (row, what) in enumerate(picks):
+        view = by_key[(row["target"], row["distance_m"], row["view"])]
+        r = cached_render(view, sim_cfg, settings)
+        K = r.K
+        top, bot = axes[2 * (i // cols)][i % cols], axes[2 * (i // cols) + 1][i % cols]
+        top.imshow(r.rgb)
+        for b, c in ((r.bearing_truth_deg, "lime"), (float(row["bearing_hat_deg"]), "red")):
+            u = K.cx - K.fx * math.tan(math.radians(b))
+            top.axvline(u, color=c, lw=1.2, alpha=0.8)
+        err = "" if what == "missed" else f", error {float(row['abs_error_deg']):.1f} deg"
+        top.set_title(f"{row['target']} {distance:g} m: {what} ({row['visibility']}{err})\n"
+                      f"'{row['prompt']}', {r.visible_px} target px", fontsize=8)
+        ys, xs = np.nonzero(r.labels == LABEL[row["target"]])
+        if len(xs):
+            cx, cy = (xs.min() + xs.max()) / 2, (ys.min() + ys.max()) / 2
+            half = max(24, int(max(xs.max() - xs.min(), ys.max() - ys.min()) * 0.9))
+            x0, x1 = int(max(0, cx - half * 1.33)), int(min(K.width, cx + half * 1.33))
+            y0, y1 = int(max(0, cy - half)), int(min(K.height, cy + half))
+            top.add_patch(plt.Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, ec="yellow", lw=1))
+            bot.imshow(r.rgb[y0:y1, x0:x1], interpolation="nearest")
+            bot.set_title("crop around the target", fontsize=7)
+    fig.suptitle(f"{encoder}, full method, {distance:g} m: {len(missed)} of the {n_missed} missed and the "
+                 f"{len(det)} hardest detected of {len(sel)} views (green: truth, red: estimate)", fontsize=10)
+    fig.tight_layout(rect=(0, 0, 1, 0.975))
+    fig.savefig(path)
+    plt.close(fig)
 
 
 # --- command -----------------------------------------------------------------------------------
@@ -587,6 +786,8 @@ def _command_line(args: argparse.Namespace, targets: list[str], distances: list[
         parts.append(f"--variants {','.join(variants)}")
     parts += [f"--seed-start {args.seed_start}", f"--lighting {args.lighting:g}", f"--corridor-m {args.corridor_m:g}",
               f"--min-visible-fraction {args.min_visible_fraction:g}", f"--distance-from {args.distance_from}"]
+    if args.negatives != ",".join(rev.NEGATIVE_ROLES):
+        parts.append(f"--negatives {args.negatives or 'none'}")
     if args.jobs != 1:
         parts.append(f"--jobs {args.jobs}")
     parts += [f"--config {args.config}"] if args.config else []
@@ -638,8 +839,15 @@ def _run(args: argparse.Namespace) -> int:
     half_fov = math.degrees(math.atan(math.tan(math.radians(cam.effective_vfov_deg) / 2) * cam.width / cam.height))
     views = rev.plan_views(targets, distances, args.views, args.seed_start, half_fov,
                            {t: TARGET_KINDS[t].prompts for t in targets}, lighting_strength=args.lighting)
+    neg_roles = [] if args.negatives.strip() in ("", "none") else _list(args.negatives)
+    bad = [ro for ro in neg_roles if ro not in rev.NEGATIVE_ROLES]
+    if bad:
+        err(f"unknown negative view kind {bad[0]!r} (known: {', '.join(rev.NEGATIVE_ROLES)}, or none)")
+        return 2
+    views += rev.plan_negatives(views, sorted(TARGET_KINDS), neg_roles)
     log = (lambda *a: None) if args.json else (lambda *a: print(*a, file=sys.stderr, flush=True))
-    log(f"bench range: {len(views)} views ({len(targets)} target kinds x {len(distances)} distances x {args.views}), "
+    log(f"bench range: {len(views)} views ({len(targets)} target kinds x {len(distances)} distances x {args.views}"
+        f", {sum(v.negative for v in views)} of them target-absent), "
         f"encoders {', '.join(encoders)}, {len(variants)} variants, {args.jobs} job(s)")
     t0 = time.monotonic()
 
@@ -659,12 +867,14 @@ def _run(args: argparse.Namespace) -> int:
     cost = cost_summary(timings, encoders, len(variants))
     wall = time.monotonic() - t_start
     meta = {"command": _command_line(args, targets, distances, encoders, variants),
-            "views": args.views, "targets": targets, "n_views": len(views), "wall_s": wall, "cost": cost,
+            "views": args.views, "targets": targets, "n_views": len(views),
+            "n_negative": sum(v.negative for v in views), "wall_s": wall, "cost": cost,
             "commit": git_commit(), "thresholds": thresholds}
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "range.md").write_text(markdown(cells, rows, encoders, variants, distances, meta))
     write_csv(rows, args.out / "range.csv")
-    summary = {**figures(cells, encoders, variants, distances), "views": len(views),
+    summary = {**figures(cells, encoders, variants, distances), "views": sum(not v.negative for v in views),
+               "negative_views": sum(v.negative for v in views),
                "views_per_cell": args.views, "targets": targets, "distances_m": distances,
                "cost": cost, "wall_s": round(wall, 2), "commit": meta["commit"], "thresholds": thresholds,
                "command": meta["command"], "out": str(args.out)}
@@ -673,6 +883,10 @@ def _run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(summary), flush=True)
     save_figure(lambda p: plot(cells, encoders, variants, distances, p), args.out / "range.png")
+    g_enc = args.gallery_encoder or next((e for e in encoders if e != "oracle"), encoders[0])
+    far = max(distances)
+    if g_enc in encoders and "full" in variants:
+        save_figure(lambda p: gallery(rows, views, settings, g_enc, far, p), args.out / f"range_{far:g}m.png")
     if not args.json:
         print((args.out / "range.md").read_text())
         for e in encoders:

@@ -44,6 +44,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--scenario-every", type=int, default=0, metavar="N",
                    help="take every N-th training frame on the approach of a short/long/mixed scenario world "
                         "(gates, close-up walls) instead of an open snapshot; 0 = off, as the shipped weights")
+    t.add_argument("--far-share", type=float, default=0.0,
+                   help="share of frames whose distance is redrawn uniformly in 100-150 m (default %(default)s)")
+    t.add_argument("--distractor-every", type=int, default=0, metavar="N",
+                   help="every N-th frame looks at a target-coloured distractor from 4-40 m (hard negative); "
+                        "0 = off (default)")
+    t.add_argument("--target-boost", type=float, default=4.0,
+                   help="target-kind pixels count x this in a tile's label (default %(default)s)")
+    t.add_argument("--pool", choices=("avg", "avgmax"), default="avg",
+                   help="image tower head: global average, or average + max (keeps small far targets) "
+                        "(default %(default)s)")
+    t.add_argument("--exposure-aug", type=float, default=0.0,
+                   help="strength of the per-tile exposure + haze augmentation; 0 = off (default)")
     t.add_argument("--out", default=WEIGHTS_DIR, help="output folder (default %(default)s)")
     t.add_argument("--cache", default=None, metavar="DIR",
                    help="keep the rendered training tiles here and reuse them on a rerun with the same data params")
@@ -56,6 +68,19 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help=f"seed; frames use seeds seed+{CALIBRATION_SEED_OFFSET}.. (default %(default)s)")
     c.add_argument("--min-visible-px", type=int, default=30,
                    help="a frame is 'visible' with at least this many target pixels (default %(default)s)")
+    c.add_argument("--negatives", default="turned,other,distractor,gate",
+                   help="kinds of target-absent frames, cycled over the half of the frames without the target: "
+                        "turned (away), other (target kind under this prompt), distractor (4-40 m), gate "
+                        "(2-15 m before a scenario gate); 'turned' alone = the shipped calibration "
+                        "(default %(default)s)")
+    c.add_argument("--level-f1-slack", type=float, default=0.05,
+                   help="every level keeps its own F1 within this of its own optimum while the combined rule "
+                        "is tuned; inf = the unconstrained ascent of the shipped calibration (default %(default)s)")
+    c.add_argument("--max-false-rate", type=float, default=None,
+                   help="cap on the combined rule's false-positive rate over the target-absent frames "
+                        "(default: none)")
+    c.add_argument("--render-cache", default=None, metavar="DIR",
+                   help="keep the rendered frames here and reuse them (calibrate several encoders on one set)")
     c.add_argument("--out", default=None, metavar="FILE.json",
                    help=f"report path (default {WEIGHTS_DIR}/calibration_<encoder>.json, + .md)")
     add_config_arguments(c)
@@ -80,11 +105,17 @@ def register(sub: argparse._SubParsersAction) -> None:
 def _train(args: argparse.Namespace) -> int:
     from services.perception.train_compact import DataParams, TrainParams, run
 
-    if args.scenario_every < 0:
-        print("ezreal perception train: --scenario-every must be >= 0", file=sys.stderr)
+    if args.scenario_every < 0 or args.distractor_every < 0:
+        print("ezreal perception train: --scenario-every and --distractor-every must be >= 0", file=sys.stderr)
         return 2
-    dp = DataParams(n_frames=args.frames, n_holdout=args.holdout, seed=args.seed, scenario_every=args.scenario_every)
-    tp = TrainParams(epochs=args.epochs, input_size=args.input_size, seed=args.seed, threads=args.threads)
+    if not 0.0 <= args.far_share <= 1.0 or args.target_boost < 1.0 or args.exposure_aug < 0:
+        print("ezreal perception train: need --far-share in [0, 1], --target-boost >= 1, --exposure-aug >= 0",
+              file=sys.stderr)
+        return 2
+    dp = DataParams(n_frames=args.frames, n_holdout=args.holdout, seed=args.seed, scenario_every=args.scenario_every,
+                    far_share=args.far_share, distractor_every=args.distractor_every, target_boost=args.target_boost)
+    tp = TrainParams(epochs=args.epochs, input_size=args.input_size, seed=args.seed, threads=args.threads,
+                     pool=args.pool, exposure_aug=args.exposure_aug)
     t0 = time.time()
     report = run(Path(args.out), dp, tp, Path(args.cache) if args.cache else None)
     print(json.dumps({k: report[k] for k in ("fine_tile_accuracy", "target_tile_recall", "mean_err_deg",
@@ -98,7 +129,7 @@ def _calibrate(args: argparse.Namespace) -> int:
     import numpy as np
     import torch
 
-    from services.base_driver.sim import CLASS_NAMES, TARGET_KINDS, SimConfig
+    from services.base_driver.sim import CLASS_NAMES, LABEL, TARGET_KINDS, SimConfig
     from services.perception import calibration
     from services.perception.config import encoder_kind, load
     from services.perception.encoders import make_encoder
@@ -120,9 +151,21 @@ def _calibrate(args: argparse.Namespace) -> int:
     samples, skipped = [], 0
     t0 = time.time()
     kinds = sorted(TARGET_KINDS)
-    for item in frame_plan(dp, False, kinds, hfov, min_distances(kinds)):
-        fr = render(item)
-        px = int(fr["truth"].get("target_visible_px", 0))
+    roles = [] if args.negatives.strip() in ("", "none") else [r.strip() for r in args.negatives.split(",") if r]
+    try:
+        plan = calibration.hard_negative_plan(frame_plan(dp, False, kinds, hfov, min_distances(kinds)), roles,
+                                              kinds, hfov / 2 - dp.bearing_margin_deg, dp.seed)
+    except ValueError as exc:
+        print(f"ezreal perception calibrate: {exc}", file=sys.stderr)
+        return 2
+    if not args.level_f1_slack >= 0 or (args.max_false_rate is not None and not 0 <= args.max_false_rate <= 1):
+        print("ezreal perception calibrate: need --level-f1-slack >= 0 and --max-false-rate in [0, 1]",
+              file=sys.stderr)
+        return 2
+    for item in plan:
+        fr = _cached(render, item, args.render_cache)
+        # The prompted kind's own pixels: in another kind's world the truth counts that world's target.
+        px = int((fr["labels"] == LABEL[item["kind"]]).sum())
         if 0 < px < args.min_visible_px:
             skipped += 1
             continue
@@ -130,15 +173,19 @@ def _calibrate(args: argparse.Namespace) -> int:
         aux = FrameAux(labels=fr["labels"], classes=list(CLASS_NAMES), target_kind=item["kind"])
         res = pipe.run(fr["rgb"], prompt, fr["K"], aux)
         samples.append(calibration.Sample([s.r for s in res.stats], [s.sigma for s in res.stats], px > 0,
-                                          {**{k: item[k] for k in ("seed", "kind", "distance", "bearing")},
+                                          {**{k: item.get(k) for k in ("seed", "kind", "distance", "bearing", "role")},
                                            "visible_px": px}))
-    report: dict[str, Any] = calibration.calibrate(samples)
+    report: dict[str, Any] = calibration.calibrate(samples, level_f1_slack=args.level_f1_slack,
+                                                   max_false_rate=args.max_false_rate)
+    report["by_role"] = _by_role(samples, report)
     kind = encoder_kind(args.encoder)
     report.update(encoder=args.encoder, skipped_ambiguous=skipped, min_visible_px=args.min_visible_px,
                   seeds=[dp.seed, dp.seed + args.frames - 1], stats_on=pc.visibility.stats_on,
                   seconds=round(time.time() - t0, 1),
                   command=f"ezreal perception calibrate --encoder {args.encoder} --frames {args.frames} "
-                          f"--seed {args.seed}",
+                          f"--seed {args.seed} --negatives {args.negatives or 'none'} "
+                          f"--level-f1-slack {args.level_f1_slack:g}"
+                          + (f" --max-false-rate {args.max_false_rate:g}" if args.max_false_rate is not None else ""),
                   config_snippet=calibration.json5_snippet(kind, report),
                   frames=[{**s.meta, "r": np.round(s.r, 4).tolist(), "sigma": np.round(s.sigma, 5).tolist()}
                           for s in samples])
@@ -151,18 +198,65 @@ def _calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cached(render: Any, item: dict[str, Any], folder: str | None) -> dict[str, Any]:
+    """render(item), through an on-disk cache keyed by the item when `folder` is given: the frames do
+    not depend on the encoder, so every candidate is calibrated on the same set for one render cost."""
+    import hashlib
+    import pickle
+    import zlib
+
+    if not folder:
+        return render(item)
+    key = hashlib.sha1(json.dumps({"format": 1, **item}, sort_keys=True, default=str).encode()).hexdigest()[:24]
+    path = Path(folder) / f"{key}.pkl.z"
+    if path.is_file():
+        return pickle.loads(zlib.decompress(path.read_bytes()))
+    fr = render(item)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_bytes(zlib.compress(pickle.dumps(fr, protocol=pickle.HIGHEST_PROTOCOL), 3))
+    tmp.replace(path)
+    return fr
+
+
+def _by_role(samples: list[Any], report: dict[str, Any]) -> dict[str, Any]:
+    """Per kind of frame: how many, how many show the target, and how often each combined rule fires."""
+    th = [(lv["r"], lv["sigma"]) for lv in report["levels"]]
+    out: dict[str, Any] = {}
+    for s in samples:
+        passes = [r > t[0] and sg > t[1] for r, sg, t in zip(s.r, s.sigma, th, strict=True)]
+        d = out.setdefault(s.meta.get("role") or "target", {"n": 0, "visible": 0, "any_level": 0, "coarse": 0})
+        d["n"] += 1
+        d["visible"] += int(s.visible)
+        d["any_level"] += int(any(passes))
+        d["coarse"] += int(passes[-1])
+    return out
+
+
 def _markdown(rep: dict[str, Any]) -> str:
     lines = [f"# Visibility calibration: {rep['encoder']}", "",
              f"`{rep['command']}`: {rep['n_frames']} frames ({rep['n_visible']} visible, {rep['n_occluded']} "
              f"occluded; {rep['skipped_ambiguous']} with 1..{rep['min_visible_px'] - 1} target px left out), "
              f"statistics on the {rep['stats_on']} maps.", "",
-             "| level | w_r | w_sigma | precision | recall | F1 |", "|---|---:|---:|---:|---:|---:|"]
+             "| level | w_r | w_sigma | precision | recall | F1 | level's own best F1 |",
+             "|---|---:|---:|---:|---:|---:|---:|"]
     for lv in rep["levels"]:
         lines.append(f"| {lv['level']} | {lv['r']} | {lv['sigma']} | {lv['precision']:.3f} | {lv['recall']:.3f} "
-                     f"| {lv['f1']:.3f} |")
+                     f"| {lv['f1']:.3f} | {lv.get('own_best_f1', '–')} |")
     for k, v in rep.items():
         if k.startswith("rule_"):
-            lines.append(f"| {k} | | | {v['precision']:.3f} | {v['recall']:.3f} | {v['f1']:.3f} |")
+            lines.append(f"| {k} | | | {v['precision']:.3f} | {v['recall']:.3f} | {v['f1']:.3f} | |")
+    if rep.get("by_role"):
+        lines += ["", "Per kind of frame (any level passes = detected; coarse passes = 'visible'):", "",
+                  "| frames | n | with target | any level passes | coarse passes |", "|---|---:|---:|---:|---:|"]
+        for role, d in rep["by_role"].items():
+            lines.append(f"| {role} | {d['n']} | {d['visible']} | {d['any_level']} | {d['coarse']} |")
+    obj = rep.get("objective", {})
+    if obj:
+        lines += ["", f"Objective: combined-rule F1, each level within {obj['level_f1_slack']} of its own best F1"
+                  + (f", false-positive rate <= {obj['max_false_rate']}" if obj.get("max_false_rate") is not None
+                     else "") + f" (feasible: {obj['feasible']}); false-positive rate of the combined rule "
+                  f"{obj['false_rate_any_level']:.3f}."]
     lines += ["", f"Config: `{rep['config_snippet']}`", ""]
     return "\n".join(lines)
 

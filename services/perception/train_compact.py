@@ -74,6 +74,14 @@ class DataParams:
     target_boost: float = 4.0
     scenario_every: int = 0  # 0: open snapshot worlds only (the shipped weights)
     scenario_seed_offset: int = 50_000
+    # Share of frames whose distance is redrawn uniformly in [far_min, d_max] (0: the shipped
+    # log-uniform draw only): far targets are the ones the shipped encoder misses.
+    far_share: float = 0.0
+    far_min: float = 100.0
+    # Every N-th frame (0: off) looks at a target-coloured distractor from 4-40 m instead: the close
+    # red ball / striped pole / kiosk a navigating robot passes and the prompt must not fire on.
+    distractor_every: int = 0
+    distractor_range_m: tuple[float, float] = (4.0, 40.0)
     levels: list[tuple[int, int]] = field(default_factory=lambda: [(8, 12), (4, 6), (2, 3)])
 
 
@@ -87,6 +95,8 @@ class TrainParams:
     dim: int = 64
     channels: tuple[int, int, int] = (24, 48, 96)
     word_dim: int = 64
+    pool: str = "avg"          # "avgmax": average + max pool head (encoders/compact.py)
+    exposure_aug: float = 0.0  # > 0: per-tile exposure gain exp(U(-0.7, 0.3) * this) and haze (0 = shipped)
     seed: int = 0
     threads: int = 1
 
@@ -111,9 +121,13 @@ def frame_plan(p: DataParams, holdout: bool, kinds: list[str], hfov_deg: float,
     rng = random.Random(f"ezreal-compact-data/{base}/{holdout}")
     half = hfov_deg / 2.0 - p.bearing_margin_deg
     plan = []
+    # A separate stream for the far redraws, so far_share = 0 leaves the shipped plan untouched.
+    frng = random.Random(f"ezreal-compact-far/{base}/{holdout}")
     for i in range(n):
         kind = kinds[i % len(kinds)]
         d = math.exp(rng.uniform(math.log(p.d_min), math.log(p.d_max)))
+        if p.far_share > 0 and frng.random() < p.far_share:
+            d = frng.uniform(p.far_min, p.d_max)
         d = max(d, (min_distance or {}).get(kind, 0.0))
         negative = p.negative_every > 0 and i % p.negative_every == p.negative_every - 1
         b = rng.uniform(70.0, 180.0) * rng.choice((-1, 1)) if negative else rng.uniform(-half, half)
@@ -128,7 +142,48 @@ def frame_plan(p: DataParams, holdout: bool, kinds: list[str], hfov_deg: float,
                        # every other one stands this far before a gate: the close-up walls episodes stop at
                        "before_gate_m": round(srng.uniform(2.0, 15.0), 2) if (i // p.scenario_every) % 2 else None,
                        "distance": None, "negative": False}
+    if p.distractor_every > 0 and not holdout:
+        drng = random.Random(f"ezreal-compact-distractor/{base}")
+        lo, hi = p.distractor_range_m
+        for i in range(p.distractor_every // 2, n, p.distractor_every):
+            if plan[i].get("scenario"):
+                continue
+            plan[i] = {**plan[i], "distractor_m": round(drng.uniform(lo, hi), 2),
+                       "bearing": round(drng.uniform(-half, half), 2), "negative": True}
     return plan
+
+
+def distractor_view(seed: int, kind: str, distance_m: float, bearing_deg: float, cfg: Any,
+                    world_distance_m: float = 60.0) -> Any:
+    """A Simulator standing `distance_m` from one of the snapshot world's distractors (target
+    colours on another shape), the distractor at `bearing_deg` in the camera. The world is
+    snapshot_world(seed, kind, world_distance_m); distractors and approach angles are tried in a
+    seeded order until a pose inside the world and free of geoms is found (RuntimeError if none).
+
+    Why: the prompt must not fire on a red ball on a pole a few metres away; open snapshots show
+    distractors only incidentally, and mostly far."""
+    import dataclasses
+
+    from services.base_driver.sim import Simulator, snapshot_world
+    from shared.geometry import SE2
+
+    spec = snapshot_world(seed, kind, world_distance_m, 0.0, cfg=cfg)  # 60 m is beyond every kind's closest
+    rng = random.Random(f"ezreal-distractor-view/{seed}/{kind}/{distance_m:.3f}")
+    spots = sorted({(round(pr.pos[0], 3), round(pr.pos[1], 3)) for pr in spec.primitives if pr.role == "distractor"})
+    rng.shuffle(spots)
+    hx, hy = spec.size_m[0] / 2 - 2.0, spec.size_m[1] / 2 - 2.0
+    for dx, dy in spots:
+        for _ in range(6):
+            th = rng.uniform(-math.pi, math.pi)
+            x, y = dx - distance_m * math.cos(th), dy - distance_m * math.sin(th)
+            if abs(x) > hx or abs(y) > hy:
+                continue
+            pose = SE2(x, y, th - math.radians(bearing_deg))
+            try:
+                return Simulator(dataclasses.replace(spec, start_pose=pose), cfg)
+            except RuntimeError:
+                continue
+    raise RuntimeError(f"no free pose {distance_m} m from a distractor in world {seed}/{kind}")
 
 
 def scenario_view(item: dict[str, Any], cfg: Any) -> Any:
@@ -167,6 +222,11 @@ def render(item: dict[str, Any]) -> dict[str, Any]:
     cfg = SimConfig()
     if item.get("scenario"):
         sim = scenario_view(item, cfg)
+    elif item.get("distractor_m") is not None:
+        sim = distractor_view(item["seed"], item["kind"], item["distractor_m"], item["bearing"], cfg)
+    elif item.get("shown"):  # another kind's world (the prompt stays item["kind"]'s)
+        dist = max(item["distance"], min_distances([item["shown"]])[item["shown"]])
+        sim = Simulator(snapshot_world(item["seed"], item["shown"], dist, item["bearing"], cfg=cfg), cfg)
     else:
         sim = Simulator(snapshot_world(item["seed"], item["kind"], item["distance"], item["bearing"], cfg=cfg), cfg)
     try:
@@ -239,7 +299,7 @@ def train(tiles: np.ndarray, labels: np.ndarray, captions: list[list[str]], tp: 
     torch.set_num_threads(tp.threads)
     rng = np.random.default_rng(tp.seed)
     vocab = Vocabulary.build([c for cs in captions for c in cs])
-    model = CompactCLIP(len(vocab.tokens), tp.dim, tuple(tp.channels), tp.word_dim)
+    model = CompactCLIP(len(vocab.tokens), tp.dim, tuple(tp.channels), tp.word_dim, tp.pool)
     opt = torch.optim.AdamW(model.parameters(), lr=tp.lr, weight_decay=tp.weight_decay)
     steps = tp.epochs * math.ceil(len(tiles) / tp.batch)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=tp.lr, total_steps=steps, pct_start=0.15)
@@ -247,6 +307,7 @@ def train(tiles: np.ndarray, labels: np.ndarray, captions: list[list[str]], tp: 
     # One tokenised copy of every caption; each step picks one caption per class.
     enc = [[vocab.encode([c])[:2] for c in cs] for cs in captions]
     y_all = torch.from_numpy(labels)
+    arng = np.random.default_rng(tp.seed + 1)  # augmentation stream: exposure_aug = 0 keeps the shipped one
     history = []
     for epoch in range(tp.epochs):
         model.train()
@@ -260,6 +321,8 @@ def train(tiles: np.ndarray, labels: np.ndarray, captions: list[list[str]], tp: 
                 batch = batch[:, :, ::-1]
             x = norm(np.ascontiguousarray(batch))
             x = x * (1.0 + 0.1 * torch.randn(len(x), 3, 1, 1)) + 0.1 * torch.randn(len(x), 3, 1, 1)
+            if tp.exposure_aug > 0:
+                x = exposure_haze(x, arng, tp.exposure_aug)
             picks = [cs[rng.integers(len(cs))] for cs in enc]
             ids = torch.cat([p[0] for p in picks])
             offs = torch.tensor(np.cumsum([0] + [len(p[0]) for p in picks[:-1]]), dtype=torch.long)
@@ -281,6 +344,22 @@ def train(tiles: np.ndarray, labels: np.ndarray, captions: list[list[str]], tp: 
         log(f"epoch {epoch + 1}/{tp.epochs}: loss {rec['loss']:.4f} acc {rec['train_acc']:.3f} "
             f"({rec['seconds']:.1f} s)")
     return model.eval(), vocab, history
+
+
+def exposure_haze(x: Any, rng: np.random.Generator, strength: float) -> Any:
+    """Per tile an exposure gain g (pixel' = g pixel) and, for a third of the tiles, haze (a blend
+    toward a pale grey-blue). In normalised space (x = (p - 0.5) / 0.25): g x + 2 (g - 1), and
+    (1 - h) x + h (c - 0.5) / 0.25. Why: the range benchmark's darker views (sun x exposure < 0.7)
+    score worst, and far targets are the ones haze washes out."""
+    import torch
+
+    n = len(x)
+    g = torch.from_numpy(np.exp(rng.uniform(-0.7, 0.3, n) * strength).astype(np.float32)).view(n, 1, 1, 1)
+    x = g * x + 2.0 * (g - 1.0)
+    h = rng.uniform(0.0, 0.35 * strength, n) * (rng.random(n) < 1 / 3)
+    hz = torch.from_numpy(h.astype(np.float32)).view(n, 1, 1, 1)
+    haze = torch.tensor([(0.72 - 0.5) / 0.25, (0.76 - 0.5) / 0.25, (0.82 - 0.5) / 0.25]).view(1, 3, 1, 1)
+    return (1.0 - hz) * x + hz * haze
 
 
 def write_loss_plot(history: list[dict[str, float]], path: Path) -> None:
@@ -344,7 +423,8 @@ def run(out_dir: Path, dp: DataParams, tp: TrainParams, cache: Path | None = Non
     model, vocab, history = train(tiles, labels, captions, tp, log)
     t_train = time.time() - t1
     meta = {
-        "arch": {"input_size": tp.input_size, "dim": tp.dim, "channels": list(tp.channels), "word_dim": tp.word_dim},
+        "arch": {"input_size": tp.input_size, "dim": tp.dim, "channels": list(tp.channels), "word_dim": tp.word_dim,
+                 "pool": tp.pool},
         "mean": list(MEAN), "std": list(STD), "class_names": list(CLASS_NAMES), "captions": captions,
         "background_captions": [cs[0] for cs in captions if cs],
         "train": {"data": asdict(dp), "train": asdict(tp), "tiles": len(tiles)},
@@ -360,10 +440,22 @@ def run(out_dir: Path, dp: DataParams, tp: TrainParams, cache: Path | None = Non
     report.update(data_seconds=round(t_data, 1), train_seconds=round(t_train, 1), tiles=len(tiles),
                   data=asdict(dp), train=asdict(tp), final_loss=history[-1]["loss"],
                   weights_bytes=weights.stat().st_size,
-                  command=f"ezreal perception train --seed {dp.seed} --frames {dp.n_frames} --epochs {tp.epochs}"
-                          + (f" --scenario-every {dp.scenario_every}" if dp.scenario_every else ""))
+                  command=train_command(dp, tp))
     (out_dir / "heldout.json").write_text(json.dumps(report, indent=2))
     return report
+
+
+def train_command(dp: DataParams, tp: TrainParams) -> str:
+    """The `ezreal perception train` line that reproduces these parameters (non-defaults only)."""
+    parts = [f"ezreal perception train --seed {dp.seed} --frames {dp.n_frames} --epochs {tp.epochs}"]
+    d0, t0 = DataParams(), TrainParams()
+    opts = [("--scenario-every", dp.scenario_every, d0.scenario_every),
+            ("--far-share", dp.far_share, d0.far_share),
+            ("--distractor-every", dp.distractor_every, d0.distractor_every),
+            ("--target-boost", dp.target_boost, d0.target_boost), ("--input-size", tp.input_size, t0.input_size),
+            ("--pool", tp.pool, t0.pool), ("--exposure-aug", tp.exposure_aug, t0.exposure_aug)]
+    parts += [f"{flag} {v:g}" if isinstance(v, float) else f"{flag} {v}" for flag, v, dv in opts if v != dv]
+    return " ".join(parts)
 
 
 def evaluate(weights: Path, dp: DataParams, kinds: list[str], hfov: float, log: Any = print) -> dict[str, Any]:

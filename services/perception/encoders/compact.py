@@ -5,8 +5,9 @@ frame on this CPU. This model keeps CLIP's shape (an image tower and a text towe
 unit-sphere embedding space, compared by cosine with a learned logit scale, trained contrastively
 against captions) at a size that runs the full pyramid at >= 20 frames/s on one core:
 
-- image tower: a 6-layer CNN (three stride-2 stages, BatchNorm + ReLU, global average pool,
-  linear projection) on 32x32 px tiles (input size stored in the checkpoint);
+- image tower: a 6-layer CNN (three stride-2 stages, BatchNorm + ReLU, global average pool, or
+  average + max pool ("avgmax", keeps a small far target's evidence), linear projection) on
+  32x32 px tiles (input size and pool stored in the checkpoint);
 - text tower: a bag of words (mean of word embeddings over a vocabulary built from the training
   captions) + linear projection. Words outside the vocabulary are ignored; a prompt with no known
   word is rejected, since its scores would be meaningless.
@@ -42,16 +43,34 @@ def _block(cin: int, cout: int, stride: int) -> nn.Sequential:
     return nn.Sequential(nn.Conv2d(cin, cout, 3, stride, 1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True))
 
 
+POOLS = ("avg", "avgmax")
+
+
+class AvgMaxPool(nn.Module):
+    """Global average and global max, concatenated: (N, C, H, W) -> (N, 2C).
+
+    Why: a target 150 m away covers a few percent of a fine tile; the average over the feature map
+    dilutes its response into the background's, while the max keeps the strongest local evidence.
+    No parameters, so the state dict's layer indices stay those of the average-pool model."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.cat([x.mean(dim=(2, 3)), x.amax(dim=(2, 3))], dim=1)
+
+
 class CompactCLIP(nn.Module):
     """Image tower (CNN) + text tower (bag of words), both ending in `dim`-d unit vectors."""
 
     def __init__(self, vocab_size: int, dim: int = 64, channels: tuple[int, int, int] = (24, 48, 96),
-                 word_dim: int = 64) -> None:
+                 word_dim: int = 64, pool: str = "avg") -> None:
         super().__init__()
+        if pool not in POOLS:
+            raise ValueError(f"compact encoder: pool {pool!r} is not one of {', '.join(POOLS)}")
         a, b, c = channels
+        head = ([nn.AdaptiveAvgPool2d(1), nn.Flatten(), nn.Linear(c, dim)] if pool == "avg"
+                else [AvgMaxPool(), nn.Flatten(), nn.Linear(2 * c, dim)])
         self.image = nn.Sequential(
             _block(3, a, 2), _block(a, a, 1), _block(a, b, 2), _block(b, b, 1), _block(b, c, 2), _block(c, c, 1),
-            nn.AdaptiveAvgPool2d(1), nn.Flatten(), nn.Linear(c, dim),
+            *head,
         )
         self.words = nn.EmbeddingBag(vocab_size, word_dim, mode="mean")
         self.text = nn.Sequential(nn.Linear(word_dim, word_dim), nn.ReLU(inplace=True), nn.Linear(word_dim, dim))
@@ -123,7 +142,7 @@ def load_checkpoint(path: str | Path) -> tuple[CompactCLIP, Vocabulary, dict[str
     vocab = Vocabulary(ck["vocab"])
     arch = ck["arch"]
     model = CompactCLIP(len(vocab.tokens), dim=arch["dim"], channels=tuple(arch["channels"]),
-                        word_dim=arch["word_dim"])
+                        word_dim=arch["word_dim"], pool=arch.get("pool", "avg"))  # pre-pool checkpoints: avg
     model.load_state_dict(ck["state_dict"])
     return model.eval(), vocab, ck
 
