@@ -49,3 +49,15 @@ def test_calibrate_reid_command_writes_the_roc_of_both_descriptors(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "ezreal.cli", "perception", "calibrate-reid", "--worlds", "1"],
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "--worlds" in bad.stderr
+
+
+def test_train_and_calibrations_never_write_over_the_shipped_files_by_default():
+    """`perception train` used to default to services/perception/weights (issue 13 item 6)."""
+    from ezreal.cli import build_parser
+    from ezreal.commands.perception import OUT_DIR, WEIGHTS_DIR
+
+    parser = build_parser()
+    assert parser.parse_args(["perception", "train"]).out.startswith(OUT_DIR)
+    assert not OUT_DIR.startswith(WEIGHTS_DIR) and OUT_DIR.startswith("out/")
+    for action in ("calibrate", "calibrate-reid"):
+        assert parser.parse_args(["perception", action]).out is None  # -> OUT_DIR/<report>.json

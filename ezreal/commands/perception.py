@@ -25,6 +25,9 @@ from typing import Any
 from ezreal.common import add_config_arguments
 
 WEIGHTS_DIR = "services/perception/weights"
+# Where results go unless --out says otherwise: never over the shipped weights and reports (a
+# training or calibration run is an experiment until someone decides to ship it).
+OUT_DIR = "out/perception"
 CALIBRATION_SEED_OFFSET = 200_000
 REID_SEED_OFFSET = 300_000
 
@@ -56,7 +59,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "(default %(default)s)")
     t.add_argument("--exposure-aug", type=float, default=0.0,
                    help="strength of the per-tile exposure + haze augmentation; 0 = off (default)")
-    t.add_argument("--out", default=WEIGHTS_DIR, help="output folder (default %(default)s)")
+    t.add_argument("--out", default=f"{OUT_DIR}/compact",
+                   help=f"output folder (default %(default)s; the shipped weights live in {WEIGHTS_DIR})")
     t.add_argument("--cache", default=None, metavar="DIR",
                    help="keep the rendered training tiles here and reuse them on a rerun with the same data params")
     t.set_defaults(func=_train)
@@ -82,7 +86,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--render-cache", default=None, metavar="DIR",
                    help="keep the rendered frames here and reuse them (calibrate several encoders on one set)")
     c.add_argument("--out", default=None, metavar="FILE.json",
-                   help=f"report path (default {WEIGHTS_DIR}/calibration_<encoder>.json, + .md)")
+                   help=f"report path (default {OUT_DIR}/calibration_<encoder>.json, + .md)")
     add_config_arguments(c)
     c.set_defaults(func=_calibrate)
 
@@ -97,7 +101,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--max-far", type=float, default=0.05,
                    help="with --rule far: the largest false-accept rate allowed (default %(default)s)")
     r.add_argument("--out", default=None, metavar="FILE.json",
-                   help=f"report path (default {WEIGHTS_DIR}/reid_<encoder>.json, + .md)")
+                   help=f"report path (default {OUT_DIR}/reid_<encoder>.json, + .md)")
     add_config_arguments(r)
     r.set_defaults(func=_calibrate_reid)
 
@@ -189,7 +193,7 @@ def _calibrate(args: argparse.Namespace) -> int:
                   config_snippet=calibration.json5_snippet(kind, report),
                   frames=[{**s.meta, "r": np.round(s.r, 4).tolist(), "sigma": np.round(s.sigma, 5).tolist()}
                           for s in samples])
-    out = Path(args.out or f"{WEIGHTS_DIR}/calibration_{kind}.json")
+    out = Path(args.out or f"{OUT_DIR}/calibration_{kind}.json")
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report, indent=2))
     out.with_suffix(".md").write_text(_markdown(report))
@@ -365,7 +369,7 @@ def _calibrate_reid(args: argparse.Namespace) -> int:
                                            {"kind": kind, "shown": k, "distance": fr.get("distance")}))
     reports = {d: rc.report(refs[d], queries[d], args.max_far, args.rule) for d in descriptors}
     kindname = encoder_kind(args.encoder)
-    out = Path(args.out or f"{WEIGHTS_DIR}/reid_{kindname}.json")
+    out = Path(args.out or f"{OUT_DIR}/reid_{kindname}.json")
     full = {"encoder": args.encoder, "descriptor_in_use": pc.descriptor.source, "worlds": args.worlds,
             "seeds": [args.seed + REID_SEED_OFFSET, args.seed + REID_SEED_OFFSET + args.worlds - 1],
             "references": {d: sum(len(v) for v in refs[d].values()) for d in descriptors},
