@@ -9,7 +9,12 @@
 # base driver needs can0), and every session is mutual TLS with the certificate of its role; the
 # router's access control (config/zenoh/router-remote.json5) decides what each may publish.
 # docs/deployment.md has the topology, the certificates and the measured link figures.
-# tests/test_deploy_compose.py checks every `command` below against the real CLI parser.
+# tests/test_deploy_compose.py checks every `command` and healthcheck below against the real CLI parser.
+#
+# Health: the router is healthy once its TLS port accepts connections; a service once
+# `ezreal status --role <role>` finds it alive and answering its health query (exit code 0). Every
+# service waits for a healthy router (depends_on: condition: service_healthy) instead of racing it
+# into a restart loop.
 
 name: ezreal
 
@@ -34,6 +39,13 @@ services:
   router:
     <<: *ezreal
     command: ["ezreal", "router", "--profile", "router-remote"]
+    healthcheck:
+      # the TLS listener of config/zenoh/router-remote.json5 accepts connections
+      test: ["CMD", "python", "-c", "import socket; socket.create_connection(('127.0.0.1', 7448), 2).close()"]
+      interval: 5s
+      timeout: 3s
+      retries: 3
+      start_period: 20s
 
   base_driver:
     <<: *ezreal
@@ -44,12 +56,28 @@ services:
     command: ["ezreal", "run", "base_driver", "--profile", "robot-remote", "--driver", "scout",
               "--can-interface", "socketcan", "--can-channel", "can0", "--can-bitrate", "500000"]
     cap_add: [NET_ADMIN]
-    depends_on: [router]
+    depends_on:
+      router: { condition: service_healthy }
+    healthcheck:
+      test: ["CMD", "ezreal", "status", "--profile", "robot-remote", "--tls-identity", "tools", "--wait", "3",
+             "--timeout", "2", "--role", "base_driver"]
+      interval: 15s
+      timeout: 10s
+      retries: 3
+      start_period: 60s
 
   perception:
     <<: *ezreal
     command: ["ezreal", "run", "perception", "--profile", "robot-remote"]
-    depends_on: [router]
+    depends_on:
+      router: { condition: service_healthy }
+    healthcheck:
+      test: ["CMD", "ezreal", "status", "--profile", "robot-remote", "--tls-identity", "tools", "--wait", "3",
+             "--timeout", "2", "--role", "perception"]
+      interval: 15s
+      timeout: 10s
+      retries: 3
+      start_period: 120s  # the encoder's weights load first
 
   memory:
     <<: *ezreal
@@ -57,12 +85,28 @@ services:
     volumes:
       - ${EZREAL_CERTS:-./certs}:/certs:ro
       - memory-state:/var/lib/ezreal/memory
-    depends_on: [router]
+    depends_on:
+      router: { condition: service_healthy }
+    healthcheck:
+      test: ["CMD", "ezreal", "status", "--profile", "robot-remote", "--tls-identity", "tools", "--wait", "3",
+             "--timeout", "2", "--role", "memory"]
+      interval: 15s
+      timeout: 10s
+      retries: 3
+      start_period: 60s
 
   planner:
     <<: *ezreal
     command: ["ezreal", "run", "planner", "--profile", "robot-remote"]
-    depends_on: [router]
+    depends_on:
+      router: { condition: service_healthy }
+    healthcheck:
+      test: ["CMD", "ezreal", "status", "--profile", "robot-remote", "--tls-identity", "tools", "--wait", "3",
+             "--timeout", "2", "--role", "planner"]
+      interval: 15s
+      timeout: 10s
+      retries: 3
+      start_period: 60s
 
   # Perception on a GPU workstation: a zenoh client of the robot's router over mutual TLS, fed the
   # JPEG copy of the camera. Start it on the workstation, and leave `perception` off on the robot.
@@ -78,6 +122,15 @@ services:
     command: ["ezreal", "run", "perception", "--profile", "workstation",
               "--connect", "tls/${EZREAL_ROBOT_HOST:-ezreal-robot}:7448",
               "--encoder", "hf:openai/clip-vit-base-patch32"]
+    healthcheck:
+      # the same router as the service: the robot's, over the LAN
+      test: ["CMD", "ezreal", "status", "--profile", "workstation", "--connect",
+             "tls/${EZREAL_ROBOT_HOST:-ezreal-robot}:7448", "--tls-identity", "tools", "--wait", "3",
+             "--timeout", "2", "--role", "perception"]
+      interval: 15s
+      timeout: 10s
+      retries: 3
+      start_period: 120s
     environment:
       EZREAL_ROBOT: ${EZREAL_ROBOT:-scout}
       EZREAL_TLS_DIR: /certs

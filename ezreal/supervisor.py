@@ -5,10 +5,24 @@ arguments. The supervisor starts each as its own OS process (router first), rest
 that dies with exponential backoff (reset once it has run long enough), keeps per-service logs,
 and answers control queries on ezreal/<robot>/supervisor (status, swap). SIGTERM stops every child:
 SIGTERM first, SIGKILL after the grace period, the router last.
+
+Each service has a state, in status replies and supervisor.json (what `ezreal status` shows for a
+role that is not alive): running, restarting (died once, restart pending), crash-looping (died twice
+or more in a row before running healthy_after_s, and not yet running that long since), swapping, or
+stopped (disabled, or not started).
+
+A swap checks the new implementation before it stops anything (a name the role's parser accepts,
+the profile's arguments and configuration with it: SwapRejected, nothing touched), then stops the
+old one, starts the new one and waits until it reports alive (its liveliness token) within the
+timeout (restart.alive_timeout_s unless the request says otherwise). If it exits or stays silent,
+it is stopped and the previous implementation started again (SwapFailed, "rolled back"). Swaps run
+beside the control loop, which keeps restarting the other services and answering status.
 """
 
 from __future__ import annotations
 
+import argparse
+import functools
 import json
 import logging
 import os
@@ -22,7 +36,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from ezreal.launch import Launcher
 from shared import keys
-from shared.config import CONFIG_DIR, ConfigError, load_json5
+from shared.config import CONFIG_DIR, ConfigError, load_config, load_json5
 from shared.runner import lease_holders
 from shared.testing import session_config
 
@@ -44,6 +58,7 @@ class RestartPolicy(BaseModel):
     backoff_max_s: float = Field(30.0, gt=0)
     healthy_after_s: float = Field(30.0, gt=0)   # a run this long resets the backoff
     grace_s: float = Field(5.0, gt=0)            # SIGTERM -> SIGKILL
+    alive_timeout_s: float = Field(30.0, gt=0)   # a swapped-in implementation must report alive by then
 
 
 class DeployProfile(BaseModel):
@@ -85,6 +100,57 @@ def service_argv(profile: DeployProfile, name: str, entry: ServiceEntry) -> list
     return argv
 
 
+class SwapRejected(ValueError):
+    """A swap refused before anything was stopped: unknown implementation, arguments that do not
+    parse, a configuration that does not load, another swap in progress."""
+
+
+class SwapFailed(RuntimeError):
+    """The new implementation did not report alive in time; the previous one was started again."""
+
+
+# Roles whose parser takes no --impl: their one implementation (the name in their alive token).
+ONLY_IMPL = {"planner": "default"}
+
+
+@functools.lru_cache(maxsize=1)
+def _cli_parser():
+    from ezreal.cli import build_parser
+
+    return build_parser()
+
+
+def known_impls(role: str) -> list[str] | None:
+    """The implementations `ezreal run ROLE --impl` accepts; None if its parser takes no --impl."""
+    run = _subparser(_cli_parser(), "run")
+    role_parser = _subparser(run, role) if run is not None else None
+    if role_parser is None:
+        raise SwapRejected(f"no role {role!r} in this build")
+    for action in role_parser._actions:
+        if "--impl" in action.option_strings:
+            return sorted(action.choices) if action.choices else None
+    return None
+
+
+def _subparser(parser, name: str):
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            return action.choices.get(name)
+    return None
+
+
+def check_impl(role: str, impl: str) -> None:
+    """SwapRejected unless `impl` is an implementation of `role` this build can run."""
+    known = known_impls(role)
+    if known is None:
+        only = ONLY_IMPL.get(role, "default")
+        if impl == only:
+            raise SwapRejected(f"{role} has no implementation but {only!r}: nothing to swap to")
+        raise SwapRejected(f"unknown implementation {impl!r} for {role} (known: {only})")
+    if impl not in known:
+        raise SwapRejected(f"unknown implementation {impl!r} for {role} (known: {', '.join(known)})")
+
+
 class Supervisor:
     def __init__(self, profile: DeployProfile) -> None:
         self.profile = profile
@@ -94,6 +160,9 @@ class Supervisor:
         self.restarts: dict[str, int] = {}
         self._next_start: dict[str, float] = {}
         self._backoff: dict[str, float] = {}
+        self._failures: dict[str, int] = {}  # exits in a row that came before healthy_after_s
+        self._last_exit: dict[str, int | None] = {}
+        self._swapping: str | None = None
         self._lock = threading.RLock()
 
     # --- lifecycle ------------------------------------------------------------------------------
@@ -112,21 +181,24 @@ class Supervisor:
         log.info("started %s (%s)", name, " ".join(service_argv(self.profile, name, entry)))
 
     def watch_once(self) -> None:
-        """Restart what died, with backoff; the router too (services reconnect on their own)."""
+        """Restart what died, with backoff; the router too (services reconnect on their own). A
+        service being swapped is the swap's to start and stop."""
         now = time.monotonic()
         with self._lock:
             for sp in list(self.launcher.services.values()):
-                if sp.running():
-                    continue
                 name = sp.name
+                if sp.running() or name == self._swapping:
+                    continue
                 if name != "router" and not self.profile.services[name].enabled:
                     continue
                 if name not in self._next_start:
                     ran = now - sp.started
                     base = self.profile.restart.backoff_initial_s
                     prev = self._backoff.get(name, 0.0)
-                    delay = base if ran >= self.profile.restart.healthy_after_s or prev == 0 else min(
-                        prev * 2, self.profile.restart.backoff_max_s)
+                    healthy = ran >= self.profile.restart.healthy_after_s
+                    delay = base if healthy or prev == 0 else min(prev * 2, self.profile.restart.backoff_max_s)
+                    self._failures[name] = 1 if healthy else self._failures.get(name, 0) + 1
+                    self._last_exit[name] = sp.proc.returncode
                     self._backoff[name] = delay
                     self._next_start[name] = now + delay
                     log.warning("%s exited with %s after %.1f s; restart in %.1f s", name, sp.proc.returncode,
@@ -145,42 +217,126 @@ class Supervisor:
 
     # --- control --------------------------------------------------------------------------------
 
+    def state(self, name: str) -> str:
+        """running, restarting, crash-looping, swapping or stopped (see the module docstring). A
+        process restarted after two or more quick deaths stays crash-looping until it has run
+        healthy_after_s: a service that dies in its start-up is a live process half the time."""
+        sp = self.launcher.services.get(name)
+        if name == self._swapping:
+            return "swapping"
+        looping = self._failures.get(name, 0) >= 2
+        if sp is not None and sp.running():
+            proven = time.monotonic() - sp.started >= self.profile.restart.healthy_after_s
+            return "crash-looping" if looping and not proven else "running"
+        if name in self._next_start:
+            return "crash-looping" if looping else "restarting"
+        return "stopped"
+
     def status(self) -> dict:
         with self._lock:
-            return {
-                "robot": self.profile.robot,
-                "pid": os.getpid(),
-                "services": {
-                    name: {"pid": sp.proc.pid, "running": sp.running(), "restarts": self.restarts.get(name, 0),
-                           "impl": self.profile.services[name].impl if name in self.profile.services else None,
-                           "log": str(sp.log_path)}
-                    for name, sp in self.launcher.services.items()
-                },
-            }
+            now = time.monotonic()
+            services = {}
+            names = [*self.launcher.services, *(n for n in self.profile.services if n not in self.launcher.services)]
+            for name in names:
+                sp = self.launcher.services.get(name)
+                entry = self.profile.services.get(name)
+                services[name] = {
+                    "role": "router" if name == "router" else entry.role if entry else None,
+                    "impl": entry.impl if entry else None,
+                    "state": self.state(name),
+                    "pid": sp.proc.pid if sp else None,
+                    "running": bool(sp and sp.running()),
+                    "restarts": self.restarts.get(name, 0),
+                    "last_exit": self._last_exit.get(name),
+                    "next_start_in_s": (round(max(0.0, self._next_start[name] - now), 1)
+                                        if name in self._next_start else None),
+                    "log": str(sp.log_path) if sp else None,
+                }
+            return {"robot": self.profile.robot, "pid": os.getpid(), "services": services}
 
-    def swap(self, session: zenoh.Session, role: str, impl: str, timeout: float = 30.0) -> dict:
-        """Stop the role's current implementation, then start `impl`: never two at once."""
+    def _service_of(self, role: str) -> str:
+        names = [n for n, e in self.profile.services.items() if e.role == role]
+        if not names:
+            raise SwapRejected(f"no service with role {role!r} in this deployment")
+        return names[0]
+
+    def check_swap(self, role: str, impl: str) -> str:
+        """The service to swap, once `impl` passed every check that needs no process; SwapRejected
+        otherwise. Nothing is stopped before this returns."""
+        name = self._service_of(role)
+        check_impl(role, impl)
+        entry = self.profile.services[name]
+        if entry.impl == impl and self.state(name) == "running":
+            raise SwapRejected(f"{role} already runs {impl!r}")
+        argv = service_argv(self.profile, name, entry.model_copy(update={"impl": impl}))
+        from ezreal.common import UsageError
+
+        try:
+            args = _cli_parser().parse_args(argv)
+            load_config(getattr(args, "config", None), getattr(args, "overrides", []))
+        except (UsageError, ConfigError) as exc:
+            raise SwapRejected(f"{role} {impl}: {exc}") from None
+        return name
+
+    def swap(self, session: zenoh.Session, role: str, impl: str, timeout: float | None = None) -> dict:
+        """Stop the role's current implementation, then start `impl`: never two at once. Rolls back
+        (SwapFailed) if `impl` does not report alive within `timeout`."""
+        timeout = timeout or self.profile.restart.alive_timeout_s
+        name = self.check_swap(role, impl)
         with self._lock:
-            names = [n for n, e in self.profile.services.items() if e.role == role]
-            if not names:
-                raise ValueError(f"no service with role {role!r} in this deployment")
-            name = names[0]
-            old = self.profile.services[name].impl
+            if self._swapping is not None:
+                raise SwapRejected(f"a swap of {self._swapping} is in progress")
+            self._swapping = name
+        try:
+            entry = self.profile.services[name]
+            old = entry.impl
             t0 = time.monotonic()
-            self.launcher.stop(name, self.profile.restart.grace_s)
-            deadline = time.monotonic() + timeout
-            while lease_holders(session, self.profile.robot, role, timeout=0.3):
-                if time.monotonic() > deadline:
-                    raise TimeoutError(f"{role}/{old} still holds its lease after {timeout:.0f} s")
+            self._replace(session, name, role, impl, timeout)
+            ok, why = self._wait_alive(session, name, role, impl, timeout)
+            if ok:
+                log.info("swapped %s: %s -> %s in %.1f s", role, old, impl, time.monotonic() - t0)
+                return {"role": role, "from": old, "to": impl, "gap_s": round(time.monotonic() - t0, 2)}
+            log.warning("swap %s -> %s failed (%s); rolling back to %s", role, impl, why, old)
+            # the old implementation ran a moment ago: it gets the profile's full time to come back
+            back_s = max(timeout, self.profile.restart.alive_timeout_s)
+            self._replace(session, name, role, old, back_s)
+            back, why_back = self._wait_alive(session, name, role, old, back_s)
+            tail = "" if back else f", which is not alive either ({why_back}); the supervisor keeps restarting it"
+            raise SwapFailed(f"{role}/{impl} {why}; rolled back to {role}/{old or ONLY_IMPL.get(role, '?')}{tail}")
+        finally:
+            with self._lock:
+                self._swapping = None
+                self._next_start.pop(name, None)
+
+    def _replace(self, session: zenoh.Session, name: str, role: str, impl: str | None, timeout: float) -> None:
+        """Stop `name`, wait until its lease is free, start it again as `impl`."""
+        self.launcher.stop(name, self.profile.restart.grace_s)
+        deadline = time.monotonic() + timeout
+        while lease_holders(session, self.profile.robot, role, timeout=0.3):
+            if time.monotonic() > deadline:
+                raise SwapFailed(f"{role} still holds its lease {timeout:.0f} s after its process was stopped")
+        with self._lock:
             self.profile.services[name].impl = impl
+            self._failures.pop(name, None)
+            self._backoff.pop(name, None)
             self._start(name)
-            while not lease_holders(session, self.profile.robot, role, timeout=0.3):
-                if not self.launcher.services[name].running():
-                    raise RuntimeError(f"{role}/{impl} exited at start:\n{self.launcher.services[name].tail()}")
-                if time.monotonic() > deadline:
-                    raise TimeoutError(f"{role}/{impl} did not come up within {timeout:.0f} s")
-                time.sleep(0.1)
-            return {"role": role, "from": old, "to": impl, "gap_s": round(time.monotonic() - t0, 2)}
+
+    def _wait_alive(self, session: zenoh.Session, name: str, role: str, impl: str | None, timeout: float
+                    ) -> tuple[bool, str]:
+        """(True, "") once `role/impl` has its liveliness token; (False, why) if the process exits
+        or `timeout` passes first."""
+        key = keys.alive(self.profile.robot, role, impl) if impl else keys.alive_pattern(self.profile.robot, role)
+        deadline = time.monotonic() + timeout
+        while True:
+            sp = self.launcher.services[name]
+            if any(r.ok is not None for r in session.liveliness().get(key, timeout=0.3)):
+                return True, ""
+            if not sp.running():
+                last = sp.tail(1).strip()
+                return False, f"exited with code {sp.proc.returncode} at start" + (f" ({last[:300]})" if last else "")
+            if time.monotonic() > deadline:
+                return False, f"did not report alive within {timeout:g} s"
+            time.sleep(0.1)
 
 
 def control_key(robot: str) -> str:
@@ -216,8 +372,8 @@ def supervise(profile: DeployProfile) -> int:
                 (sup.dir / "supervisor.json").write_text(json.dumps(sup.status(), indent=2))
                 with qlock:
                     pending, requests[:] = list(requests), []
-                for q in pending:
-                    _answer(sup, session, q)
+                while pending:
+                    _dispatch(sup, session, pending.pop(0))
                 sup.stop.wait(0.3)
             qbl.undeclare()
     finally:
@@ -246,16 +402,34 @@ def _wait_router(profile: DeployProfile, sup: Supervisor, timeout: float = 30.0)
     wait_for_port(profile.router_endpoint, timeout, sup.stop)
 
 
-def _answer(sup: Supervisor, session: zenoh.Session, q: zenoh.Query) -> None:
+def _dispatch(sup: Supervisor, session: zenoh.Session, q: zenoh.Query) -> None:
+    """Status at once; a swap (seconds) in its own thread, so the loop keeps watching the rest."""
     try:
         req = json.loads(q.payload.to_bytes()) if q.payload is not None else {"cmd": "status"}
+    except ValueError:
+        req = {"cmd": None}
+    if isinstance(req, dict) and req.get("cmd") == "swap":
+        threading.Thread(target=_answer, args=(sup, session, q, req), name="swap", daemon=True).start()
+    else:
+        _answer(sup, session, q, req)
+
+
+def _answer(sup: Supervisor, session: zenoh.Session, q: zenoh.Query, req: object) -> None:
+    try:
+        if not isinstance(req, dict):
+            raise SwapRejected("a control request is a JSON object")
         if req.get("cmd") == "status":
             reply = sup.status()
         elif req.get("cmd") == "swap":
-            reply = sup.swap(session, str(req["role"]), str(req["impl"]))
+            timeout = req.get("timeout")
+            reply = sup.swap(session, str(req.get("role")), str(req.get("impl")),
+                             float(timeout) if isinstance(timeout, (int, float)) and timeout > 0 else None)
         else:
-            raise ValueError(f"unknown command {req.get('cmd')!r}")
+            raise SwapRejected(f"unknown command {req.get('cmd')!r}")
         q.reply(q.key_expr, json.dumps({"ok": True, **reply}))
     except Exception as exc:
         log.warning("control request failed: %s", exc)
-        q.reply(q.key_expr, json.dumps({"ok": False, "error": str(exc)}))
+        q.reply(q.key_expr, json.dumps({"ok": False, "error": str(exc), "rejected": isinstance(exc, SwapRejected),
+                                        "rolled_back": isinstance(exc, SwapFailed)}))
+    finally:
+        q.drop()  # the querier's get() ends now, not at its timeout

@@ -6,7 +6,11 @@
 - `Bus.subscribe(stream)` returns an Inbox. Decoding happens in the subscriber's own callback thread
   and only hands the message off; a bad payload is counted and dropped there, never raised into a
   node. Depth-1 inboxes keep only the newest message (images, saliency); deeper ones queue and count
-  overflow as drops.
+  overflow as drops. A node that rejects a message the codec let through (a JPEG whose data does not
+  decode, a camera model that does not fit the frame) calls `Bus.reject()`, so both kinds show in
+  health alike: decode_errors, by reason, and per stream (extra `decode_errors_by_stream`).
+- `open_session()` waits a bounded time for the router and turns "cannot connect" into one
+  BusUnavailable line that says how to start one, instead of a Zenoh traceback.
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import re
 import threading
 from collections import deque
 from collections.abc import Callable
@@ -35,6 +40,72 @@ M = TypeVar("M", bound=BaseModel)
 log = logging.getLogger("ezreal.bus")
 
 ZENOH_DIR = CONFIG_DIR / "zenoh"
+# How long a command or service waits for its router by default (s): long enough for a router started
+# a moment earlier (`ezreal router &` then a command), short enough that a typo'd endpoint fails soon.
+# `--wait` on the command line, EZREAL_ROUTER_WAIT in the environment.
+ROUTER_WAIT_S = 5.0
+# Retry period while waiting (ms): Zenoh's own default starts at 1 s, too coarse for a 5 s budget.
+_RETRY = {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 2}
+
+
+class BusUnavailable(RuntimeError):
+    """No session could be opened: no router at the endpoints, or a listener that cannot bind.
+    The message is one line meant for the user."""
+
+
+def router_wait_s(value: float | None = None) -> float:
+    """The router wait: `value` if given, else EZREAL_ROUTER_WAIT, else ROUTER_WAIT_S."""
+    if value is not None:
+        return max(0.0, float(value))
+    raw = os.environ.get("EZREAL_ROUTER_WAIT")
+    if not raw:
+        return ROUTER_WAIT_S
+    try:
+        return max(0.0, float(raw))
+    except ValueError:
+        raise ConfigError(f"EZREAL_ROUTER_WAIT={raw!r} is not a number of seconds") from None
+
+
+def zenoh_reason(exc: BaseException) -> str:
+    """Zenoh's error without the Rust source location it appends ("... at /root/.cargo/...rs:447.")."""
+    text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    return re.sub(r"\s+at \S+\.rs:\d+\.?$", "", text)
+
+
+def _json(conf: zenoh.Config, key: str) -> object:
+    try:
+        return json.loads(conf.get_json(key))
+    except Exception:
+        return None
+
+
+def open_session(conf: zenoh.Config, wait_s: float | None = None) -> zenoh.Session:
+    """zenoh.open(conf), but a client waits up to `wait_s` for its router (retrying every 100-500 ms)
+    and every failure is a BusUnavailable with one line that says what to do."""
+    wait = router_wait_s(wait_s)
+    mode = _json(conf, "mode") or "peer"
+    connect = _json(conf, "connect/endpoints")
+    endpoints = connect if isinstance(connect, list) else []
+    if mode == "client":
+        if not endpoints:
+            raise BusUnavailable("this Zenoh profile connects to no router: pass --connect tcp/HOST:PORT")
+        try:
+            conf.insert_json5("connect/timeout_ms", json.dumps({"client": int(wait * 1000)}))
+            if _json(conf, "connect/retry") is None:
+                conf.insert_json5("connect/retry", json.dumps(_RETRY))
+        except Exception as exc:
+            raise ConfigError(f"zenoh config override rejected: {zenoh_reason(exc)}") from None
+    try:
+        return zenoh.open(conf)
+    except Exception as exc:
+        reason = zenoh_reason(exc)
+        if mode == "client" and "connect" in reason.lower():
+            raise BusUnavailable(
+                f"no Zenoh router at {', '.join(map(str, endpoints))} after {wait:g} s; start one with "
+                f"`ezreal router` (or the whole stack with `ezreal up`), or point --connect at yours") from None
+        listen = _json(conf, "listen/endpoints")
+        where = f" on {', '.join(map(str, listen))}" if isinstance(listen, list) and listen else ""
+        raise BusUnavailable(f"cannot open a Zenoh {mode} session{where}: {reason}") from None
 
 
 def zenoh_config(
@@ -173,6 +244,10 @@ class Bus:
         self._woken = False
         self._declared: list = []
         self._rlog = RateLimitedLog(log)
+        self._errors_lock = threading.Lock()
+        # Shown in health; its keys are set at subscribe() (a status poll copies it while callbacks
+        # count, and only a dict whose size never changes is safe to copy from another thread).
+        self.errors_by_stream: dict[str, int] = health.extra.setdefault("decode_errors_by_stream", {})
 
     def key(self, stream: str) -> str:
         return keys.stream(self.robot, stream)
@@ -187,17 +262,16 @@ class Bus:
     ) -> Inbox:
         spec = get_stream(stream)
         inbox: Inbox = Inbox(self, spec, depth)
+        self.count_errors_of(stream)
 
         def callback(sample: zenoh.Sample) -> None:
             try:
                 msg = decode(sample.payload.to_bytes(), spec.model)
             except DecodeError as exc:
-                self.health.decode_error(stream, exc.reason)
-                self._rlog.warning(stream, "dropped a malformed %s message: %s", stream, exc.reason)
+                self.reject(stream, exc.kind, exc.reason)
                 return
             except Exception as exc:  # a subscriber thread must never die
-                self.health.decode_error(stream, repr(exc))
-                self._rlog.warning(stream, "dropped a %s message: %r", stream, exc)
+                self.reject(stream, type(exc).__name__, repr(exc))
                 return
             self.health.received(stream)
             inbox._push(msg)
@@ -210,6 +284,20 @@ class Bus:
         sub = self.session.declare_subscriber(self.key(stream), callback)
         self._declared.append(sub)
         return inbox
+
+    def count_errors_of(self, stream: str) -> None:
+        """Give `stream` its decode-error counter before anything can be counted on it."""
+        with self._errors_lock:
+            if stream not in self.errors_by_stream:
+                self.errors_by_stream[stream] = 0
+
+    def reject(self, stream: str, kind: str, detail: str = "") -> None:
+        """Count a message of `stream` that was dropped as malformed (health decode_errors, by
+        `kind`, and per stream) and log it, at most once per stream every few seconds."""
+        self.health.decode_error(stream, kind)
+        with self._errors_lock:
+            self.errors_by_stream[stream] = self.errors_by_stream.get(stream, 0) + 1
+        self._rlog.warning(stream, "dropped a malformed %s message: %s", stream, detail or kind)
 
     def wake(self) -> None:
         with self._wake:

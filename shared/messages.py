@@ -15,6 +15,7 @@ from typing import Annotated, Any, ClassVar, Literal
 import cv2
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic_core import PydanticCustomError
 
 from shared.arrays import ndarray_field
 from shared.geometry import SE3
@@ -63,8 +64,58 @@ Vec3 = tuple[Finite, Finite, Finite]
 # --- camera -------------------------------------------------------------------------------------
 
 
+class ImageDecodeError(ValueError):
+    """A frame whose pixels cannot be recovered. `kind` is the stable category health counts by."""
+
+    def __init__(self, reason: str, kind: str) -> None:
+        super().__init__(reason)
+        self.reason = reason
+        self.kind = kind
+
+
+# JPEG start-of-frame markers (baseline, extended, progressive, lossless, arithmetic): the ones that
+# carry the frame size. 0xC4 (DHT), 0xC8 (JPG) and 0xCC (DAC) share the range but are not frames.
+_JPEG_SOF = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
+_JPEG_STANDALONE = frozenset([0x01, *range(0xD0, 0xD8)])  # TEM, RSTn: no length field
+
+
+def jpeg_size(data: bytes) -> tuple[int, int] | None:
+    """(width, height) from a JPEG's frame header, without decoding it; None if there is none
+    before the scan data (random bytes behind an SOI, a cut header). Reading the size first is what
+    keeps a 30-byte payload that claims 65535x65535 from making the decoder allocate 12 GB."""
+    i, n = 2, len(data)
+    while i + 4 <= n:
+        if data[i] != 0xFF:
+            return None
+        marker = data[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        if marker in _JPEG_STANDALONE:
+            i += 2
+            continue
+        if marker in (0xD9, 0xDA):  # EOI, start of scan: no frame header came first
+            return None
+        length = (data[i + 2] << 8) | data[i + 3]
+        if length < 2:
+            return None
+        if marker in _JPEG_SOF:
+            if i + 9 > n or length < 7:
+                return None
+            height = (data[i + 5] << 8) | data[i + 6]
+            width = (data[i + 7] << 8) | data[i + 8]
+            return width, height
+        i += 2 + length
+    return None
+
+
 class Image(Message):
-    """camera/rgb: raw rgb8 between processes on one host, JPEG across a network link."""
+    """camera/rgb: raw rgb8 between processes on one host, JPEG across a network link.
+
+    Validation checks what can be checked without decoding: the rgb8 buffer's length, and a JPEG's
+    own frame header against width x height (an encoding that lies about its size is rejected
+    here, with the decoder never run on it). The entropy-coded data is only checked by to_array(),
+    which raises ImageDecodeError with a reason."""
 
     STREAM: ClassVar[str] = "camera/rgb"
     seq: Seq
@@ -76,11 +127,17 @@ class Image(Message):
     @model_validator(mode="after")
     def _buffer_matches_header(self) -> Image:
         if self.encoding == "rgb8" and len(self.data) != self.width * self.height * 3:
-            raise ValueError(
-                f"rgb8 buffer is {len(self.data)} bytes, header says {self.width}x{self.height}x3"
-            )
-        if self.encoding == "jpeg" and not self.data.startswith(b"\xff\xd8"):
-            raise ValueError("jpeg payload lacks the SOI marker")
+            raise PydanticCustomError("rgb8_size", "rgb8 buffer is {got} bytes, header says {w}x{h}x3",
+                                      {"got": len(self.data), "w": self.width, "h": self.height})
+        if self.encoding == "jpeg":
+            if not self.data.startswith(b"\xff\xd8"):
+                raise PydanticCustomError("jpeg_soi", "jpeg payload lacks the SOI marker")
+            size = jpeg_size(self.data)
+            if size is None:
+                raise PydanticCustomError("jpeg_header", "jpeg payload has no frame header before its data")
+            if size != (self.width, self.height):
+                raise PydanticCustomError("jpeg_size", "jpeg frame is {fw}x{fh}, header says {w}x{h}",
+                                          {"fw": size[0], "fh": size[1], "w": self.width, "h": self.height})
         return self
 
     @staticmethod
@@ -98,12 +155,19 @@ class Image(Message):
                      data=buf.tobytes())
 
     def to_array(self) -> np.ndarray:
-        """(H, W, 3) uint8 RGB, whatever the wire encoding."""
+        """(H, W, 3) uint8 RGB, whatever the wire encoding; ImageDecodeError if the pixels cannot
+        be recovered (corrupt JPEG data, or a decoder result of another size than the header's)."""
         if self.encoding == "rgb8":
             return np.frombuffer(self.data, np.uint8).reshape(self.height, self.width, 3)
-        bgr = cv2.imdecode(np.frombuffer(self.data, np.uint8), cv2.IMREAD_COLOR)
-        if bgr is None or bgr.shape[:2] != (self.height, self.width):
-            raise ValueError("JPEG payload does not decode to the declared size")
+        try:
+            bgr = cv2.imdecode(np.frombuffer(self.data, np.uint8), cv2.IMREAD_COLOR)
+        except cv2.error as exc:
+            raise ImageDecodeError(f"jpeg decoder failed: {str(exc).strip()[:120]}", "jpeg_decode") from None
+        if bgr is None:
+            raise ImageDecodeError(f"jpeg data ({len(self.data)} bytes) does not decode", "jpeg_decode")
+        if bgr.shape[:2] != (self.height, self.width):
+            raise ImageDecodeError(f"jpeg decodes to {bgr.shape[1]}x{bgr.shape[0]}, header says "
+                                   f"{self.width}x{self.height}", "jpeg_size")
         return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
@@ -118,9 +182,9 @@ class DepthImage(Message):
     def _no_nan_or_negative(self) -> DepthImage:
         d = self.depth
         if d.shape[0] < 1 or d.shape[1] < 1 or max(d.shape) > MAX_IMAGE_SIDE:
-            raise ValueError(f"depth size {d.shape} out of range")
+            raise PydanticCustomError("depth_size", "depth size {shape} out of range", {"shape": str(d.shape)})
         if np.isnan(d).any() or (d < 0).any():
-            raise ValueError("depth holds NaN or negative values")
+            raise PydanticCustomError("depth_values", "depth holds NaN or negative values")
         return self
 
 

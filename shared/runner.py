@@ -10,7 +10,10 @@ owns everything that must be right every time and is easy to get wrong:
 - the presence token ezreal/<robot>/alive/<role>/<impl> lives exactly as long as the node is ready
   (declared after setup(), so its subscribers exist when anyone sees it);
 - a health queryable answers `ezreal status`;
-- nothing forks after the session is open (services are started as separate processes by spawn).
+- nothing forks after the session is open (services are started as separate processes by spawn);
+- a user error ends the process with one log line and exit code 2, not a traceback: no router within
+  the wait (`--wait`), a listener that cannot bind, a ConfigError raised in setup() (an encoder
+  that cannot be loaded). A crash (any other exception) keeps its traceback and exit code 1.
 
 `run_in_session()` runs a node on a session someone else owns: the in-process test fixture runs
 several nodes as real Zenoh peers inside one pytest process this way.
@@ -31,15 +34,17 @@ from typing import Any, ClassVar
 import zenoh
 
 from shared import keys
-from shared.bus import Bus, zenoh_config
+from shared.bus import Bus, BusUnavailable, open_session, zenoh_config
 from shared.clock import Clock, SimClock, WallClock
 from shared.codec import encode
+from shared.config import ConfigError
 from shared.health import HealthCounters
 from shared.log import setup_logging
 from shared.messages import Clock as ClockMsg
 
 MAX_CONSECUTIVE_STEP_ERRORS = 10
 LEASE_SETTLE_S = 0.3
+EXIT_USAGE = 2       # a user error: bad configuration, no router (one log line, no traceback)
 EXIT_ROLE_TAKEN = 4
 
 
@@ -202,18 +207,23 @@ def serve(
     profile: str = "robot",
     zenoh_overrides: dict[str, Any] | None = None,
     clock_kind: str = "wall",
+    wait_s: float | None = None,
 ) -> int:
-    """Run a node as the main thing of this process. Returns the process exit code."""
+    """Run a node as the main thing of this process. Returns the process exit code. `wait_s`: how
+    long to wait for the router (None: EZREAL_ROUTER_WAIT or shared.bus.ROUTER_WAIT_S)."""
     log = setup_logging(f"ezreal.{node.role}")
     stop = threading.Event()
     install_stop_signals(stop)
     conf = zenoh_config(profile, **(zenoh_overrides or {}))
     try:
-        with zenoh.open(conf) as session:
+        with open_session(conf, wait_s) as session:
             run_in_session(node, session, robot, stop, clock_kind, log)
     except RoleTaken as exc:
         log.error("refusing to start: %s", exc)
         return EXIT_ROLE_TAKEN
+    except (BusUnavailable, ConfigError) as exc:
+        log.error("%s/%s cannot start: %s", node.role, node.impl, exc)
+        return EXIT_USAGE
     except Exception:
         log.exception("%s/%s crashed", node.role, node.impl)
         return 1

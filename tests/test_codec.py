@@ -116,3 +116,98 @@ def test_nan_depth_rejected():
     payload = encode(m.DepthImage.model_construct(seq=0, depth=d, stamp=0.0, frame_id=""))
     with pytest.raises(DecodeError, match="NaN"):
         decode(payload, m.DepthImage)
+
+
+# --- images that lie, kinds that stay few, nothing kept alive (issue 13) ---------------------------
+
+def _jpeg(w: int = 64, h: int = 48) -> m.Image:
+    rgb = np.random.default_rng(0).integers(0, 255, (h, w, 3), dtype=np.uint8)
+    return m.Image.from_array(rgb, seq=1, stamp=0.0, jpeg_quality=80)
+
+
+def _as_image(data: bytes, w: int = 64, h: int = 48) -> bytes:
+    from shared.codec import pack
+
+    return pack("Image", 1, {"stamp": 0.0, "frame_id": "", "seq": 1, "width": w, "height": h, "encoding": "jpeg",
+                             "data": data})
+
+
+def test_jpeg_size_reads_the_frame_header_without_decoding():
+    img = _jpeg(64, 48)
+    assert m.jpeg_size(img.data) == (64, 48)
+    padded = img.data[:2] + b"\xff\xff" + img.data[2:]  # fill bytes before a marker are legal
+    assert m.jpeg_size(padded) == (64, 48)
+    assert m.jpeg_size(b"\xff\xd8") is None and m.jpeg_size(b"\xff\xd8\xff\xda\x00\x02") is None
+    rng = np.random.default_rng(1)
+    for _ in range(200):  # random bytes behind an SOI: no frame header, never an exception
+        m.jpeg_size(b"\xff\xd8" + rng.bytes(int(rng.integers(0, 200))))
+
+
+def test_a_jpeg_that_lies_is_rejected_by_the_codec_with_its_kind():
+    img = _jpeg()
+    lies = bytearray(img.data)
+    sof = lies.index(b"\xff\xc0")
+    lies[sof + 5:sof + 9] = b"\xff\xff\xff\xff"  # claims 65535 x 65535: the decoder would allocate 12 GB
+    cases = {b"\xff\xd8" + bytes(range(64)): "field <root>: jpeg_header",
+             bytes(lies): "field <root>: jpeg_size",
+             b"\x89PNG....": "field <root>: jpeg_soi"}
+    for data, kind in cases.items():
+        with pytest.raises(DecodeError) as exc:
+            decode(_as_image(data), m.Image)
+        assert exc.value.kind == kind, exc.value.reason
+    with pytest.raises(DecodeError) as exc:
+        decode(encode(m.Image.model_construct(seq=1, stamp=0.0, frame_id="", width=4, height=4, encoding="rgb8",
+                                              data=b"\x00" * 47)), m.Image)
+    assert exc.value.kind == "field <root>: rgb8_size" and "47 bytes" in exc.value.reason
+
+
+def test_jpeg_data_that_does_not_decode_raises_image_decode_error():
+    img = _jpeg()
+    cut = decode(_as_image(img.data[: len(img.data) // 3]), m.Image)  # the header is intact
+    with pytest.raises(m.ImageDecodeError) as exc:
+        cut.to_array()
+    assert exc.value.kind == "jpeg_decode"
+    assert isinstance(exc.value, ValueError)
+
+
+def test_random_bytes_fall_into_a_few_kinds():
+    """Health counts rejections by kind: a flood must be a handful of counters, not fifty reasons."""
+    rng = np.random.default_rng(2)
+    kinds = set()
+    for _ in range(2000):
+        try:
+            decode(rng.bytes(int(rng.integers(0, 64))), m.Odometry)
+        except DecodeError as exc:
+            kinds.add(exc.kind)
+    assert kinds <= {"not msgpack", "bad envelope", "wrong type", "schema version"}, kinds
+
+
+def test_a_rejected_payload_does_not_keep_the_callers_frame_alive():
+    """An array field's ValueError used to form a reference cycle with decode()'s frame: the bus
+    callback's sample and payload (or a re-ID query, unanswered until its timeout) stayed alive
+    until the cyclic GC ran."""
+    import gc
+    import weakref
+
+    from shared.codec import pack
+
+    bad = pack("DepthImage", 1, {"stamp": 0.0, "frame_id": "", "seq": 1, "depth": np.zeros((2, 2, 2), np.float32)})
+
+    class Sample:
+        pass
+
+    def callback(sample: Sample, payload: bytes) -> None:
+        try:
+            decode(payload, m.DepthImage)
+        except DecodeError:
+            pass
+
+    gc.disable()
+    try:
+        s = Sample()
+        ref = weakref.ref(s)
+        callback(s, bad)
+        del s
+        assert ref() is None
+    finally:
+        gc.enable()

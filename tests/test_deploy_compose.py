@@ -3,7 +3,9 @@
 Every service's command must be a real `ezreal` CLI entry whose options the real argument parser
 accepts (so a renamed option fails here, not on the robot), and the deployment essentials must be
 there: host networking, can0 access for the base driver, mounted certificates with an identity
-`ezreal certs generate` issues, a GPU reservation for remote perception.
+`ezreal certs generate` issues, a GPU reservation for remote perception, and health: the router
+healthy once its own listener's port accepts connections, each service once `ezreal status --role`
+finds it alive, and nothing started before the router is healthy.
 """
 
 from __future__ import annotations
@@ -17,7 +19,8 @@ import yaml
 
 from ezreal import tls
 from ezreal.commands.certs import IDENTITIES
-from shared.config import CONFIG_DIR
+from ezreal.common import UsageError
+from shared.config import CONFIG_DIR, load_json5
 
 ROOT = Path(__file__).resolve().parents[1]
 ROBOT_SERVICES = ("router", "base_driver", "perception", "memory", "planner")
@@ -82,8 +85,8 @@ def test_each_command_is_a_valid_cli_entry(compose, parser, name, capsys):
     assert argv and argv[0] == "ezreal", f"{name}: command must run the ezreal CLI, got {argv}"
     try:
         args = parser.parse_args(argv[1:])
-    except SystemExit as exc:
-        pytest.fail(f"{name}: `{' '.join(argv)}` rejected by the CLI (exit {exc.code}): {capsys.readouterr().err}")
+    except UsageError as exc:
+        pytest.fail(f"{name}: `{' '.join(argv)}` rejected by the CLI: {exc}")
     assert callable(getattr(args, "func", None)), name
     if args.command in ("router", "run"):
         profile = CONFIG_DIR / "zenoh" / f"{args.profile}.json5"
@@ -103,3 +106,49 @@ def test_dockerfile_builds_cpu_torch_then_the_project():
     assert text.index("torch==") < text.index("pip install --no-deps -e .")
     ignore = (ROOT / ".dockerignore").read_text().split()
     assert "certs/" in ignore and ".venv" in ignore  # keys and the dev venv never enter an image
+
+
+SERVICE_ROLES = {"base_driver": "base_driver", "perception": "perception", "memory": "memory",
+                 "planner": "planner", "perception-remote": "perception"}
+
+
+def test_router_healthcheck_probes_the_port_its_profile_listens_on(compose, parser):
+    router = compose["services"]["router"]
+    profile = parser.parse_args(argv_of(router)[1:]).profile
+    listen = load_json5(CONFIG_DIR / "zenoh" / f"{profile}.json5")["listen"]["endpoints"]
+    ports = {e.rsplit(":", 1)[1] for e in listen}
+    test = router["healthcheck"]["test"]
+    assert test[0] == "CMD", "exec form: no shell in the image's healthcheck"
+    assert any(re.search(rf"\b{p}\b", " ".join(test)) for p in ports), (test, ports)
+
+
+@pytest.mark.parametrize("name", sorted(SERVICE_ROLES))
+def test_service_healthcheck_is_ezreal_status_of_its_role(compose, parser, name):
+    svc = compose["services"][name]
+    check = svc["healthcheck"]
+    assert check["test"][0] == "CMD" and check["test"][1] == "ezreal", check["test"]
+    try:
+        args = parser.parse_args(check["test"][2:])
+    except UsageError as exc:
+        pytest.fail(f"{name}: healthcheck `{' '.join(check['test'])}` rejected by the CLI: {exc}")
+    assert args.command == "status" and args.check_role == SERVICE_ROLES[name], name
+    served = parser.parse_args(argv_of(svc)[1:])
+    # it asks the router the service itself talks to, over the same TLS profile
+    assert args.profile == served.profile, name
+    assert (args.connect or []) == (served.connect or []), name
+    assert tls.default_identity(args) in IDENTITIES
+    assert args.wait is not None and args.wait + args.timeout < _seconds(check["timeout"]), name
+    assert _seconds(check["start_period"]) >= 20, name
+
+
+def test_services_start_once_the_router_is_healthy(compose):
+    for name in ("base_driver", "perception", "memory", "planner"):
+        deps = compose["services"][name]["depends_on"]
+        assert isinstance(deps, dict), f"{name}: depends_on needs the long form to name a condition"
+        assert deps["router"]["condition"] == "service_healthy", name
+
+
+def _seconds(value: str) -> float:
+    m = re.fullmatch(r"(\d+(?:\.\d+)?)(ms|s|m)", value)
+    assert m, value
+    return float(m[1]) * {"ms": 1e-3, "s": 1.0, "m": 60.0}[m[2]]

@@ -69,22 +69,78 @@ def test_world_ray_uses_pose_and_extrinsics():
     assert math.degrees(math.atan2(d_left[1], d_left[0])) == pytest.approx(135.0)
 
 
-def test_config_defaults_and_overrides(tmp_path):
+def test_config_defaults_and_overrides(tmp_path, monkeypatch):
     from pydantic import BaseModel, ConfigDict, Field
+
+    import shared.config
 
     class Demo(BaseModel):
         model_config = ConfigDict(extra="forbid")
         rate_hz: float = Field(10.0, gt=0)
 
+    defaults = tmp_path / "defaults"
+    defaults.mkdir()
+    (defaults / "demo.json5").write_text("{ demo: { rate_hz: 10 } }")
+    monkeypatch.setattr(shared.config, "DEFAULTS_DIR", defaults)
     cfg = load_config(overrides=["demo.rate_hz=5"])
     assert section(cfg, "demo", Demo).rate_hz == 5
     with pytest.raises(ConfigError, match=r"demo\.rate_hz"):
         section(load_config(overrides=["demo.rate_hz=-1"]), "demo", Demo)
     with pytest.raises(ConfigError, match=r"demo\.typo"):
-        section(load_config(overrides=["demo.typo=1"]), "demo", Demo)
+        section({"demo": {"typo": 1}}, "demo", Demo)
     bad = tmp_path / "bad.json5"
     bad.write_text("{ demo: { rate_hz: ")
     with pytest.raises(ConfigError, match="JSON5"):
         load_config(bad)
     with pytest.raises(ConfigError, match=r"section\.key=value"):
         load_config(overrides=["nonsense"])
+
+
+@pytest.mark.parametrize(("override", "message"), [
+    ("nosection.key=3", r"--set nosection.key=3: unknown config section 'nosection' \(sections: base_driver, "),
+    ("planner.max_speed=0.8", r"config field planner\.max_speed: unknown key \(known in planner: .*follower"),
+    ("planner.grid.typo=1", r"config field planner\.grid\.typo: unknown key"),
+    ("perception.levels.0=[8,12]", r"config field perception\.levels is a value, not a section"),
+    ("memory.keyframes.anchor_level.x=1", r"memory\.keyframes\.anchor_level is a value"),
+])
+def test_set_rejects_unknown_sections_and_keys_naming_the_field(override, message):
+    """`--set nosection.key=3` was accepted silently, by every command (issue 13)."""
+    with pytest.raises(ConfigError, match=message):
+        load_config(overrides=[override])
+    with pytest.raises(ConfigError, match=message.replace(r"--set nosection.key=3: ", "")):
+        import os
+
+        os.environ["EZREAL_SET"] = override
+        try:
+            load_config()
+        finally:
+            del os.environ["EZREAL_SET"]
+
+
+def test_set_accepts_free_maps_and_every_key_of_the_defaults():
+    cfg = load_config(overrides=["perception.visibility.thresholds.hf:mine=[{r: 1.1, sigma: 0.01}]",
+                                 "perception.fills_view.score.hf=0.4", "memory.reid.min_consistency_by_encoder.hf=0.7",
+                                 "memory.keyframes.anchor_level=2", "perception.levels=[[8,12],[4,6],[2,3]]"])
+    assert cfg["perception"]["visibility"]["thresholds"]["hf:mine"] == [{"r": 1.1, "sigma": 0.01}]
+    assert cfg["memory"]["keyframes"]["anchor_level"] == 2
+    # every leaf of the defaults is a key --set takes
+    from shared.config import load_defaults
+
+    def leaves(d, path=()):
+        for k, v in d.items():
+            yield from leaves(v, (*path, k)) if isinstance(v, dict) and v else [(*path, k)]
+
+    load_config(overrides=[".".join(path) + "=null" for path in leaves(load_defaults())])
+
+
+def test_config_file_keys_are_checked_too(tmp_path):
+    f = tmp_path / "user.json5"
+    f.write_text("{ planner: { follower: { max_linear: 0.5 } }, perception: { visibility: { thresholds: "
+                 "{ hf: [{r: 1, sigma: 0}] } } } }")
+    assert load_config(f)["planner"]["follower"]["max_linear"] == 0.5
+    f.write_text("{ planer: { follower: { max_linear: 0.5 } } }")
+    with pytest.raises(ConfigError, match=r"config file .*user\.json5: unknown config section 'planer'"):
+        load_config(f)
+    f.write_text("{ planner: { folower: { max_linear: 0.5 } } }")
+    with pytest.raises(ConfigError, match=r"config field planner\.folower: unknown key"):
+        load_config(f)

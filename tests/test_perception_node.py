@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import time
 
 import numpy as np
 
@@ -135,5 +136,52 @@ def test_lockstep_waits_for_the_frames_own_odom_and_camera_model_and_answers_res
         again = targets.latest()
         assert again.seq == 0 and again.latency_ms == obs.latency_ms and node.counts["frames"] == 1
         assert again.target_boxes.shape == (16, 4) and again.image_size == (W, H)
+    finally:
+        bus.close()
+
+
+def test_jpeg_frames_that_do_not_decode_are_counted_not_fatal(graph):
+    """`ff d8` + 64 random bytes at 100 Hz ended perception within a second ("step failed 10 in a
+    row", issue 13). Now: each is a decode error under its reason, and the next good frame is answered."""
+    import zenoh
+
+    from shared import keys
+    from shared.codec import pack
+
+    node = build_node(_args(), load_config())
+    t = graph.start(node)
+    bus = Bus(graph.session(), "test", HealthCounters("t", "x"))
+    targets = bus.subscribe("perception/target", depth=8)
+    pubs = {s: bus.publisher(s) for s in ("camera/rgb", "camera/info", "camera/segmentation", "goal")}
+    raw = bus.session.declare_publisher(keys.stream("test", "camera/rgb"),
+                                        congestion_control=zenoh.CongestionControl.BLOCK)
+    try:
+        assert wait_for(lambda: all(p.has_subscribers() for p in pubs.values()), 15)
+        W, H = 64, 48
+        K = CameraIntrinsics.from_vfov(W, H, 60.0)
+        pubs["camera/info"].put(m.CameraInfo(width=W, height=H, K=tuple(K.K.ravel()),
+                                             T_base_camera=m.Pose.from_se3(camera_pose_in_base((0.25, 0.0, 0.55)))))
+        pubs["goal"].put(m.Goal(prompt="a red water tower", target_kind="water_tower"))
+        assert wait_for(lambda: node.ctx.health.extra.get("goal"), 10)
+        rgb = np.random.default_rng(0).integers(0, 255, (H, W, 3), dtype=np.uint8)
+        good = m.Image.from_array(rgb, seq=1, stamp=0.1, jpeg_quality=80)
+        rng = np.random.default_rng(1)
+        for i in range(20):  # the reported payload: rejected by the codec (no frame header)
+            raw.put(pack("Image", 1, {**good.model_dump(), "seq": i, "data": b"\xff\xd8" + rng.bytes(64)}))
+        reason = node.ctx.health.errors_by_reason
+        assert wait_for(lambda: reason.get("camera/rgb: field <root>: jpeg_header") == 20, 10), dict(reason)
+        cut = good.model_copy(update={"seq": 30, "data": good.data[: len(good.data) // 3]})
+        for i in range(12):  # a valid header over data that does not decode: the node's own check
+            pubs["camera/rgb"].put(cut.model_copy(update={"seq": 30 + i}))
+            assert wait_for(lambda n=i: reason.get("camera/rgb: jpeg_decode") == n + 1, 10), dict(reason)
+        assert node.counts["rejected_frames"] == 12 and node.counts["frames"] == 0
+        assert node.ctx.health.step_errors == 0 and t.error is None and t.thread.is_alive()
+        assert node.ctx.bus.errors_by_stream["camera/rgb"] == 32
+        labels = np.zeros((H, W), np.uint8)
+        labels[8:20, 4:12] = 7
+        pubs["camera/segmentation"].put(m.Segmentation(seq=50, stamp=0.5, labels=labels, classes=CLASSES))
+        time.sleep(0.1)
+        pubs["camera/rgb"].put(good.model_copy(update={"seq": 50, "stamp": 0.5}))
+        assert wait_for(lambda: any(o.seq == 50 for o in targets.drain()), 15)
     finally:
         bus.close()

@@ -117,3 +117,38 @@ def test_crashing_service_exits_instead_of_hanging(graph):
     assert proc.returncode == 1
     assert "crashed" in proc.stderr
     assert time.monotonic() - t0 < 30
+
+
+NO_ROUTER = """
+import sys
+from shared.runner import Node, serve
+class Idle(Node):
+    role = "idler"
+    def setup(self, ctx):
+        if sys.argv[2] == "config":
+            from shared.config import ConfigError
+            raise ConfigError("config field idler.x: not a number")
+    def step(self):
+        pass
+sys.exit(serve(Idle(), robot="test", profile="test", zenoh_overrides={"connect": [sys.argv[1]]}, wait_s=0.5))
+"""
+
+
+def test_a_service_without_a_router_exits_2_in_one_line():
+    """`ezreal run planner` with no router died in 1.3 s with a Zenoh traceback (issue 13)."""
+    from shared.testing import free_port
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    proc = subprocess.run([sys.executable, "-c", NO_ROUTER, endpoint, "-"], capture_output=True, text=True,
+                          timeout=60)
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert proc.returncode == 2 and len(lines) == 1, proc.stderr
+    assert "idler/default cannot start: no Zenoh router at" in lines[0] and "Traceback" not in proc.stderr
+
+
+def test_a_configuration_error_in_setup_exits_2_in_one_line(graph):
+    proc = subprocess.run([sys.executable, "-c", NO_ROUTER, graph.endpoint, "config"], capture_output=True,
+                          text=True, timeout=60)
+    errors = [ln for ln in proc.stderr.splitlines() if " E " in ln]
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+    assert len(errors) == 1 and "config field idler.x: not a number" in errors[0]

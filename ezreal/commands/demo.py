@@ -14,7 +14,7 @@ import json
 import sys
 from pathlib import Path
 
-from ezreal.common import add_config_arguments
+from ezreal.common import UsageError, add_config_arguments, nonblank
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -38,8 +38,16 @@ def register(sub: argparse._SubParsersAction) -> None:
 def _run(args: argparse.Namespace) -> int:
     from ezreal.episode_runner import EpisodeSpec, SystemFault, run_episode
     from ezreal.world_view import write_trajectory_png
+    from services.base_driver.sim.targets import TARGET_KINDS
+    from services.perception.encoders import check_name
+    from shared.config import load_config
 
-    spec = EpisodeSpec(seed=args.seed, scenario=args.scenario, prompt=args.prompt, target_kind=args.target,
+    prompt = nonblank("--prompt", args.prompt)
+    if args.target is not None and args.target not in TARGET_KINDS:
+        raise UsageError(f"--target {args.target!r}: not a target kind (known: {', '.join(sorted(TARGET_KINDS))})")
+    check_name(args.encoder)
+    load_config(args.config, args.overrides)  # a bad key fails here, not in five service logs
+    spec = EpisodeSpec(seed=args.seed, scenario=args.scenario, prompt=prompt, target_kind=args.target,
                        encoder=args.encoder, memory_impl=args.memory_impl, max_sim_time_s=args.max_sim_time,
                        config=args.config, overrides=args.overrides)
     tty = sys.stderr.isatty()

@@ -12,12 +12,11 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 from typing import Any
 
 import numpy as np
 
-from ezreal.common import add_config_arguments
+from ezreal.common import UsageError, add_config_arguments, nonblank
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -73,34 +72,37 @@ def run(args: argparse.Namespace) -> int:
 
     from services.perception.cli import apply_arguments
     from services.perception.config import load
-    from services.perception.encoders import make_encoder
+    from services.perception.encoders import check_name, make_encoder
     from services.perception.frames import load_frame, read_camera_info
     from services.perception.overlay import draw_overlay
     from services.perception.pipeline import Options, Pipeline
     from shared.config import load_config
     from shared.geometry import CameraIntrinsics
 
+    prompt_arg = nonblank("--prompt", args.prompt)
     pc = apply_arguments(load(load_config(args.config, args.overrides)), args)
+    check_name(pc.encoder)
     torch.set_num_threads(pc.torch_threads)
     cv2.setNumThreads(pc.torch_threads)
     try:
         frame = load_frame(args.image)
     except (FileNotFoundError, OSError, ValueError) as exc:
-        print(f"ezreal perceive: {exc}", file=sys.stderr)
-        return 2
+        raise UsageError(str(exc)) from None
     if frame.aux.labels is not None and not frame.aux.classes:
         frame.aux.classes = _sim_class_names()
     h, w = frame.rgb.shape[:2]
     if args.camera_info:
-        K = read_camera_info(args.camera_info)
+        try:
+            K = read_camera_info(args.camera_info)
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise UsageError(f"--camera-info {args.camera_info}: {exc}") from None
     elif frame.intrinsics is not None:
         K = frame.intrinsics
     else:
         K = CameraIntrinsics.from_vfov(w, h, pc.direction.default_vfov_deg)
-    prompt = args.prompt or _default_prompt(frame)
+    prompt = prompt_arg or _default_prompt(frame)
     if not prompt:
-        print("ezreal perceive: --prompt is required for a plain image", file=sys.stderr)
-        return 2
+        raise UsageError("--prompt is required for a plain image")
     pipe = Pipeline(make_encoder(pc.encoder, pc), Options.from_config(pc, pc.encoder, impl=pc.impl))
     res = pipe.run(frame.rgb, prompt, K, frame.aux)
     out: dict[str, Any] = {

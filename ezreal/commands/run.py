@@ -2,7 +2,8 @@
 
 Each role's package exposes services/<role>/cli.py with `add_arguments(parser)` and
 `build_node(args, cfg) -> Node`; this command adds the bus, config and clock options every service
-shares and hands the node to the runner.
+shares and hands the node to the runner. It waits `--wait` seconds for the router; what a user got
+wrong (no router, a bad configuration, an encoder that is not one) ends in one line and exit code 2.
 """
 
 from __future__ import annotations
@@ -36,11 +37,24 @@ def register(sub: argparse._SubParsersAction) -> None:
         p.set_defaults(func=_run, role_module=module)
 
 
+def _check_perception(args: argparse.Namespace, cfg: dict) -> None:
+    """The encoder name, before the node is built (which would only miss its thresholds)."""
+    from services.perception.encoders import check_name
+
+    check_name(args.encoder or cfg.get("perception", {}).get("encoder", "compact"))
+
+
+# Checks a role's own parser cannot make, run before anything is built or connected.
+PRECHECKS = {"perception": _check_perception}
+
+
 def _run(args: argparse.Namespace) -> int:
     from shared.config import load_config
     from shared.runner import serve
 
     cfg = load_config(args.config, args.overrides)
+    if args.role in PRECHECKS:
+        PRECHECKS[args.role](args, cfg)
     node = args.role_module.build_node(args, cfg)
     return serve(node, robot=args.robot, profile=args.profile, zenoh_overrides=zenoh_overrides(args),
-                 clock_kind=args.clock)
+                 clock_kind=args.clock, wait_s=args.wait)

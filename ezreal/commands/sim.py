@@ -13,7 +13,7 @@ import json
 import math
 from pathlib import Path
 
-from ezreal.common import add_config_arguments
+from ezreal.common import UsageError, add_config_arguments
 
 # One colour per class label (RGB), for seg.png; the legend on its right names them.
 SEG_COLOURS = [
@@ -88,14 +88,12 @@ def _snapshot(args: argparse.Namespace) -> int:
     from shared.config import load_config
 
     if args.target not in TARGET_KINDS:
-        print(f"ezreal sim snapshot: unknown target {args.target!r}; kinds: {', '.join(TARGET_KINDS)}")
-        return 2
+        raise UsageError(f"unknown target {args.target!r}; kinds: {', '.join(TARGET_KINDS)}")
     cfg = load_sim_config(load_config(args.config, args.overrides))
     try:
         spec = snapshot_world(args.seed, args.target, args.distance, args.bearing, cfg)
     except ValueError as exc:
-        print(f"ezreal sim snapshot: {exc}")
-        return 2
+        raise UsageError(str(exc)) from None
     with Simulator(spec, cfg) as sim:
         report = write_frame(sim, spec, cfg, Path(args.out), {"seed": args.seed})
     print(f"wrote {args.out}/rgb.png depth.npy seg.png labels.npy truth.json: {spec.target_kind} at "
@@ -159,11 +157,9 @@ def _replay(args: argparse.Namespace) -> int:
         result = json.loads((folder / "result.json").read_text())
         steps = json.loads((folder / "steps.json").read_text())
     except (OSError, ValueError) as exc:
-        print(f"ezreal sim replay: {folder} is not an episode folder (result.json + steps.json): {exc}")
-        return 2
+        raise UsageError(f"{folder} is not an episode folder (result.json + steps.json): {exc}") from None
     if not steps:
-        print(f"ezreal sim replay: {folder}/steps.json has no steps")
-        return 2
+        raise UsageError(f"{folder}/steps.json has no steps")
     step = min(steps, key=lambda s: abs(s["t"] - args.t))
     cfg = load_sim_config(load_config(args.config, args.overrides))
     spec = generate_world(result["seed"], result["scenario"], result["target_kind"], cfg)
@@ -177,9 +173,11 @@ def _replay(args: argparse.Namespace) -> int:
 
 
 def _world(args: argparse.Namespace) -> int:
-    from services.base_driver.sim import generate_world, load_sim_config
+    from services.base_driver.sim import TARGET_KINDS, generate_world, load_sim_config
     from shared.config import load_config
 
+    if args.target is not None and args.target not in TARGET_KINDS:
+        raise UsageError(f"unknown target {args.target!r}; kinds: {', '.join(TARGET_KINDS)}")
     cfg = load_sim_config(load_config(args.config, args.overrides))
     spec = generate_world(args.seed, args.scenario, args.target, cfg)
     s = spec.start_pose

@@ -15,8 +15,8 @@ from collections import deque
 
 from pydantic import ValidationError
 
-from ezreal.common import add_bus_arguments
-from ezreal.introspect import client_session, summarised
+from ezreal.common import add_bus_arguments, client_session
+from ezreal.introspect import summarised
 from shared import keys
 from shared.codec import DecodeError, decode
 from shared.streams import STREAMS
@@ -59,15 +59,15 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     p = tsub.add_parser("pub", help="publish a message given as JSON, validated by the stream's model",
                         description="Publish JSON validated by the stream's model. cmd_vel takes "
-                                    "{\"linear\": m/s, \"angular\": rad/s}; stamp defaults to now.")
+                                    "{\"linear\": m/s, \"angular\": rad/s}; stamp defaults to now. --wait S "
+                                    "bounds the wait for the router and then, again, the wait for a subscriber "
+                                    "(a message nobody hears is lost).")
     add_bus_arguments(p)
     p.add_argument("stream", type=_stream_arg, help="stream name, e.g. cmd_vel")
     p.add_argument("message", help='JSON object, e.g. \'{"linear": 0.5, "angular": 0.0}\'')
     p.add_argument("--rate", type=float, default=0.0, help="repeat at this rate in Hz (0 = publish once)")
     p.add_argument("--duration", type=float, default=0.0,
                    help="with --rate: stop after this many seconds (0 = until Ctrl-C)")
-    p.add_argument("--wait", type=float, default=2.0,
-                   help="seconds to wait for a subscriber before the first message (default %(default)s)")
     p.set_defaults(func=_pub)
 
 
@@ -166,15 +166,17 @@ def _pub(args: argparse.Namespace) -> int:
         for err in exc.errors():
             print(f"ezreal topic pub: field {'.'.join(map(str, err['loc']))}: {err['msg']}", file=sys.stderr)
         return 2
-    from shared.bus import Bus
+    from shared.bus import Bus, router_wait_s
     from shared.health import HealthCounters
 
     with client_session(args) as session:
         bus = Bus(session, args.robot, HealthCounters("cli", "topic-pub"))
         pub = bus.publisher(args.stream)
-        deadline = time.monotonic() + args.wait
+        deadline = time.monotonic() + router_wait_s(args.wait)
         while not pub.has_subscribers() and time.monotonic() < deadline:
             time.sleep(0.02)
+        if not pub.has_subscribers():
+            print(f"ezreal topic pub: no subscriber of {args.stream} yet; publishing anyway", file=sys.stderr)
         period = 1.0 / args.rate if args.rate > 0 else 0.0
         start = time.monotonic()
         n = 0

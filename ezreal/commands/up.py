@@ -4,7 +4,9 @@ up        start the supervisor in the background (router + services from a deplo
           config/deploy/<profile>.json5), wait until every service is alive, print the status.
 down      stop the supervisor: it SIGTERMs every service (SIGKILL after the grace period).
 swap      replace the running implementation of a role (e.g. `ezreal swap memory fixed-heading`)
-          while the rest keep running; the old one is stopped before the new one starts.
+          while the rest keep running; the old one is stopped before the new one starts. An unknown
+          implementation is refused before anything stops (exit 2); one that does not report alive
+          within --timeout is stopped and the old one started again (exit 1). Returns once done.
 supervise run the supervisor in the foreground (what `up` starts).
 """
 
@@ -19,6 +21,7 @@ import sys
 import time
 from pathlib import Path
 
+from ezreal.common import UsageError, add_wait_argument
 from ezreal.launch import service_env
 
 
@@ -58,7 +61,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--profile", default="sim", help="deploy profile used with `up` (default %(default)s)")
     p.add_argument("--robot", default=None, help="override the profile's robot name")
     p.add_argument("--router-endpoint", default=None, help="override the profile's router endpoint")
-    p.add_argument("--timeout", type=float, default=60.0, help="seconds to wait for the swap (default %(default)s)")
+    p.add_argument("--timeout", type=float, default=None, metavar="S",
+                   help="seconds the new implementation has to report alive before the old one is restored "
+                        "(default: the profile's restart.alive_timeout_s, 30)")
+    add_wait_argument(p)
     p.set_defaults(func=_swap)
 
 
@@ -203,6 +209,8 @@ def _down(args: argparse.Namespace) -> int:
     leftovers = []
     if status_file.exists():
         for name, s in json.loads(status_file.read_text()).get("services", {}).items():
+            if not isinstance(s.get("pid"), int):
+                continue  # never started
             try:
                 os.kill(s["pid"], 0)
                 os.killpg(s["pid"], signal.SIGKILL)
@@ -214,22 +222,36 @@ def _down(args: argparse.Namespace) -> int:
 
 
 def _swap(args: argparse.Namespace) -> int:
+    """Ask the supervisor; it validates again (with the profile's arguments) before it stops
+    anything. Exit 0 swapped, 1 rolled back or no supervisor, 2 refused."""
     import zenoh
 
-    from ezreal.supervisor import control_key
+    from ezreal.supervisor import SwapRejected, check_impl, control_key
+    from shared.bus import open_session
     from shared.testing import session_config
 
+    try:
+        check_impl(args.role, args.impl)
+    except SwapRejected as exc:
+        raise UsageError(str(exc)) from None
     prof = _profile(args)
-    with zenoh.open(session_config("client", [], [prof.router_endpoint])) as session:
-        replies = [r for r in session.get(control_key(prof.robot), payload=json.dumps(
-            {"cmd": "swap", "role": args.role, "impl": args.impl}), timeout=args.timeout) if r.ok is not None]
-    if not replies:
+    alive_s = args.timeout or prof.restart.alive_timeout_s
+    # stop the old (grace), start the new (alive_s); on failure the same again for the old one
+    budget = 2 * (alive_s + prof.restart.grace_s) + 15.0
+    request = json.dumps({"cmd": "swap", "role": args.role, "impl": args.impl, "timeout": alive_s})
+    reply = None
+    with open_session(session_config("client", [], [prof.router_endpoint]), args.wait) as session:
+        for r in session.get(control_key(prof.robot), payload=request, timeout=budget,
+                             consolidation=zenoh.ConsolidationMode.NONE):
+            if r.ok is not None:
+                reply = json.loads(r.ok.payload.to_bytes())
+                break
+    if reply is None:
         print(f"ezreal swap: no supervisor answered for robot {prof.robot!r} (is `ezreal up` running?)",
               file=sys.stderr)
         return 1
-    reply = json.loads(replies[0].ok.payload.to_bytes())
     if not reply.get("ok"):
         print(f"ezreal swap: {reply.get('error')}", file=sys.stderr)
-        return 1
+        return 2 if reply.get("rejected") else 1
     print(f"swapped {reply['role']}: {reply['from']} -> {reply['to']} (gap {reply['gap_s']} s)")
     return 0

@@ -26,6 +26,7 @@ Out: perception/saliency (every level, raw and fused) and perception/target (Tar
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections import OrderedDict
@@ -71,6 +72,8 @@ class PerceptionNode(Node):
     role = "perception"
     impl = "pyramid"
     period_s = 0.05
+    _info_seen: Any = None  # the camera/info message last checked (camera_model_problem)
+    _info_good: m.CameraInfo | None = None  # the newest one that passed
 
     def __init__(self, pc: PerceptionConfig, encoder_name: str | None = None, impl: str | None = None) -> None:
         self.pc = pc
@@ -107,7 +110,8 @@ class PerceptionNode(Node):
         self.lockstep = ctx.clock.kind == "sim"
         self.counts = {"frames": 0, "frames_without_goal": 0, "odom_fallback": 0, "no_odom": 0,
                        "no_depth_for_seq": 0, "no_seg_for_seq": 0, "failed_frames": 0, "default_intrinsics": 0,
-                       "lockstep_aux_timeouts": 0, "resent_frames": 0}
+                       "lockstep_aux_timeouts": 0, "resent_frames": 0,
+                       **dict.fromkeys(("rejected_frames", *_REJECTED.values(), "failed_saliency"), 0)}
         self.lockstep_missing: dict[str, int] = {}
         self._answer: tuple[tuple, list[tuple[Any, Any]]] | None = None  # (frame key, what went out)
         self._rlog = RateLimitedLog(ctx.log)
@@ -129,40 +133,113 @@ class PerceptionNode(Node):
         seq = int(img.seq)
         if self._resent(img, goal):
             return
+        rgb = self._decode(img)
+        if rgb is None:  # rejected and counted as a decode error: no frame to answer
+            return
         self.counts["frames"] += 1
         odom, depth, seg = self._wait_aux(seq)
-        rgb = img.to_array()
-        K, T_base_cam = self._camera(rgb.shape[1], rgb.shape[0])
+        camera = self._frame_camera(rgb)
+        if camera is None:
+            return
+        K, T_base_cam = camera
+        depth = self._fits(depth, "camera/depth", rgb, exact=False)
+        seg = self._fits(seg, "camera/segmentation", rgb, exact=True)
         T_world_base, frame_id = self._pose(odom)
         aux = FrameAux(labels=seg.labels if seg is not None else None,
                        classes=list(seg.classes) if seg is not None else [], target_kind=goal.target_kind)
         try:
             res = self.pipeline.run(rgb, goal.prompt, K, aux)
         except Exception as exc:
-            self.counts["failed_frames"] += 1
-            self._rlog.warning("pipeline", "frame %d: perception failed (%r); publishing 'occluded'", seq, exc)
-            blind = self._blind(img, goal, K, T_base_cam, T_world_base, frame_id, t0)
-            self._publish(img, goal, [(self.pub_target, blind)])
+            self._fail(img, goal, (K, T_base_cam, T_world_base, frame_id, t0), "pipeline", "perception failed", exc)
             return
-        d, bearing_world = self._world(K, T_base_cam, T_world_base, res.anchor_pixel)
-        dep = None
-        if depth is not None:
-            dep = self._depth(depth.depth, res, rgb.shape[1], rgb.shape[0])
-        latency = (time.perf_counter() - t0) * 1e3
         try:
+            d, bearing_world = self._world(K, T_base_cam, T_world_base, res.anchor_pixel)
+            dep = None
+            if depth is not None:
+                dep = self._depth(depth.depth, res, rgb.shape[1], rgb.shape[0])
+            latency = (time.perf_counter() - t0) * 1e3
             obs = self._observation(img, goal, res, d, bearing_world, T_world_base, frame_id, dep, latency)
-        except ValueError as exc:  # e.g. a non-finite statistic: never go silent in lockstep
-            self.counts["failed_frames"] += 1
-            self._rlog.warning("message", "frame %d: bad observation (%r); publishing 'occluded'", seq, exc)
-            blind = self._blind(img, goal, K, T_base_cam, T_world_base, frame_id, t0)
-            self._publish(img, goal, [(self.pub_target, blind)])
+        except Exception as exc:  # e.g. a non-finite statistic: never go silent in lockstep
+            self._fail(img, goal, (K, T_base_cam, T_world_base, frame_id, t0), "message", "bad observation", exc)
             return
         out: list[tuple[Any, Any]] = [(self.pub_target, obs)]
         if self.pub_saliency is not None:
-            out.append((self.pub_saliency, saliency_message(res, seq, img.stamp, goal.prompt)))
+            try:
+                out.append((self.pub_saliency, saliency_message(res, seq, img.stamp, goal.prompt)))
+            except Exception as exc:  # the scores are for display: the target still goes out
+                self.counts["failed_saliency"] += 1
+                self._rlog.warning("saliency", "frame %d: no saliency message (%r)", seq, exc)
         self._publish(img, goal, out)
         self.ctx.health.latency(latency)
         self.ctx.health.extra["last_timing_ms"] = {k: round(v, 2) for k, v in res.timing.items()}
+
+    # --- what a frame is checked against before it is processed ---------------------------------
+    def _decode(self, img: m.Image) -> np.ndarray | None:
+        """The frame's pixels, or None after counting it as a decode error of the image stream: a
+        JPEG whose data does not decode is as malformed as bytes that are not msgpack."""
+        try:
+            return img.to_array()
+        except m.ImageDecodeError as exc:
+            self._reject(self.pc.node.rgb_stream, exc.kind, f"frame {img.seq}: {exc.reason}")
+        except Exception as exc:
+            self._reject(self.pc.node.rgb_stream, type(exc).__name__, f"frame {img.seq}: {exc!r}")
+        return None
+
+    def _reject(self, stream: str, kind: str, detail: str) -> None:
+        """Count a message this node cannot use: node counts (rejected_frames, rejected_depth, ...)
+        and the bus's decode errors, so `ezreal status` shows it beside malformed payloads."""
+        key = _REJECTED.get(stream, "rejected_frames")
+        self.counts[key] = self.counts.get(key, 0) + 1
+        self.ctx.bus.reject(stream, kind, detail)
+
+    def _checked_info(self) -> m.CameraInfo | None:
+        """The newest camera model that makes sense on its own (checked once per message: a bad one
+        is counted once, on camera/info, and the last good one stays in use)."""
+        info = self.info.latest()
+        if info is None or info is self._info_seen:
+            return self._info_good
+        self._info_seen = info
+        problem = camera_model_problem(info)
+        if problem is None:
+            self._info_good = info
+        else:
+            self._reject("camera/info", f"camera model: {problem[0]}", problem[1])
+        return self._info_good
+
+    def _frame_camera(self, rgb: np.ndarray) -> tuple[CameraIntrinsics, SE3] | None:
+        """K and the camera pose for this frame, or None (counted) when the frame's shape cannot be
+        the camera model's: a resized stream keeps the aspect ratio, another camera does not."""
+        h, w = rgb.shape[:2]
+        info = self._checked_info()
+        if info is not None and not _same_aspect((info.width, info.height), (w, h)):
+            self._reject(self.pc.node.rgb_stream, "size: not the camera model's aspect",
+                         f"frame {w}x{h} does not fit the camera model's {info.width}x{info.height}")
+            return None
+        return self._camera(w, h, info)
+
+    def _fits(self, aux: Any, stream: str, rgb: np.ndarray, *, exact: bool) -> Any:
+        """`aux` (the frame's depth or segmentation) if its shape fits the frame, else None after
+        counting it on its stream: a depth of another aspect would be read at the wrong pixels."""
+        if aux is None:
+            return None
+        shape = aux.depth.shape if stream == "camera/depth" else aux.labels.shape
+        h, w = rgb.shape[:2]
+        if (shape == (h, w)) if exact else _same_aspect((shape[1], shape[0]), (w, h)):
+            return aux
+        self._reject(stream, "size: does not fit the frame", f"{stream} {shape[1]}x{shape[0]} for a {w}x{h} frame")
+        return None
+
+    def _fail(self, img: m.Image, goal: m.Goal, where: tuple, key: str, what: str, exc: Exception) -> None:
+        """A frame that cannot be processed: counted, and answered 'occluded' (a lockstep planner
+        waits for it); if not even that can be built, counted and logged, never raised."""
+        self.counts["failed_frames"] += 1
+        self._rlog.warning(key, "frame %d: %s (%r); publishing 'occluded'", img.seq, what, exc)
+        try:
+            blind = self._blind(img, goal, *where)
+        except Exception as exc2:
+            self._rlog.warning("blind", "frame %d: no 'occluded' observation either (%r)", img.seq, exc2)
+            return
+        self._publish(img, goal, [(self.pub_target, blind)])
 
     def _observation(self, img: m.Image, goal: m.Goal, res: Result, d: np.ndarray, bearing_world: float,
                      T_world_base: SE3, frame_id: str, dep: float | None, latency: float) -> m.TargetObservation:
@@ -246,8 +323,7 @@ class PerceptionNode(Node):
             self.counts["no_seg_for_seq"] += 1
         return odom, depth, seg
 
-    def _camera(self, width: int, height: int) -> tuple[CameraIntrinsics, SE3]:
-        info: m.CameraInfo | None = self.info.latest()
+    def _camera(self, width: int, height: int, info: m.CameraInfo | None) -> tuple[CameraIntrinsics, SE3]:
         if info is not None:
             K = CameraIntrinsics.from_matrix(np.asarray(info.K), info.width, info.height)
             if (info.width, info.height) != (width, height):  # same camera, resized stream
@@ -288,6 +364,36 @@ class PerceptionNode(Node):
             encoder=self.encoder_name, robot_pose=m.Pose.from_se3(T_world_base),
             latency_ms=(time.perf_counter() - t0) * 1e3,
         )
+
+
+# The node count of each auxiliary stream's unusable messages (frames themselves: rejected_frames).
+_REJECTED = {"camera/depth": "rejected_depth", "camera/segmentation": "rejected_segmentation",
+             "camera/info": "rejected_camera_info"}
+# A frame, a depth image or a camera model of the same camera may differ in resolution (a resized
+# stream) but not in aspect ratio by more than this (relative): past it they are not the same view.
+ASPECT_TOLERANCE = 0.05
+# Camera models whose field of view lies outside this range (deg) are not cameras, just numbers that
+# turn every ray into inf/NaN further on.
+FOV_RANGE_DEG = (1.0, 179.0)
+
+
+def _same_aspect(a: tuple[int, int], b: tuple[int, int]) -> bool:
+    ra, rb = a[0] / a[1], b[0] / b[1]
+    return abs(ra - rb) <= ASPECT_TOLERANCE * rb
+
+
+def camera_model_problem(info: m.CameraInfo) -> tuple[str, str] | None:
+    """(kind, detail) of what makes a camera model unusable, or None: the principal point must lie
+    in the image and both fields of view in FOV_RANGE_DEG (the wire format only checks f > 0)."""
+    fx, cx, fy, cy = info.K[0], info.K[2], info.K[4], info.K[5]
+    if not (0.0 <= cx <= info.width and 0.0 <= cy <= info.height):
+        return "principal point outside the image", f"cx={cx:.4g} cy={cy:.4g} for {info.width}x{info.height}"
+    lo, hi = (math.radians(a) for a in FOV_RANGE_DEG)
+    for name, f, side in (("horizontal", fx, info.width), ("vertical", fy, info.height)):
+        fov = 2.0 * math.atan2(side / 2.0, f)
+        if not lo <= fov <= hi:
+            return "field of view out of range", f"{name} field of view {math.degrees(fov):.4g} deg (f={f:.4g})"
+    return None
 
 
 def saliency_message(res: Result, seq: int, stamp: float, prompt: str) -> m.Saliency:

@@ -407,7 +407,13 @@ class PlannerNode(Node):
         if out.path is not None and len(out.path) >= 2:
             n = self.cfg.node.publish_path_points
             idx = np.unique(np.linspace(0, len(out.path) - 1, min(n, len(out.path))).round().astype(int))
-            path = out.path[idx].astype(np.float32)
+            with np.errstate(over="ignore"):
+                path = out.path[idx].astype(np.float32)
+            if not np.isfinite(path).all():
+                # a goal out of float32's range (an input at 1e300 m, tests/test_fuzz_bus.py): the state
+                # still goes out, without the path, rather than failing the step
+                self.stats["unpublishable_paths"] = self.stats.get("unpublishable_paths", 0) + 1
+                path = None
         self.pub_state.put(m.PlannerState(
             stamp=now, frame_id="odom", seq=seq, state=out.state, reason=out.reason[:300],
             frontier=out.frontier, goal=out.goal, path=path, frontiers_searched=fsm.frontiers_searched))
