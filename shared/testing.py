@@ -8,7 +8,11 @@ thread, as the real process would, so integration tests exercise the same code p
 from __future__ import annotations
 
 import json
+import os
+import shutil
 import socket
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -103,3 +107,21 @@ def wait_for(predicate: Callable[[], bool], timeout: float = 10.0, interval: flo
             return True
         time.sleep(interval)
     return predicate()
+
+
+def netns_unavailable(prefix: str = "ezr-probe") -> str | None:
+    """Why network namespaces (`ip netns`, the two-host harness and the fail-safe bench's cut
+    link) cannot be made here, or None when they can: tried, not guessed (a container may be root
+    and still be refused)."""
+    if not sys.platform.startswith("linux"):
+        return "network namespaces need Linux"
+    if os.geteuid() != 0:
+        return "needs root to create network namespaces (ip netns)"
+    if shutil.which("ip") is None:
+        return "iproute2 `ip` is not installed"
+    probe = f"{prefix}-{os.getpid()}"
+    r = subprocess.run(["ip", "netns", "add", probe], capture_output=True, text=True)
+    if r.returncode != 0:
+        return f"`ip netns add` failed: {r.stderr.strip()}"
+    subprocess.run(["ip", "netns", "del", probe], capture_output=True)
+    return None

@@ -24,7 +24,6 @@ import json
 import os
 import random
 import re
-import shutil
 import signal
 import subprocess
 import sys
@@ -33,6 +32,8 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from shared.testing import netns_unavailable
+
 ROOT = Path(__file__).resolve().parents[1]
 PROBE = str(Path(__file__).with_name("netns_probe.py"))
 ROUTER_PORT = 7448
@@ -40,18 +41,7 @@ ROUTER_PORT = 7448
 
 def unavailable_reason() -> str | None:
     """Why the namespace harness cannot run here (None when it can)."""
-    if not sys.platform.startswith("linux"):
-        return "network namespaces need Linux"
-    if os.geteuid() != 0:
-        return "needs root to create network namespaces (ip netns)"
-    if shutil.which("ip") is None:
-        return "iproute2 `ip` is not installed"
-    probe = f"ezr-probe-{os.getpid()}"
-    r = subprocess.run(["ip", "netns", "add", probe], capture_output=True, text=True)
-    if r.returncode != 0:
-        return f"`ip netns add` failed: {r.stderr.strip()}"
-    subprocess.run(["ip", "netns", "del", probe], capture_output=True)
-    return None
+    return netns_unavailable("ezr-probe")
 
 
 def _ip(*args: str, check: bool = True) -> subprocess.CompletedProcess:

@@ -178,18 +178,9 @@ class Loopback:
 
 def netns_unavailable() -> str | None:
     """Why the namespace topology cannot run here (None when it can)."""
-    if not sys.platform.startswith("linux"):
-        return "network namespaces need Linux"
-    if os.geteuid() != 0:
-        return "needs root for ip netns"
-    if shutil.which("ip") is None:
-        return "iproute2 `ip` is not installed"
-    probe = f"ezr-fsp-{os.getpid()}"
-    r = subprocess.run(["ip", "netns", "add", probe], capture_output=True, text=True)
-    if r.returncode != 0:
-        return f"`ip netns add` failed: {r.stderr.strip()}"
-    subprocess.run(["ip", "netns", "del", probe], capture_output=True)
-    return None
+    from shared.testing import netns_unavailable as probe
+
+    return probe("ezr-fsp")
 
 
 class Netns:
