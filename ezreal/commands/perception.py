@@ -193,13 +193,17 @@ def _calibrate(args: argparse.Namespace) -> int:
                   config_snippet=calibration.json5_snippet(kind, report),
                   frames=[{**s.meta, "r": np.round(s.r, 4).tolist(), "sigma": np.round(s.sigma, 5).tolist()}
                           for s in samples])
-    out = Path(args.out or f"{OUT_DIR}/calibration_{kind}.json")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(report, indent=2))
-    out.with_suffix(".md").write_text(_markdown(report))
-    print(_markdown(report))
-    print(f"report: {out} (+ .md)")
+    _write_report(Path(args.out or f"{OUT_DIR}/calibration_{kind}.json"), report, _markdown(report))
     return 0
+
+
+def _write_report(out: Path, report: dict[str, Any], markdown: str) -> None:
+    """A calibration's JSON report, its markdown twin beside it, and the markdown on stdout."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(report, indent=1))
+    out.with_suffix(".md").write_text(markdown)
+    print(markdown)
+    print(f"report: {out} (+ .md)")
 
 
 def _cached(render: Any, item: dict[str, Any], folder: str | None) -> dict[str, Any]:
@@ -378,11 +382,7 @@ def _calibrate_reid(args: argparse.Namespace) -> int:
                        f"--seed {args.seed} --rule {args.rule}" + (f" --max-far {args.max_far}" if args.rule == "far"
                                                                   else ""),
             "queries": [{**q.meta, "class": q.kind, "positive": q.positive} for q in queries["target"]]}
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(full, indent=1))
-    out.with_suffix(".md").write_text(_reid_markdown(full))
-    print(_reid_markdown(full))
-    print(f"report: {out} (+ .md)")
+    _write_report(out, full, _reid_markdown(full))
     return 0
 
 
