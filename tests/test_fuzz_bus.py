@@ -346,9 +346,18 @@ def rig(graph, tmp_path):
     r = Rig(graph, tmp_path)
     try:
         assert wait_for(r.ready, 30), "services did not come up"
-        r.typed["camera/info"].put(camera_info())
-        r.typed["goal"].put(m.Goal(prompt=PROMPT, episode_id="fuzz", target_kind="water_tower"))
-        assert wait_for(lambda: all(n.ctx.health.extra.get("goal") for n in r.nodes.values()), 15)
+        goal = m.Goal(prompt=PROMPT, episode_id="fuzz", target_kind="water_tower")
+
+        def held() -> bool:
+            # A message put before every subscriber has matched is lost: re-send until all hold it,
+            # as the episode runner does.
+            if all(n.ctx.health.extra.get("goal") for n in r.nodes.values()):
+                return True
+            r.typed["camera/info"].put(camera_info())
+            r.typed["goal"].put(goal)
+            return False
+
+        assert wait_for(held, 30, interval=0.25), "the services did not take the goal"
         yield r
     finally:
         r.close()
