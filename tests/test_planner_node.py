@@ -214,6 +214,18 @@ def test_reid_query(graph, verdict):
         queryable.undeclare()
 
 
+def fake_reid_memory(graph, verdict: bool, asked: list):
+    """memory's re-ID queryable as the planner sees it: records each request, answers one verdict
+    against a non-empty committed reference (so the verdict counts)."""
+    def answer(q):
+        asked.append(decode(q.payload.to_bytes(), m.ReidRequest))
+        q.reply(q.key_expr, encode(m.ReidReply(
+            verdicts=[m.ReidVerdict(consistency=0.9, prompt_score=0.3, is_target=verdict)], keyframe_count=2,
+            reference_count=2)))
+
+    return graph.session().declare_queryable(keys.reid("test"), answer)
+
+
 @pytest.mark.parametrize("verdict", [True, False])
 def test_active_search_reacquires_only_on_reid(graph, verdict):
     """In ACTIVE_SEARCH a visible frame is sent to memory; only a positive verdict resumes PURSUE."""
@@ -225,16 +237,8 @@ def test_active_search_reacquires_only_on_reid(graph, verdict):
     f.commit_goal((5.0, 0.0), 0.0, SE2())
     f.update(FsmInput(now=0.05, pose=SE2(4.0, 0.0), target=TargetView("occluded", 0.0), heading=HeadingView(0.0)))
     assert f.state == "ACTIVE_SEARCH"
-    memory = graph.session()
-    asked = []
-
-    def answer(q):
-        asked.append(decode(q.payload.to_bytes(), m.ReidRequest))
-        q.reply(q.key_expr, encode(m.ReidReply(
-            verdicts=[m.ReidVerdict(consistency=0.9, prompt_score=0.3, is_target=verdict)], keyframe_count=2,
-            reference_count=2)))
-
-    queryable = memory.declare_queryable(keys.reid("test"), answer)
+    asked: list[m.ReidRequest] = []
+    queryable = fake_reid_memory(graph, verdict, asked)
     graph.start(node, robot="test", clock_kind="sim")
     d = Driver(graph)
     assert wait_for(d.connected)
@@ -319,16 +323,8 @@ def test_arrival_depth_from_own_frame_and_reid_reference(graph, case):
     tiles hold an arch's wall (60 %) with the library 42 m behind it, and perception read the wall;
     the planner reads the library and does not arrive."""
     node = PlannerNode(config(lockstep_input_timeout_s=5.0))
-    memory = graph.session()
     asked: list[m.ReidRequest] = []
-
-    def answer(q):
-        asked.append(decode(q.payload.to_bytes(), m.ReidRequest))
-        q.reply(q.key_expr, encode(m.ReidReply(
-            verdicts=[m.ReidVerdict(consistency=0.9, prompt_score=0.3, is_target=True)], keyframe_count=4,
-            reference_count=4)))
-
-    queryable = memory.declare_queryable(keys.reid("test"), answer)
+    queryable = fake_reid_memory(graph, True, asked)
     graph.start(node, robot="test", clock_kind="sim")
     d = Driver(graph)
     assert wait_for(d.connected)
