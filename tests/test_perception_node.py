@@ -7,6 +7,7 @@ import math
 import time
 
 import numpy as np
+import pytest
 
 from services.perception.cli import apply_arguments, build_node
 from services.perception.config import load
@@ -88,6 +89,23 @@ def test_cli_flags_map_to_config():
                                                     no_amplification=True, no_fusion=True))
     assert pc.encoder == "compact" and pc.impl == "whole-image" and pc.direction.refined
     assert not pc.fusion.amplification and not pc.fusion.hierarchical
+
+
+def test_direction_flags_choose_the_rule_and_no_flag_keeps_the_config():
+    """The refined direction is the shipped default; --centre-direction must be able to turn it off
+    (with a store_true flag only, the paper's rule could no longer be selected from the command line)."""
+    from services.perception.cli import add_pipeline_arguments
+
+    parser = argparse.ArgumentParser()
+    add_pipeline_arguments(parser)
+    pc = load(load_config())
+    assert pc.direction.refined
+    assert apply_arguments(pc, parser.parse_args([])).direction.refined
+    assert not apply_arguments(pc, parser.parse_args(["--centre-direction"])).direction.refined
+    off = load(load_config(overrides=["perception.direction.refined=false"]))
+    assert apply_arguments(off, parser.parse_args(["--refined-direction"])).direction.refined
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--refined-direction", "--centre-direction"])
 
 
 def test_lockstep_waits_for_the_frames_own_odom_and_camera_model_and_answers_resent_frames_from_cache(graph):

@@ -1,7 +1,7 @@
 """Perception: tile pyramid + CLIP-style encoder -> target direction, visibility (method §1-4).
 
 `ezreal run perception [--encoder compact|oracle|hf:FOLDER] [--impl pyramid|whole-image]
-[--refined-direction] [--no-amplification] [--no-fusion]` runs the node; the same options drive
+[--refined-direction | --centre-direction] [--no-amplification] [--no-fusion]` runs the node; the same options drive
 `ezreal perceive` on single images.
 """
 
@@ -22,9 +22,13 @@ def add_pipeline_arguments(parser: argparse.ArgumentParser | argparse._ArgumentG
     parser.add_argument("--impl", choices=["pyramid", "whole-image"], default=None,
                         help="pyramid = the method; whole-image = the no-pyramid ablation, coarse tiles only "
                              "(default: perception.impl)")
-    parser.add_argument("--refined-direction", action="store_true", default=None,
-                        help="extension: direction from the saliency-weighted centroid of the fine tiles "
-                             "under the anchor instead of its centre")
+    direction = parser.add_mutually_exclusive_group()
+    direction.add_argument("--refined-direction", dest="refined_direction", action="store_const", const=True,
+                           default=None,
+                           help="extension (the default, perception.direction.refined): direction from the "
+                                "saliency-weighted centroid of the fine tiles under the anchor")
+    direction.add_argument("--centre-direction", dest="refined_direction", action="store_const", const=False,
+                           help="the paper's rule: direction from the anchor tile's centre")
     parser.add_argument("--no-amplification", action="store_true",
                         help="ablation: beta = 1 in the fusion")
     parser.add_argument("--no-fusion", action="store_true",
@@ -43,8 +47,8 @@ def apply_arguments(pc: PerceptionConfig, args: argparse.Namespace) -> Perceptio
         "amplification": pc.fusion.amplification and not getattr(args, "no_amplification", False),
         "hierarchical": pc.fusion.hierarchical and not getattr(args, "no_fusion", False),
     })
-    direction = pc.direction.model_copy(
-        update={"refined": True} if getattr(args, "refined_direction", None) else {})
+    refined = getattr(args, "refined_direction", None)
+    direction = pc.direction.model_copy(update={} if refined is None else {"refined": bool(refined)})
     return pc.model_copy(update={"fusion": fusion, "direction": direction})
 
 

@@ -58,7 +58,7 @@ class VisibilityConfig(_Strict):
 
 
 class DirectionConfig(_Strict):
-    refined: bool = False
+    refined: bool = True
     default_vfov_deg: float = Field(default=60.0, ge=1.0, lt=179.0)
 
 

@@ -8,7 +8,7 @@ implemented once in shared.geometry.world_ray. The bearing the planner uses is t
 world frame. This is the full pinhole model: it uses the row, the principal point and any camera
 tilt, unlike the released code's linear-in-column shortcut ((j + 0.5) / cols - 0.5) * hFOV.
 
-Extension (off in the paper-faithful config, `direction.refined`): the refined pixel is the
+Extension (on by default, `direction.refined`; `--centre-direction` is the paper's rule): the refined pixel is the
 saliency-weighted centroid of the fine tiles under the anchor: their centres weighted by their raw
 fine scores minus the block's minimum (so a uniform floor, e.g. CLIP's ~0.2 cosine everywhere, does
 not drag the centroid back to the tile centre; uniform weights if the block is flat). Same compute,
