@@ -203,3 +203,38 @@ def test_jpeg_frames_that_do_not_decode_are_counted_not_fatal(graph):
         assert wait_for(lambda: any(o.seq == 50 for o in targets.drain()), 15)
     finally:
         bus.close()
+
+
+def test_a_goal_the_encoder_cannot_ground_is_answered_occluded_and_reported_until_one_it_can(graph):
+    """A closed-vocabulary encoder asked for "a purple elephant" used to score the words it had
+    ("a") and report a made-up target. Now every frame is answered 'occluded' (the planner still
+    gets its observation), counted, and the reason is in health until a groundable goal arrives."""
+    node = build_node(_args(encoder="compact"), load_config(overrides=["perception.node.use_depth=false"]))
+    t = graph.start(node)
+    bus = Bus(graph.session(), "test", HealthCounters("t", "x"))
+    targets = bus.subscribe("perception/target", depth=8)
+    pubs = {s: bus.publisher(s) for s in ("camera/rgb", "camera/info", "goal")}
+    try:
+        assert wait_for(lambda: all(p.has_subscribers() for p in pubs.values()), 15)
+        W, H = 160, 120
+        K = CameraIntrinsics.from_vfov(W, H, 60.0)
+        pubs["camera/info"].put(m.CameraInfo(width=W, height=H, K=tuple(K.K.ravel()),
+                                             T_base_camera=m.Pose.from_se3(camera_pose_in_base((0.25, 0.0, 0.55)))))
+        rgb = np.random.default_rng(0).integers(0, 255, (H, W, 3), dtype=np.uint8)
+        pubs["goal"].put(m.Goal(prompt="a purple elephant"))
+        assert wait_for(lambda: node.ctx.health.extra.get("goal") == "a purple elephant", 10)
+        for seq in (1, 2):
+            pubs["camera/rgb"].put(m.Image.from_array(rgb, seq=seq, stamp=0.1 * seq))
+            assert wait_for(lambda s=seq: any(o.seq == s for o in targets.drain()), 15), t.error
+            assert targets.latest().visibility == "occluded"
+        assert node.counts["ungroundable_frames"] == 2 and node.counts["failed_frames"] == 0
+        err = node.ctx.health.extra["goal_error"]
+        assert "'purple'" in err and "a red water tower" in err
+        pubs["goal"].put(m.Goal(prompt="a statue"))
+        assert wait_for(lambda: node.ctx.health.extra.get("goal") == "a statue", 10)
+        pubs["camera/rgb"].put(m.Image.from_array(rgb, seq=3, stamp=0.3))
+        assert wait_for(lambda: any(o.seq == 3 for o in targets.drain()), 15), t.error
+        assert "goal_error" not in node.ctx.health.extra and node.counts["ungroundable_frames"] == 2
+        assert node.ctx.health.step_errors == 0 and t.thread.is_alive()
+    finally:
+        bus.close()

@@ -73,6 +73,7 @@ def run(args: argparse.Namespace) -> int:
     from services.perception.cli import apply_arguments
     from services.perception.config import load
     from services.perception.encoders import check_name, make_encoder
+    from services.perception.encoders.base import UngroundablePrompt
     from services.perception.frames import load_frame, read_camera_info
     from services.perception.overlay import draw_overlay
     from services.perception.pipeline import Options, Pipeline
@@ -104,7 +105,10 @@ def run(args: argparse.Namespace) -> int:
     if not prompt:
         raise UsageError("--prompt is required for a plain image")
     pipe = Pipeline(make_encoder(pc.encoder, pc), Options.from_config(pc, pc.encoder, impl=pc.impl))
-    res = pipe.run(frame.rgb, prompt, K, frame.aux)
+    try:
+        res = pipe.run(frame.rgb, prompt, K, frame.aux)
+    except UngroundablePrompt as exc:
+        raise UsageError(f"--prompt: {exc}") from None
     out: dict[str, Any] = {
         "image": str(args.image), "prompt": prompt, "encoder": pipe.encoder.name, "impl": pc.impl,
         "bearing_deg": math.degrees(res.bearing_camera), "visibility": res.visibility,

@@ -84,6 +84,13 @@ def merge(services: list[dict], supervisor: dict | None) -> tuple[list[dict], li
     return services, down
 
 
+def problems(services: list[dict]) -> list[str]:
+    """One line per service that holds a goal it cannot act on (health.extra.goal_error: e.g. a
+    prompt the perception encoder cannot ground), so the table is not the only thing a user sees."""
+    return [f"{e['role']}: goal rejected: {err}" for e in services
+            if (err := ((e.get("health") or {}).get("extra") or {}).get("goal_error"))]
+
+
 def _run(args: argparse.Namespace) -> int:
     role = args.check_role or "*"
     with client_session(args) as session:
@@ -113,6 +120,8 @@ def _run(args: argparse.Namespace) -> int:
               f"{h.get('uptime_s', 0):>8.1f} {h.get('msgs_in', 0):>8} {hz_in:>7.1f} {h.get('msgs_out', 0):>8} "
               f"{hz_out:>7.1f} {h.get('drops', 0):>6} {h.get('decode_errors', 0):>5} "
               f"{h.get('loop_period_ms', 0):>8.1f} {h.get('latency_ms', 0):>8.1f}")
+    for line in problems(services):
+        print(line)
     for d in down:
         exit_ = f"last exit {d['last_exit']}" if d.get("last_exit") is not None else ""
         print(f"{d['role']:<12} {d['impl']:<14} {d['state']:<13} {d['restarts']:>8}   {exit_}  log {d['log']}")

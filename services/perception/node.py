@@ -18,8 +18,11 @@ Out: perception/saliency (every level, raw and fused) and perception/target (Tar
   already computed for it (resent_frames), never computed twice.
 - Every image that arrives while a goal is set gets exactly one perception/target (lockstep: the
   simulator waits for the planner, which waits for perception). A frame that cannot be processed
-  (e.g. a prompt the compact encoder has no word for) yields an "occluded" observation, logged and
-  counted, never silence. With no goal yet the frame is only counted.
+  yields an "occluded" observation, logged and counted, never silence. A goal whose prompt the
+  encoder cannot ground (a closed vocabulary: "a purple elephant" to the compact encoder) is one of
+  them: its frames count as ungroundable_frames, and the reason, with the prompts the encoder knows,
+  is in health.extra.goal_error (shown by `ezreal status`) until a goal it can ground arrives. With
+  no goal yet the frame is only counted.
 - Encoder weights load lazily in setup(), with torch/OpenCV threads from the config.
 """
 
@@ -36,7 +39,7 @@ import numpy as np
 
 from services.perception.config import PerceptionConfig
 from services.perception.encoders import make_encoder
-from services.perception.encoders.base import FrameAux
+from services.perception.encoders.base import FrameAux, UngroundablePrompt
 from services.perception.pipeline import Options, Pipeline, Result, depth_at
 from shared import messages as m
 from shared.geometry import SE3, CameraIntrinsics, camera_pose_in_base, world_ray, yaw_of
@@ -110,7 +113,7 @@ class PerceptionNode(Node):
         self.lockstep = ctx.clock.kind == "sim"
         self.counts = {"frames": 0, "frames_without_goal": 0, "odom_fallback": 0, "no_odom": 0,
                        "no_depth_for_seq": 0, "no_seg_for_seq": 0, "failed_frames": 0, "default_intrinsics": 0,
-                       "lockstep_aux_timeouts": 0, "resent_frames": 0,
+                       "lockstep_aux_timeouts": 0, "resent_frames": 0, "ungroundable_frames": 0,
                        **dict.fromkeys(("rejected_frames", *_REJECTED.values(), "failed_saliency"), 0)}
         self.lockstep_missing: dict[str, int] = {}
         self._answer: tuple[tuple, list[tuple[Any, Any]]] | None = None  # (frame key, what went out)
@@ -149,6 +152,9 @@ class PerceptionNode(Node):
                        classes=list(seg.classes) if seg is not None else [], target_kind=goal.target_kind)
         try:
             res = self.pipeline.run(rgb, goal.prompt, K, aux)
+        except UngroundablePrompt as exc:
+            self._ungroundable(img, goal, (K, T_base_cam, T_world_base, frame_id, t0), exc)
+            return
         except Exception as exc:
             self._fail(img, goal, (K, T_base_cam, T_world_base, frame_id, t0), "pipeline", "perception failed", exc)
             return
@@ -162,6 +168,7 @@ class PerceptionNode(Node):
         except Exception as exc:  # e.g. a non-finite statistic: never go silent in lockstep
             self._fail(img, goal, (K, T_base_cam, T_world_base, frame_id, t0), "message", "bad observation", exc)
             return
+        self.ctx.health.extra.pop("goal_error", None)
         out: list[tuple[Any, Any]] = [(self.pub_target, obs)]
         if self.pub_saliency is not None:
             try:
@@ -234,6 +241,20 @@ class PerceptionNode(Node):
         waits for it); if not even that can be built, counted and logged, never raised."""
         self.counts["failed_frames"] += 1
         self._rlog.warning(key, "frame %d: %s (%r); publishing 'occluded'", img.seq, what, exc)
+        try:
+            blind = self._blind(img, goal, *where)
+        except Exception as exc2:
+            self._rlog.warning("blind", "frame %d: no 'occluded' observation either (%r)", img.seq, exc2)
+            return
+        self._publish(img, goal, [(self.pub_target, blind)])
+
+    def _ungroundable(self, img: m.Image, goal: m.Goal, where: tuple, exc: UngroundablePrompt) -> None:
+        """A goal the encoder cannot ground: every frame answered 'occluded' (nothing of it can be
+        seen), counted, the reason kept in health for `ezreal status` and logged once per goal."""
+        self.counts["ungroundable_frames"] += 1
+        if self.ctx.health.extra.get("goal_error") != str(exc):
+            self.ctx.log.error("goal %r rejected: %s", goal.prompt, exc)
+        self.ctx.health.extra["goal_error"] = str(exc)
         try:
             blind = self._blind(img, goal, *where)
         except Exception as exc2:

@@ -3,6 +3,8 @@
 No I/O, no bus: the node, the `ezreal perceive` CLI, the calibration and the benchmarks all call
 `Pipeline.run`, so they measure and ship the same code. Steps, each in its own module:
 
+0. encoders     the prompt must be one the encoder can ground (closed vocabularies: compact, oracle),
+                else UngroundablePrompt naming what it knows;
 1. pyramid.py   tile boxes of every level, cut from the one image;
 2. encoder      every tile of every level in ONE batch -> unit embeddings -> scores (>= 0);
 3. fusion.py    s2', s3' (method §2), or the ablations;
@@ -112,10 +114,23 @@ class Pipeline:
         # The no-pyramid ablation keeps the coarse level's own thresholds.
         self.thresholds = (self.options.thresholds if self.options.pyramid
                            else (self.options.thresholds[len(full.levels) - 1],))
+        self._grounded: set[tuple] = set()  # (prompt, target kind, classes) the encoder accepted
+
+    def check_prompt(self, prompt: str, aux: FrameAux | None = None) -> None:
+        """UngroundablePrompt unless the encoder can ground the prompt (step 0); checked once per
+        prompt, target kind and class list (bounded: a stream of fuzzed goals cannot grow it)."""
+        key = (prompt, aux.target_kind if aux else None, tuple(aux.classes) if aux else ())
+        if key in self._grounded:
+            return
+        self.encoder.check_prompt(prompt, key[1], list(key[2]) or None)
+        if len(self._grounded) >= 64:
+            self._grounded.clear()
+        self._grounded.add(key)
 
     def run(self, image: np.ndarray, prompt: str, K: CameraIntrinsics, aux: FrameAux | None = None) -> Result:
         o = self.options
         t0 = time.perf_counter()
+        self.check_prompt(prompt, aux)
         h, w = image.shape[:2]
         boxes, slices = self.spec.flat_boxes(h, w, o.min_tile_px)
         per_level = [boxes[s].reshape(r, c, 4) for s, (r, c) in zip(slices, self.spec.levels, strict=True)]

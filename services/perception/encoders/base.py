@@ -25,6 +25,12 @@ from typing import Any
 import numpy as np
 
 
+class UngroundablePrompt(ValueError):
+    """A closed-vocabulary encoder was asked for something it was never taught: it must say so and
+    name what it knows, not invent a target (its scores for unknown words would be noise that the
+    visibility test can still pass, i.e. a "visible" target at a made-up bearing)."""
+
+
 @dataclass
 class FrameAux:
     """Per-frame side inputs some encoders need (the oracle: sim segmentation and target kind)."""
@@ -47,6 +53,17 @@ class Encoder(ABC):
         self._text_cache: dict[str, np.ndarray] = {}
         self.timing: dict[str, float] = {"preprocess_ms": 0.0, "forward_ms": 0.0}
         self.background = []
+
+    def check_prompt(self, prompt: str, target_kind: str | None = None, classes: list[str] | None = None) -> None:
+        """Raise UngroundablePrompt when this encoder cannot ground `prompt` (closed vocabularies:
+        compact, oracle); open-vocabulary encoders (hf) accept any non-blank text."""
+        if not prompt.strip():
+            raise UngroundablePrompt(f"{self.name} encoder: the prompt is blank")
+
+    def known_prompts(self) -> list[str] | None:
+        """What a closed-vocabulary encoder can be asked for (for help and error texts); None when
+        the vocabulary is open."""
+        return None
 
     @abstractmethod
     def encode_tiles(self, image: np.ndarray, boxes: np.ndarray, aux: FrameAux | None = None) -> np.ndarray:

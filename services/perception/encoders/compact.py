@@ -9,8 +9,10 @@ against captions) at a size that runs the full pyramid at >= 20 frames/s on one 
   average + max pool ("avgmax", keeps a small far target's evidence), linear projection) on
   32x32 px tiles (input size and pool stored in the checkpoint);
 - text tower: a bag of words (mean of word embeddings over a vocabulary built from the training
-  captions) + linear projection. Words outside the vocabulary are ignored; a prompt with no known
-  word is rejected, since its scores would be meaningless.
+  captions) + linear projection. A closed vocabulary: a prompt is grounded only when every word
+  that names something (FUNCTION_WORDS aside) is in it; otherwise it is rejected with the prompts
+  the checkpoint knows (check_prompt), since a bag of the remaining words ("a purple elephant" ->
+  "a") scores some random thing as the target.
 
 It is trained by services/perception/train_compact.py on the simulator's own renderings (tiles
 labelled from segmentation). Zero-shot in the sense the system needs: any caption built from the
@@ -28,11 +30,17 @@ import numpy as np
 import torch
 from torch import nn
 
-from services.perception.encoders.base import Encoder, FrameAux, l2_normalize
+from services.perception.encoders.base import Encoder, FrameAux, UngroundablePrompt, l2_normalize
 from services.perception.encoders.preprocessing import Normalizer, TileBatcher
 
 FORMAT = "ezreal-compact-v1"
 _WORD = re.compile(r"[a-z0-9]+")
+
+
+# Words a prompt may carry that name nothing ("go to the ..."): skipped when grounding it. Every
+# other word must be one the checkpoint was trained on.
+FUNCTION_WORDS = frozenset({"a", "an", "the", "to", "go", "drive", "head", "find", "reach", "please", "towards",
+                            "toward", "at", "near", "of", "on", "with", "and", "that", "this", "over", "there"})
 
 
 def words(text: str) -> list[str]:
@@ -182,6 +190,25 @@ class CompactEncoder(Encoder):
             )
         with torch.inference_mode():
             return l2_normalize(self.model.encode_text(ids, offsets).numpy())
+
+    def known_prompts(self) -> list[str]:
+        """The checkpoint's target captions, one per class it was trained to find (the first of each
+        class's captions), background classes included: those are what the scores mean."""
+        caps = self.meta.get("captions") or [[c] for c in self.background]
+        return [c[0] for c in caps if c]
+
+    def check_prompt(self, prompt: str, target_kind: str | None = None, classes: list[str] | None = None) -> None:
+        super().check_prompt(prompt)
+        content = [w for w in words(prompt) if w not in FUNCTION_WORDS]
+        unknown = sorted({w for w in content if w not in self.vocab.index})
+        if content and not unknown:
+            return
+        why = (f"the words {', '.join(map(repr, unknown))} are not in its vocabulary" if unknown
+               else "it names nothing (no word besides articles and verbs)")
+        raise UngroundablePrompt(
+            f"compact encoder cannot ground the prompt {prompt!r}: {why}. It knows the simulator's world: "
+            f"{'; '.join(self.known_prompts())} (other phrasings from its {len(self.vocab.tokens)} words work; "
+            f"an open-vocabulary encoder is --encoder hf:<CLIP folder>)")
 
     def describe(self) -> dict[str, Any]:
         return {"name": self.name, "score_mode": self.score_mode, "input_size": self.input_size,

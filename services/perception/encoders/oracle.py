@@ -7,7 +7,9 @@ same object give similar histograms) so keyframes and re-identification work wit
 
 Which label is the target: the label whose class name (Segmentation.classes / truth.json) matches
 the goal's target_kind (exact, then the kind contained in the name); without a target_kind, the
-class whose name (underscores as spaces) occurs in the prompt.
+class whose name (underscores as spaces) occurs in the prompt. A goal that names no class is
+rejected (check_prompt) with the classes of the segmentation, instead of an all-zero map that reads
+"occluded" for ever.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ import time
 
 import numpy as np
 
-from services.perception.encoders.base import Encoder, FrameAux, l2_normalize
+from services.perception.encoders.base import Encoder, FrameAux, UngroundablePrompt, l2_normalize
 
 N_LABELS = 256
 
@@ -49,6 +51,17 @@ class OracleEncoder(Encoder):
         super().__init__()
         self.dim = N_LABELS
         self._label: int | None = None
+
+    def check_prompt(self, prompt: str, target_kind: str | None = None, classes: list[str] | None = None) -> None:
+        """Grounded iff the goal's target_kind or the prompt names one of the segmentation's classes;
+        without the classes (no segmentation seen yet) only a blank prompt can be judged."""
+        super().check_prompt(prompt)
+        if not classes or target_label(classes, target_kind, prompt) is not None:
+            return
+        named = f"target kind {target_kind!r}" if target_kind else f"the prompt {prompt!r}"
+        raise UngroundablePrompt(
+            f"oracle encoder cannot ground {named}: the segmentation's classes are "
+            f"{', '.join(c.replace('_', ' ') for c in classes)} (name one of them, or set the goal's target_kind)")
 
     def encode_tiles(self, image: np.ndarray, boxes: np.ndarray, aux: FrameAux | None = None) -> np.ndarray:
         t0 = time.perf_counter()
