@@ -157,6 +157,14 @@ def _bad_arguments(tmp_path) -> list[tuple[list[str], str]]:
         (["up", "--target", "tower"], "--target 'tower'"),
         (["router", "--profile", "nosuch"], "zenoh profile 'nosuch'"),
         (["certs", "generate"], "required: --out"),
+        (["record", "--streams", "camera/nope"], "unknown stream 'camera/nope'"),
+        (["record", "--duration", "0"], "'0' must be > 0"),
+        (["record", "info", str(tmp_path / "none.mcap")], "no such file"),
+        (["record", "info", str(img)], "not an MCAP file"),
+        (["replay", str(tmp_path / "none.mcap")], "no such file"),
+        (["replay", str(img), "--loop", "--lockstep"], "--loop and --lockstep do not go together"),
+        (["replay", str(img), "--rate", "-1"], "'-1' must be > 0"),
+        (["replay", str(img), "--exclude", "odom,nope"], "unknown stream 'nope'"),
     ]
 
 
