@@ -82,6 +82,12 @@ def test_lockstep_plan_cuts_frames_at_images_and_leaves_out_resent_frames():
     assert [x.stream for x in plan.prelude] == ["goal"]
     assert [(f.seq, [x.log_time_ns for x in f.messages]) for f in plan.frames] == [(0, [1, 2]), (1, [5, 6])]
     assert plan.resent_left_out == 2
+    # odom and clock travel at a higher priority than images: clock 1 may come before image 1
+    clock = [encode(m.Clock(stamp=k / 10, step=k)) for k in range(2)]
+    early = [rec("camera/rgb", _image(0), 1), rec("clock", clock[0], 2), rec("clock", clock[1], 3),
+             rec("camera/info", b"i", 4), rec("camera/rgb", _image(1), 5)]
+    plan = lockstep_plan(early)
+    assert [[x.log_time_ns for x in f.messages] for f in plan.frames] == [[1, 2, 4], [5, 3]]
     timed = timed_plan(msgs, rate=2.0)
     assert [p.at_s for p in timed][:3] == [0.0, 0.5e-9, 1e-9]
 

@@ -62,18 +62,45 @@ class LockstepPlan:
 
 
 def lockstep_plan(messages: list[Recorded], frame_stream: str = "camera/rgb") -> LockstepPlan:
+    """Frames by seq, not by arrival position: odom and clock travel at a higher priority than the
+    camera image, so the clock of frame k+1 can reach the recorder before image k+1 does; cut at the
+    image, it would tell the replayed services the time of the next frame while they answer this
+    one. A message that carries a seq (odom, depth, clock's step, ...) joins the frame of that seq;
+    one without (camera/info, goal) joins the frame it arrived in."""
     plan = LockstepPlan([], [])
+    pending: dict[int, list[Recorded]] = {}  # seq-bearing messages that arrived before their image
     current: list[Recorded] = plan.prelude
-    skipping = False
+    recent: dict[int, Frame] = {}  # the frames of the last few seqs (a seq restart starts over)
+
+    def join(frame: Frame, m: Recorded) -> None:
+        if any(x.stream == m.stream and x.data == m.data for x in frame.messages):
+            plan.resent_left_out += 1  # the same payload again: the simulator re-sending the frame
+        else:
+            frame.messages.append(m)
+
     for m in messages:
+        seq = look(m.stream, m.data).seq
         if m.stream == frame_stream:
-            seq = look(frame_stream, m.data).seq
-            skipping = bool(plan.frames) and seq is not None and plan.frames[-1].seq == seq
-            if not skipping:
-                plan.frames.append(Frame(seq))
-                current = plan.frames[-1].messages
-        if skipping:
-            plan.resent_left_out += 1
-            continue
-        current.append(m)
+            if plan.frames and seq is not None and plan.frames[-1].seq == seq:
+                plan.resent_left_out += 1
+                continue
+            if seq is not None and plan.frames and plan.frames[-1].seq is not None and seq < plan.frames[-1].seq:
+                recent.clear()  # the camera's sequence restarted (a new episode)
+            frame = Frame(seq, [m])
+            for x in pending.pop(seq, []) if seq is not None else []:
+                join(frame, x)
+            plan.frames.append(frame)
+            if seq is not None:
+                recent[seq] = frame
+            current = frame.messages
+        elif seq is None:
+            current.append(m)
+        elif seq in recent:
+            join(recent[seq], m)
+        elif not plan.frames or (plan.frames[-1].seq is not None and seq > plan.frames[-1].seq):
+            pending.setdefault(seq, []).append(m)
+        else:
+            current.append(m)
+    for seq in sorted(pending):  # no image ever came for these: after the last frame
+        (plan.frames[-1].messages if plan.frames else plan.prelude).extend(pending[seq])
     return plan
