@@ -20,10 +20,15 @@ $(STAMP): pyproject.toml
 install: sysdeps $(STAMP)
 
 # Headless rendering needs Mesa's EGL (present on the reference image); install it where missing.
+# pyrealsense2 (the camera service's RealSense source and its tests) loads libusb-1.0 at import.
 sysdeps:
 	@if ! ldconfig -p | grep -q 'libEGL.so.1'; then \
 	  echo "installing Mesa EGL for headless MuJoCo rendering"; \
 	  apt-get update -qq && apt-get install -y -qq libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1; \
+	fi
+	@if ! ldconfig -p | grep -q 'libusb-1.0.so.0'; then \
+	  echo "installing libusb-1.0 for pyrealsense2"; \
+	  apt-get update -qq && apt-get install -y -qq libusb-1.0-0; \
 	fi
 
 lint: install

@@ -13,11 +13,11 @@ import importlib
 
 from ezreal.common import add_bus_arguments, add_config_arguments, zenoh_overrides
 
-ROLES = ("base_driver", "perception", "memory", "planner")
+ROLES = ("base_driver", "camera", "perception", "memory", "planner")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    parser = sub.add_parser("run", help="run one service (base_driver, perception, memory, planner)",
+    parser = sub.add_parser("run", help="run one service (base_driver, camera, perception, memory, planner)",
                             description="Run one service in this process until SIGINT/SIGTERM.")
     roles = parser.add_subparsers(dest="role", metavar="ROLE", required=True)
     for role in ROLES:

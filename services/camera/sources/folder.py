@@ -1,0 +1,164 @@
+"""The `folder` source: recorded frames (or simulator renderings) played at a rate, no hardware.
+
+Two layouts (docs/camera.md "Folder format"):
+
+- a recording: `camera.json` ({"width", "height", "K": 3x3 or 9 values}) and frames `<name>.png` or
+  `<name>.jpg`, each optionally with `<name>.depth.npy` (float32 m, inf = no return) or
+  `<name>.depth.png` (uint16 mm, 0 = no return), played in name order;
+- simulator snapshots, as `ezreal sim snapshot` / `ezreal sim replay` write them: a folder that is
+  one snapshot (rgb.png, depth.npy, truth.json with camera.K), or holds snapshot folders (played in
+  name order). So the camera service fed the simulator's own renderings publishes what the
+  simulator published (rgb bit for bit: PNG is lossless; depth.npy exactly).
+
+Frames are read from disk when due, one at a time: a folder renamed or deleted while playing shows
+at the next frame as a SourceError (the service's unplugged-camera path), and comes back when the
+folder does. Stamps are the host time a frame is handed out.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from services.camera.config import FolderSettings
+from services.camera.frames import CameraModel, Frame, Source, SourceError
+
+_IMAGE_EXT = (".png", ".jpg", ".jpeg")
+
+
+def _model_from(data: dict, where: Path) -> CameraModel:
+    try:
+        K = np.asarray(data["K"], np.float64).reshape(3, 3)
+        return CameraModel(int(data["width"]), int(data["height"]), K)
+    except KeyError as exc:
+        raise SourceError(f"{where}: no {exc.args[0]!r} (needs width, height, K)", "bad_config") from None
+    except (TypeError, ValueError) as exc:
+        raise SourceError(f"{where}: bad camera model: {exc}", "bad_config") from None
+
+
+def _read_json(path: Path) -> dict:
+    try:
+        data = json.loads(path.read_text())
+    except OSError as exc:
+        raise SourceError(f"cannot read {path}: {exc.strerror or exc}", "io") from None
+    except ValueError as exc:
+        raise SourceError(f"{path} is not JSON: {exc}", "bad_config") from None
+    if not isinstance(data, dict):
+        raise SourceError(f"{path} must hold an object", "bad_config")
+    return data
+
+
+def scan(folder: Path) -> list[tuple[Path, Path | None, CameraModel]]:
+    """(rgb file, depth file or None, model) for every frame of the folder, in play order."""
+    if not folder.is_dir():
+        raise SourceError(f"folder {folder} does not exist", "no_device")
+    if (folder / "rgb.png").is_file() and (folder / "truth.json").is_file():
+        snapshots = [folder]
+    else:
+        snapshots = sorted(p for p in folder.iterdir() if (p / "rgb.png").is_file() and (p / "truth.json").is_file())
+    if snapshots:
+        out = []
+        for snap in snapshots:
+            cam = _read_json(snap / "truth.json").get("camera")
+            if not isinstance(cam, dict):
+                raise SourceError(f"{snap / 'truth.json'}: no camera model", "bad_config")
+            depth = snap / "depth.npy"
+            out.append((snap / "rgb.png", depth if depth.is_file() else None, _model_from(cam, snap / "truth.json")))
+        return out
+    info = folder / "camera.json"
+    if not info.is_file():
+        raise SourceError(f"folder {folder}: neither simulator snapshots nor a camera.json (docs/camera.md)",
+                          "bad_config")
+    model = _model_from(_read_json(info), info)
+    frames = []
+    for p in sorted(folder.iterdir()):
+        if p.suffix.lower() not in _IMAGE_EXT or ".depth" in p.name:
+            continue
+        stem = p.name[: -len(p.suffix)]
+        depth = next((d for d in (folder / f"{stem}.depth.npy", folder / f"{stem}.depth.png") if d.is_file()), None)
+        frames.append((p, depth, model))
+    if not frames:
+        raise SourceError(f"folder {folder}: no frames (<name>.png or .jpg)", "bad_config")
+    return frames
+
+
+def read_depth(path: Path, shape: tuple[int, int]) -> np.ndarray:
+    """A depth file as float32 metres, inf = no return (npy: as stored; png: uint16 mm)."""
+    try:
+        if path.suffix == ".npy":
+            d = np.load(path, allow_pickle=False)
+            if d.dtype != np.float32:
+                raise SourceError(f"{path}: depth must be float32 metres, got {d.dtype}", "bad_config")
+        else:
+            raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+            if raw is None or raw.dtype != np.uint16 or raw.ndim != 2:
+                raise SourceError(f"{path}: depth PNG must be one 16-bit channel (mm)", "bad_config")
+            d = raw.astype(np.float32) * np.float32(0.001)
+            d[raw == 0] = np.inf
+    except OSError as exc:
+        raise SourceError(f"cannot read {path}: {exc.strerror or exc}", "io") from None
+    except ValueError as exc:
+        raise SourceError(f"{path}: {exc}", "bad_config") from None
+    if d.shape != shape:
+        raise SourceError(f"{path}: depth is {d.shape}, the frame is {shape}", "bad_config")
+    return d
+
+
+class FolderSource(Source):
+    name = "folder"
+
+    def __init__(self, settings: FolderSettings, path: str | Path | None = None,
+                 now=time.time, sleep=time.sleep) -> None:
+        self.folder = Path(path if path is not None else settings.path)
+        if not str(self.folder) or str(self.folder) == ".":
+            raise SourceError("camera.folder.path is empty: pass --folder DIR", "bad_config")
+        self.settings = settings
+        self._now, self._sleep = now, sleep
+        self._frames: list[tuple[Path, Path | None, CameraModel]] = []
+        self._i = 0
+        self._next = 0.0
+
+    def open(self) -> None:
+        self._frames = scan(self.folder)
+        self._i = 0
+        self._next = self._now()
+
+    def read(self, timeout_s: float) -> Frame | None:
+        if not self._frames:
+            raise SourceError("folder source is not open", "io")
+        if self._i >= len(self._frames):
+            if not self.settings.loop:
+                self._sleep(timeout_s)
+                return None
+            self._i = 0
+        wait = self._next - self._now()
+        if wait > timeout_s:
+            self._sleep(timeout_s)
+            return None
+        if wait > 0:
+            self._sleep(wait)
+        rgb_path, depth_path, model = self._frames[self._i]
+        bgr = cv2.imread(str(rgb_path), cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise SourceError(f"cannot read frame {rgb_path}", "io")
+        rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+        if rgb.shape[:2] != (model.height, model.width):
+            raise SourceError(f"{rgb_path} is {rgb.shape[1]}x{rgb.shape[0]}, its camera model says "
+                              f"{model.width}x{model.height}", "bad_config")
+        depth = read_depth(depth_path, rgb.shape[:2]) if depth_path is not None else None
+        index = self._i
+        self._i += 1
+        self._next = max(self._next + 1.0 / self.settings.rate_hz, self._now() - 1.0 / self.settings.rate_hz)
+        return Frame(rgb=rgb, depth=depth, model=model, stamp=self._now(), index=index,
+                     extra={"file": rgb_path.name})
+
+    def close(self) -> None:
+        self._frames = []
+
+    def describe(self) -> dict:
+        return {"source": self.name, "folder": str(self.folder), "frames": len(self._frames),
+                "rate_hz": self.settings.rate_hz}
