@@ -52,6 +52,9 @@ class EpisodeSpec:
     settle_s: float = 2.0
     config: str | None = None
     overrides: list[str] = field(default_factory=list)
+    # An MCAP file to record every stream of the episode into (`ezreal demo --record`): an
+    # `ezreal record` process, started before the services and stopped (file finished) after them.
+    record: Path | None = None
 
 
 def _alive(session: zenoh.Session) -> set[str]:
@@ -97,6 +100,8 @@ def run_episode(spec: EpisodeSpec, out: Path, progress: Callable[[str], None] | 
         launcher.start("router", ["router", "--robot", ROBOT, "--listen", endpoint])
         if not wait_for_port(endpoint, 30.0):
             raise SystemFault(f"router did not open port {port} within 30 s")
+        if spec.record is not None:
+            _start_recorder(launcher, spec.record, endpoint)
         launcher.start("perception", ["run", "perception", *common, *cfg_args, "--encoder", spec.encoder,
                                       *spec.perception_args])
         launcher.start("memory", ["run", "memory", *common, *cfg_args, "--impl", spec.memory_impl,
@@ -163,6 +168,22 @@ def run_episode(spec: EpisodeSpec, out: Path, progress: Callable[[str], None] | 
     (out / "result.json").write_text(json.dumps(result, indent=2))
     (out / "steps.json").write_text(json.dumps(steps_as_dicts(recorder.log)))
     return result
+
+
+def _start_recorder(launcher: Launcher, path: Path, endpoint: str, timeout_s: float = 60.0) -> None:
+    """`ezreal record` on the episode's router, up (its file begun, its subscriber declared) before
+    any service starts; the launcher stops it after them (SIGTERM: it finishes the file)."""
+    path = Path(path).resolve()
+    path.unlink(missing_ok=True)
+    launcher.start("recorder", ["record", "--robot", ROBOT, "--profile", "sim", "--connect", endpoint,
+                                "--out", str(path), "--wait", "30"])
+    deadline = time.monotonic() + timeout_s
+    while not (path.exists() and path.stat().st_size > 0):
+        _check(launcher)
+        if time.monotonic() > deadline:
+            raise SystemFault(f"the recorder did not start within {timeout_s:.0f} s")
+        time.sleep(0.1)
+    time.sleep(0.3)  # its subscription reaches the router
 
 
 def _hand_out_goal(session: zenoh.Session, goal_pub, goal: m.Goal, launcher: Launcher, timeout_s: float = 60.0

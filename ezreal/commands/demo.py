@@ -31,6 +31,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="memory implementation (default %(default)s)")
     p.add_argument("--max-sim-time", type=float, default=240.0, help="episode time budget in sim seconds")
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder (default %(default)s)")
+    p.add_argument("--record", nargs="?", type=Path, const=Path("run.mcap"), default=None, metavar="FILE",
+                   help="also record every stream into an MCAP file (default name OUT/run.mcap; a relative "
+                        "FILE is under --out); see `ezreal record info` and `ezreal replay`")
     add_config_arguments(p)
     p.set_defaults(func=_run)
 
@@ -49,7 +52,8 @@ def _run(args: argparse.Namespace) -> int:
     load_config(args.config, args.overrides)  # a bad key fails here, not in five service logs
     spec = EpisodeSpec(seed=args.seed, scenario=args.scenario, prompt=prompt, target_kind=args.target,
                        encoder=args.encoder, memory_impl=args.memory_impl, max_sim_time_s=args.max_sim_time,
-                       config=args.config, overrides=args.overrides)
+                       config=args.config, overrides=args.overrides,
+                       record=None if args.record is None else args.out / args.record)
     tty = sys.stderr.isatty()
     last = [0.0]
 
@@ -74,5 +78,6 @@ def _run(args: argparse.Namespace) -> int:
                                           "collisions", "end_reason", "rsr", "rpl_m", "target_kind", "prompt")}
     summary["events"] = len(result.get("invisibility_events", []))
     print(json.dumps(summary, indent=2))
-    print(f"wrote {args.out / 'result.json'} and {args.out / 'trajectory.png'}")
+    print(f"wrote {args.out / 'result.json'} and {args.out / 'trajectory.png'}"
+          + (f" and {spec.record}" if spec.record else ""))
     return 0

@@ -46,6 +46,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         if name == "up":
             p.add_argument("--timeout", type=float, default=120.0,
                            help="seconds to wait for every service to be alive (default %(default)s)")
+            p.add_argument("--record", type=Path, default=None, metavar="FILE",
+                           help="also record every stream into this MCAP file (an `ezreal record` process, "
+                                "started with the router, stopped and finished by `ezreal down`)")
         p.set_defaults(func=func)
 
     p = sub.add_parser("down", help="stop the supervisor and every service it started")
@@ -165,6 +168,8 @@ def _up(args: argparse.Namespace) -> int:
         print(f"ezreal up: router at {prof.router_endpoint} not reachable; see {d / 'supervisor.log'}",
               file=sys.stderr)
         return 1
+    if args.record is not None:
+        _start_recorder(prof, d, args.record)
     with zenoh.open(session_config("client", [], [prof.router_endpoint])) as session:
         while time.monotonic() < deadline:
             if proc.poll() is not None:
@@ -186,10 +191,46 @@ def _up(args: argparse.Namespace) -> int:
     return 0
 
 
+def _start_recorder(prof, d: Path, out: Path) -> None:
+    """`ezreal record` beside the supervisor (its own session and process group), before the
+    services start, so the recording begins with their first message; its pid goes to the run
+    folder for `down`."""
+    argv = [sys.executable, "-m", "ezreal.cli", "record", "--robot", prof.robot, "--profile", "test",
+            "--connect", prof.router_endpoint, "--out", str(out.resolve()), "--wait", "30"]
+    with open(d / "recorder.log", "ab") as logf:
+        proc = subprocess.Popen(argv, stdout=logf, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                env=service_env(), start_new_session=True)
+    (d / "recorder.pid").write_text(str(proc.pid))
+    deadline = time.monotonic() + 30.0
+    while not (out.exists() and out.stat().st_size > 0) and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.1)
+    print(f"recording to {out} (pid {proc.pid}; log {d / 'recorder.log'})")
+
+
+def _stop_recorder(d: Path, timeout: float) -> None:
+    """SIGTERM the recorder `up --record` started and wait for it: it writes the file's summary."""
+    pidfile = d / "recorder.pid"
+    try:
+        pid = int(pidfile.read_text())
+    except (OSError, ValueError):
+        return
+    try:
+        os.kill(pid, signal.SIGTERM)
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            os.kill(pid, 0)
+            time.sleep(0.1)
+        os.killpg(pid, signal.SIGKILL)
+    except OSError:  # gone: finished its file and exited
+        pass
+    pidfile.unlink(missing_ok=True)
+
+
 def _down(args: argparse.Namespace) -> int:
     from ezreal.supervisor import run_dir
 
     prof = _profile(args)
+    _stop_recorder(run_dir(prof), args.timeout)
     pid = _supervisor_pid(prof)
     if pid is None:
         print(f"ezreal down: no supervisor running for robot {prof.robot!r}")
