@@ -92,7 +92,7 @@ class NodeSettings(_Strict):
     # No frame for this long -> the source is stalled: logged, counted, closed and re-opened.
     stall_timeout_ms: Annotated[int, Field(ge=20, le=60000)] = 500
     reopen_backoff_initial_s: Pos = 0.2
-    reopen_backoff_max_s: Pos = 5.0
+    reopen_backoff_max_s: Pos = 2.0
     loop_period_s: Annotated[float, Field(gt=0.0, le=1.0)] = 0.005
 
     @model_validator(mode="after")

@@ -142,7 +142,7 @@ class FolderSource(Source):
         if wait > 0:
             self._sleep(wait)
         rgb_path, depth_path, model = self._frames[self._i]
-        bgr = cv2.imread(str(rgb_path), cv2.IMREAD_COLOR)
+        bgr = cv2.imread(str(rgb_path), cv2.IMREAD_COLOR) if rgb_path.is_file() else None
         if bgr is None:
             raise SourceError(f"cannot read frame {rgb_path}", "io")
         rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
