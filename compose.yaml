@@ -1,8 +1,8 @@
-# EZREAL on the robot: the router and the four services, one container each, from ./Dockerfile.
+# EZREAL on the robot: the router, the four services and the camera, one container each, from ./Dockerfile.
 #
 #   ezreal certs generate --out ./certs --hosts <robot LAN IP>      # once; copy ./certs to the workstation
 #   docker compose up -d                                            # robot, perception on the robot
-#   docker compose up -d router base_driver memory planner          # robot, perception remote
+#   docker compose up -d router base_driver camera memory planner   # robot, perception remote
 #   docker compose --profile remote-perception up -d perception-remote   # on the GPU workstation
 #
 # Every container uses the host network (the router's TLS listener is the robot's LAN address; the
@@ -65,6 +65,30 @@ services:
       timeout: 10s
       retries: 3
       start_period: 60s
+
+  camera:
+    <<: *ezreal
+    # The RealSense D4xx over USB (docs/camera.md). The pyrealsense2 wheel talks to the camera through
+    # libusb, so the container needs the USB device nodes: /dev/bus/usb is bind-mounted (not listed
+    # under `devices:`, which would freeze the node numbers at start: a re-plugged camera gets new
+    # ones) and `device_cgroup_rules` lets it open any USB character device (major 189). The host
+    # still needs librealsense's udev rules for a non-root user (docs/camera.md "Permissions").
+    # An opencv source instead (a UVC webcam): `devices: ["/dev/video0:/dev/video0"]` and
+    # `--source opencv --device /dev/video0`.
+    command: ["ezreal", "run", "camera", "--profile", "robot-remote", "--source", "realsense"]
+    volumes:
+      - ${EZREAL_CERTS:-./certs}:/certs:ro
+      - /dev/bus/usb:/dev/bus/usb
+    device_cgroup_rules: ["c 189:* rmw"]
+    depends_on:
+      router: { condition: service_healthy }
+    healthcheck:
+      test: ["CMD", "ezreal", "status", "--profile", "robot-remote", "--tls-identity", "tools", "--wait", "3",
+             "--timeout", "2", "--role", "camera"]
+      interval: 15s
+      timeout: 10s
+      retries: 3
+      start_period: 30s
 
   perception:
     <<: *ezreal

@@ -32,7 +32,7 @@ from shared.testing import free_port
 ROOT = Path(__file__).resolve().parents[1]
 PROFILE = CONFIG_DIR / "zenoh" / "router-remote.json5"
 ROBOT = "acltest"
-IDENTITIES = ["router", "planner", "base_driver", "perception", "memory", "tools", "intruder"]
+IDENTITIES = ["router", "planner", "base_driver", "camera", "perception", "memory", "tools", "intruder"]
 
 
 # --- the policy file -------------------------------------------------------------------------------
@@ -59,9 +59,12 @@ def test_every_stream_has_an_owner_and_control_is_exclusive():
     unowned = sorted(n for n, o in owners.items() if not o)
     assert not unowned, f"streams nobody may publish under router-remote: {unowned} (add them to {PROFILE.name})"
     assert owners["cmd_vel"] == {"planner"}
-    for name in ("odom", "base/status", "camera/rgb", "camera/depth", "camera/info"):
+    for name in ("odom", "base/status"):
         assert owners[name] == {"base_driver"}, (name, owners[name])
-    assert publishers(acl, "ezreal/scout/camera/rgb_jpeg") == {"base_driver"}
+    # the camera streams: the simulated driver's, or the camera service's on the real robot
+    for name in ("camera/rgb", "camera/rgb_jpeg", "camera/depth", "camera/info"):
+        assert owners[name] == {"base_driver", "camera"}, (name, owners[name])
+    assert publishers(acl, "ezreal/scout/camera/segmentation") == {"base_driver"}  # sim truth only
     # One subject per common name: a refusal in the log is then the final decision (see acl_audit).
     cns = [cn for s in acl["subjects"] for cn in s.get("cert_common_names", [])]
     assert len(cns) == len(set(cns)) and all(set(s) <= {"id", "cert_common_names"} for s in acl["subjects"])
@@ -216,6 +219,7 @@ def test_router_grants_by_certificate_and_logs_refusals(tmp_path):
             attempts = {
                 "planner": ["cmd_vel", "planner/state", "odom"],
                 "perception": ["cmd_vel", "perception/target", "camera/rgb"],
+                "camera": ["camera/rgb", "cmd_vel", "odom"],
                 "memory": ["memory/heading", "base/status"],
                 "tools": ["cmd_vel", "goal"],
                 "intruder": ["perception/target", "goal"],
@@ -243,15 +247,17 @@ def test_router_grants_by_certificate_and_logs_refusals(tmp_path):
 
     delivered = sorted(set(got))
     assert delivered == sorted([
-        (key("cmd_vel"), "planner"), (key("planner/state"), "planner"),
+        (key("cmd_vel"), "planner"), (key("planner/state"), "planner"), (key("camera/rgb"), "camera"),
         (key("perception/target"), "perception"), (key("memory/heading"), "memory"), (key("goal"), "tools"),
     ]), delivered
     # Presence only under one's own role: perception cannot pose as the planner; tools and the intruder
     # hold no role at all. (The router's own token is local to its session, outside any ACL.)
-    assert alive == [key("alive/memory/memory"), key("alive/planner/planner"), key("alive/router/zenoh")], alive
+    assert alive == [key("alive/camera/camera"), key("alive/memory/memory"), key("alive/planner/planner"),
+                     key("alive/router/zenoh")], alive
     for line in ("DENIED Put (ingress) on ezreal/acltest/cmd_vel from cn=perception",
                  "DENIED Put (ingress) on ezreal/acltest/odom from cn=planner",
                  "DENIED Put (ingress) on ezreal/acltest/cmd_vel from cn=tools",
+                 "DENIED Put (ingress) on ezreal/acltest/cmd_vel from cn=camera",
                  "DENIED Liveliness Token (ingress) on ezreal/acltest/alive/planner/perception from cn=perception",
                  "matches no ACL subject",  # the intruder's valid-CA, unknown-CN certificate
                  "TLS connection refused: peer sent no certificates",  # the anonymous TLS client

@@ -23,7 +23,7 @@ from ezreal.common import UsageError
 from shared.config import CONFIG_DIR, load_json5
 
 ROOT = Path(__file__).resolve().parents[1]
-ROBOT_SERVICES = ("router", "base_driver", "perception", "memory", "planner")
+ROBOT_SERVICES = ("router", "base_driver", "camera", "perception", "memory", "planner")
 _VAR = re.compile(r"\$\$|\$\{(?P<name>[A-Za-z_][A-Za-z0-9_]*)(?::?-(?P<default>[^}]*))?\}")
 
 
@@ -108,7 +108,7 @@ def test_dockerfile_builds_cpu_torch_then_the_project():
     assert "certs/" in ignore and ".venv" in ignore  # keys and the dev venv never enter an image
 
 
-SERVICE_ROLES = {"base_driver": "base_driver", "perception": "perception", "memory": "memory",
+SERVICE_ROLES = {"base_driver": "base_driver", "camera": "camera", "perception": "perception", "memory": "memory",
                  "planner": "planner", "perception-remote": "perception"}
 
 

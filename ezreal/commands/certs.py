@@ -24,7 +24,7 @@ import os
 import sys
 from pathlib import Path
 
-IDENTITIES = ("router", "planner", "base_driver", "perception", "memory", "tools")
+IDENTITIES = ("router", "planner", "base_driver", "camera", "perception", "memory", "tools")
 DEFAULT_HOSTS = ("localhost", "127.0.0.1", "ezreal-robot")
 CA_NAME = "ezreal-ca"
 
