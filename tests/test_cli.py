@@ -165,6 +165,9 @@ def _bad_arguments(tmp_path) -> list[tuple[list[str], str]]:
         (["replay", str(img), "--loop", "--lockstep"], "--loop and --lockstep do not go together"),
         (["replay", str(img), "--rate", "-1"], "'-1' must be > 0"),
         (["replay", str(img), "--exclude", "odom,nope"], "unknown stream 'nope'"),
+        (["view", "--from", str(tmp_path / "none.mcap")], "no such file"),
+        (["view", "--save", str(tmp_path / "run.txt")], "ending in .rrd"),
+        (["view", "--from", str(img), "--duration", "3"], "--duration is for the live bus"),
     ]
 
 
