@@ -18,19 +18,21 @@ ENV PYTHONUNBUFFERED=1 \
     EZREAL_TLS_DIR=/certs
 
 # Mesa EGL for headless MuJoCo rendering (simulated base), glib for OpenCV, iproute2/can-utils to
-# bring up and inspect can0 from the base driver's container.
+# bring up and inspect can0 from the base driver's container, libusb for pyrealsense2 (the camera's).
 RUN apt-get update \
  && apt-get install -y --no-install-recommends \
-      libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1 libglib2.0-0 libgomp1 iproute2 can-utils \
+      libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1 libglib2.0-0 libgomp1 iproute2 can-utils libusb-1.0-0 \
  && rm -rf /var/lib/apt/lists/*
 
 WORKDIR /opt/ezreal
 
 RUN pip install --index-url "${TORCH_INDEX_URL}" "torch==${TORCH_VERSION}"
 
-# Dependencies in their own layer, rebuilt only when pyproject.toml changes.
+# Dependencies in their own layer, rebuilt only when pyproject.toml changes; with the `camera` extra
+# (pyrealsense2, the camera service's RealSense source).
 COPY pyproject.toml README.md ./
-RUN python -c "import tomllib; print('\n'.join(tomllib.load(open('pyproject.toml', 'rb'))['project']['dependencies']))" \
+RUN python -c "import tomllib; p = tomllib.load(open('pyproject.toml', 'rb'))['project']; \
+print('\n'.join(p['dependencies'] + p['optional-dependencies']['camera']))" \
       | grep -v '^torch' > /tmp/requirements.txt \
  && pip install -r /tmp/requirements.txt
 
