@@ -195,3 +195,34 @@ def test_view_of_a_file_that_is_not_mcap_is_one_line(tmp_path, capsys):
     bad.write_bytes(b"not an mcap file at all")
     assert main(["view", "--from", str(bad), "--save", str(tmp_path / "x.rrd")]) == 2
     assert "not an MCAP file" in capsys.readouterr().err
+
+
+def test_live_mode_shows_what_the_bus_carries(graph, tmp_path):
+    """Live: one subscriber on ezreal/<robot>/** (loopback graph), every message logged."""
+    import threading
+
+    from ezreal.view.sink import Viewer, live, open_stream
+    from shared.testing import wait_for
+
+    rec, _ = open_stream(save=tmp_path / "live.rrd")
+    viewer = Viewer(rec)
+    stop = threading.Event()
+    result: dict = {}
+    worker = threading.Thread(target=lambda: result.update(live(graph.session(), "test", viewer, stop, 30.0)))
+    pub_session = graph.session()
+    pubs = {s: pub_session.declare_publisher(keys.stream("test", s)) for s in ("planner/state", "planner/grid")}
+    worker.start()
+    try:
+        def send() -> bool:
+            pubs["planner/state"].put(encode(_state(0, "PURSUE")))
+            pubs["planner/grid"].put(encode(_grid(0)))
+            return viewer.counts["planner/state"] >= 1
+        assert wait_for(send, 15, 0.2)
+    finally:
+        stop.set()
+        worker.join(10)
+        rec.flush()
+        rec.disconnect()
+    assert not worker.is_alive() and result["by_stream"]["planner/state"] >= 1
+    rows, _ = _rrd_rows(tmp_path / "live.rrd")
+    assert rows["/timeline/state"] == result["by_stream"]["planner/state"]
