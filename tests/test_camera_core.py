@@ -250,3 +250,38 @@ def test_capture_drops_a_bad_frame_instead_of_handing_it_on():
         assert frames == [] and "rgb is uint8 (4, 5, 3)" in cap.snapshot()["last_error"]
     finally:
         cap.stop()
+
+
+def test_a_read_that_never_returns_shows_as_hung_then_recovers():
+    release = threading.Event()
+
+    class Blocking(Source):
+        def __init__(self) -> None:
+            self.k = 0
+
+        def open(self) -> None:
+            pass
+
+        def read(self, timeout_s: float) -> Frame | None:
+            self.k += 1
+            if self.k == 3:
+                release.wait(10)  # a driver stuck in the kernel: ignores the timeout
+            time.sleep(0.01)
+            return Frame(rgb=np.zeros((4, 4, 3), np.uint8), depth=None, model=CameraModel(4, 4, np.eye(3)),
+                         stamp=time.time(), index=self.k)
+
+        def close(self) -> None:
+            pass
+
+    frames: list[Frame] = []
+    cap = Capture(Blocking, frames.append, stall_s=0.1, backoff_initial_s=0.05, backoff_max_s=0.1, first_frame_s=0.1)
+    cap.start()
+    try:
+        assert wait_for(lambda: cap.snapshot()["state"] == "hung", 5)
+        n = len(frames)
+        assert n == 2
+        release.set()
+        assert wait_for(lambda: len(frames) > n and cap.snapshot()["state"] == "streaming", 5)
+    finally:
+        release.set()
+        cap.stop()

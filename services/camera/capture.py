@@ -5,7 +5,9 @@ and the node loop must keep answering health queries and never hand out an old f
 capture thread owns the source exclusively (librealsense and VideoCapture objects are used from
 one thread) and hands each new frame to `on_frame`; nothing else crosses.
 
-States: "opening" (waiting for the next attempt), "streaming", "stopped". Faults, each logged
+States: "opening" (waiting for the next attempt), "streaming", "hung" (a read that has not returned
+for longer than the stall limit: a driver blocking in the kernel, which no thread can interrupt;
+shown, and the source re-opened once the read returns), "stopped". Faults, each logged
 (rate-limited), counted in `stats` and followed by close + re-open after a backoff that doubles from
 `backoff_initial_s` to `backoff_max_s` and resets once a frame arrives again:
 - open failed (no device, no permission, bad mode): `open_failures`, `last_error`;
@@ -41,6 +43,8 @@ class Capture:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
+        self._read_since: float | None = None  # when the read now in progress began
+        self._limit = self.first_frame_s
         self.source: Source | None = None
         self.described: dict = {}
         self.stats: dict = {"state": "opening", "opens": 0, "open_failures": 0, "read_errors": 0, "stalls": 0,
@@ -59,7 +63,11 @@ class Capture:
 
     def snapshot(self) -> dict:
         with self._lock:
-            return dict(self.stats)
+            out = dict(self.stats)
+            since = self._read_since
+        if out["state"] == "streaming" and since is not None and time.monotonic() - since > self._limit:
+            out["state"] = "hung"
+        return out
 
     # --- the thread ----------------------------------------------------------------------------
 
@@ -114,9 +122,13 @@ class Capture:
                     last_frame, first = time.monotonic(), True
                     continue
                 limit = self.first_frame_s if first else self.stall_s
+                with self._lock:
+                    self._read_since, self._limit = time.monotonic(), limit + 0.2
                 try:
                     frame = self.source.read(min(0.1, self.stall_s / 2))
                 except SourceError as exc:
+                    with self._lock:
+                        self._read_since = None
                     self._count("read_errors", exc)
                     self._rlog.warning("read", "camera source failed (%s): %s; re-opening in %.1f s",
                                        exc.kind, exc.reason, backoff)
@@ -124,6 +136,8 @@ class Capture:
                     next_open, backoff = time.monotonic() + backoff, min(backoff * 2, self.backoff_max_s)
                     continue
                 now = time.monotonic()
+                with self._lock:
+                    self._read_since = None
                 if frame is not None:
                     try:
                         frame.check()
