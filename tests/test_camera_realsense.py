@@ -181,3 +181,43 @@ def test_a_mode_the_device_lacks_is_refused_naming_it():
         src.open()
     assert exc.value.kind == "bad_config"
     src.close()
+
+
+def test_a_stalled_device_is_counted_reopened_and_streams_again(graph):
+    intr = exact(W, H)
+    cam = SoftwareD4xx(intr, intr, depth_units=EXACT_DEPTH_UNITS)
+    settings = RealSenseSettings(width=W, height=H, fps=30, max_depth_m=60.0)
+    cfg = CameraConfig(realsense=settings, node=NodeSettings(stall_timeout_ms=300, reopen_backoff_initial_s=0.05,
+                                                             reopen_backoff_max_s=0.2))
+    node = CameraNode(cfg, lambda: RealSenseSource(settings, device=cam.dev, rs=rs))
+    bus = Bus(graph.session(), "test", HealthCounters("t", "t"))
+    images: list = []
+    lock = threading.Lock()
+    bus.subscribe("camera/rgb", depth=256, on_message=lambda msg: (lock.acquire(), images.append(msg), lock.release()))
+    t = graph.start(node)
+
+    def count() -> int:
+        with lock:
+            return len(images)
+
+    try:
+        assert wait_for(lambda: node.capture is not None and node.capture.snapshot()["state"] == "streaming", 10)
+        first = Feeder(cam, 10)
+        first.thread.start()
+        first.thread.join(5)
+        assert wait_for(lambda: count() >= 5, 5)
+        # the device goes silent: a stall, the sensors closed and opened again
+        assert wait_for(lambda: node.ctx.health.extra["stalls"] >= 1 and node.ctx.health.extra["reopens"] >= 1, 5)
+        n = count()
+        second = Feeder(cam, 20)
+        second.sent = {}
+        second.thread.start()
+        second.thread.join(5)
+        assert wait_for(lambda: count() >= n + 10, 5), (n, count(), node.ctx.health.extra)
+    finally:
+        t.stop()
+        bus.close()
+    assert t.error is None
+    seqs = [img.seq for img in images]
+    assert seqs == list(range(len(seqs)))
+    assert node.ctx.health.extra["state"] in ("streaming", "stopped")
