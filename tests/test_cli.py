@@ -110,6 +110,7 @@ def test_every_command_that_needs_a_router_waits_then_fails_in_one_line():
         ["topic", "pub", "cmd_vel", '{"linear": 0.5, "angular": 0.0}', *bus],
         ["run", "memory", "--state-dir", "/tmp/ezreal-test-no-router", *bus], ["run", "planner", *bus],
         ["swap", "memory", "latest", "--router-endpoint", endpoint, "--wait", "0.5"],
+        ["bridge", "ros2", *bus],
     ]
     procs = []
     for i in range(0, len(commands), 3):  # three at a time: two shared cores
@@ -168,6 +169,12 @@ def _bad_arguments(tmp_path) -> list[tuple[list[str], str]]:
         (["view", "--from", str(tmp_path / "none.mcap")], "no such file"),
         (["view", "--save", str(tmp_path / "run.txt")], "ending in .rrd"),
         (["view", "--from", str(img), "--duration", "3"], "--duration is for the live bus"),
+        (["bridge", "ros2", "--domain", "233"], "ros2_bridge.domain: Input should be less than or equal to 232"),
+        (["bridge", "ros2", "--distro", "noetic"], "invalid choice: 'noetic'"),
+        (["bridge", "ros2", "--namespace", "/9bad"], "'9bad' is not a ROS name token"),
+        (["bridge", "ros2", "--set", "ros2_bridge.teleop.enabeld=true"], "ros2_bridge.teleop.enabeld: unknown key"),
+        (["bridge", "ros2", "--set", "ros2_bridge.routes.mapp=false"], "ros2_bridge.routes.mapp: unknown key"),
+        (["bridge", "ros2", "--set", "ros2_bridge.teleop.max_linear=9"], "ros2_bridge.teleop.max_linear"),
     ]
 
 
