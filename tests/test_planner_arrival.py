@@ -169,3 +169,34 @@ def test_the_bearing_test_guards_unverified_sightings_only():
             f.update(FsmInput(now=t + 0.1 * (k + 1), pose=SE2(x + 3.0, 0.0), target=TargetView("visible", 0.0, 3.0),
                               heading=h))
         assert (f.state == "ARRIVED") is arrived, (provisional, f.state, f.reason)
+
+
+def test_one_near_reading_of_a_wall_does_not_turn_the_wall_into_the_end_of_the_approach():
+    """Seen in simulation (long scenario, seed 6): the water tower read at 49-60 m over its own
+    pixels, one frame reading the wall of the arch in front (3.9 m), the tower again, then the wall
+    at 2.0 m two metres of driving later. The track admits farther readings and is floored by its
+    nearest, so the wall's 2.0 m counted as the end of a 47 m approach: ARRIVED 43 m short."""
+    f = BehaviourFSM(FsmParams())
+    t, x = 0.0, 0.0
+    for i in range(12):  # the tower, 60 -> 49 m, one reading per metre
+        step(f, t, x, 60.0 - i)
+        t, x = t + 0.5, x + 1.0
+    step(f, t, x, 3.9)  # the wall in front, for one frame
+    for _ in range(2):  # the tower again
+        t, x = t + 0.5, x + 1.0
+        step(f, t, x, 47.0)
+    for _ in range(4):  # the wall, from 2.0 m on, the robot creeping
+        t, x = t + 0.1, x + 0.1
+        step(f, t, x, 2.0)
+    assert f.state == "PURSUE", why(f)
+    assert all(dst != "ARRIVED" for _, dst, _ in why(f))
+
+
+def test_an_approach_of_the_target_itself_still_arrives_with_far_mode_flicker():
+    """The same rule keeps real approaches: 30 m to 3 m with the reading jumping to the background
+    and back (farther readings stay on the track) ends in ARRIVED."""
+    f = BehaviourFSM(FsmParams())
+    for i in range(29):
+        depth = 30.0 - i if i % 5 else 45.0  # every fifth frame reads the background behind
+        step(f, 0.5 * i, float(i), depth)
+    assert f.state == "ARRIVED", why(f)

@@ -43,8 +43,10 @@ ARRIVED 13-63 m short of the target, in front of a gate, a wall or a passage.
 1. only a "visible" observation ends an approach: "partial" steers PURSUE but is weak evidence;
 2. the robot's own estimate: the target depth (`TargetView.depth`, the planner's reading in the
    target's pixels, target_depth.py) below success_radius_m - arrival_margin_m, or the target filling
-   the view within fills_view_max_depth_m, at the end of one continuous depth track that began at
-   least arrival_min_approach_m farther (`_same_approach`); failing this is no rejection, PURSUE goes on;
+   the view within fills_view_max_depth_m, at the end of one continuous depth track (`_same_approach`)
+   holding a reading at least arrival_min_approach_m farther FROM WHICH the drive can have brought
+   the target this close (`_approached`: what one spurious near reading let through, issue 12);
+   failing this is no rejection, PURSUE goes on;
 3. bearing: within arrival_reference_bearing_deg of memory's reference_bearing_world (the heading
    from keyframes committed before this track), skipped (and said so) where there is none;
 4. range: not nearer than target_range_m - arrival_range_sigma_k x sigma - arrival_range_margin_m
@@ -303,7 +305,7 @@ class BehaviourFSM:
         depth = t.depth
         if not (near or filling) or depth is None or not track:
             return ArrivalCheck(False)
-        if max(r[1] for r in track) - depth < p.arrival_min_approach_m:
+        if not self._approached(track, depth):
             return ArrivalCheck(False)
         notes: list[str] = []
         # 3. What was seen before this track: the bearing must agree with it, for a sighting memory has
@@ -338,6 +340,20 @@ class BehaviourFSM:
                     "following the fused heading"))
             notes.append(f"triangulated range {rng:.1f} +- {sig:.1f} m agrees")
         return ArrivalCheck(True, near, filling, depth, None, tuple(notes))
+
+    def _approached(self, track: list[tuple[float, float, float, float]], depth: float) -> bool:
+        """Rule 2's approach: some reading of the track lies at least arrival_min_approach_m farther
+        AND the drive since it can have brought that object to `depth` (driving s m brings it at most
+        s m closer, less the same tolerance as `_same_approach`). The track's farthest reading alone is
+        not enough: the track admits farther readings (the anchor sliding onto the background) and is
+        floored by its nearest, so a single near reading of a wall in front of a far target (3.9 m
+        among 49 m ones) let the wall's 2.0 m, two metres of driving later, count as the end of a
+        47 m approach to the target (a false ARRIVED 43 m short, seen in simulation)."""
+        p = self.p
+        odo_now = track[-1][3]
+        return any(d - depth >= p.arrival_min_approach_m
+                   and depth >= d * (1.0 - p.arrival_jump_fraction) - max(odo_now - odo, 0.0) - p.arrival_jump_m
+                   for _, d, _, odo in track)
 
     def _same_approach(self, track: list[tuple[float, float, float, float]], new: tuple[float, float, float, float]
                        ) -> bool:
