@@ -105,6 +105,8 @@ def test_a_ros2_node_discovers_and_decodes_what_we_publish(graph):
             pubs["odom"].put(m.Odometry(stamp=100.0 + 0.02 * i, frame_id="odom", seq=i, linear=0.5, angular=0.1 * i,
                                         pose=m.Pose(position=(float(i), -1.0, 0.0),
                                                     orientation=(0.0, 0.0, math.sin(0.1), math.cos(0.1)))))
+        # The heading arrow stands at the newest odometry: let all of it through first.
+        assert wait_for(lambda: len(rx["/test/odom"].messages) == 5, 10)
         rgb = (np.arange(48 * 64 * 3) % 251).astype(np.uint8).reshape(48, 64, 3)
         jpeg = m.Image.from_array(rgb, seq=9, stamp=101.0, jpeg_quality=80)
         pubs["camera/rgb_jpeg"].put(jpeg)
@@ -246,3 +248,25 @@ def test_a_second_bridge_does_not_get_the_teleop_lease(graph):
     finally:
         stop(t2, s2)
         stop(t1, s1)
+
+
+def test_a_ros2_goal_becomes_our_goal_only_when_enabled(graph):
+    t = session = peer = None
+    try:
+        s = graph.session()
+        goals: list[m.Goal] = []
+        s.declare_subscriber(keys.stream(ROBOT, "goal"),
+                             lambda smp: goals.append(decode(smp.payload.to_bytes(), m.Goal)))
+        node, t, session = start_bridge(graph, Ros2BridgeConfig.model_validate({"goal": {"enabled": True}}))
+        peer = Ros2Peer(graph.endpoint, name="operator")
+        assert wait_for(lambda: "/test/goal" in [e.topic for e in peer.endpoints("MS")], 10)
+        pub = peer.publisher("/test/goal", "std_msgs/msg/String")
+        assert wait_for(lambda: pub.pub.matching_status.matching, 10)
+        String = peer.store.types["std_msgs/msg/String"]
+        pub.put(String(data="   "))
+        pub.put(String(data=" red water tower "))
+        assert wait_for(lambda: len(goals) == 1, 10)
+        assert goals[0].prompt == "red water tower"
+        assert wait_for(lambda: node.ctx.health.errors_by_reason.get("ros2/goal: blank prompt") == 1, 10)
+    finally:
+        stop(t, session, peer)

@@ -132,6 +132,7 @@ class Ros2Peer:
         box = Received()
 
         def cb(sample: zenoh.Sample) -> None:
+            arrival = time.time_ns()  # before decoding: a latency figure measures the wire and the bridge
             att = sample.attachment
             if att is None or len(att.to_bytes()) != 33:
                 with box.lock:
@@ -140,7 +141,7 @@ class Ros2Peer:
             seq, src_ns, _n, _gid = struct.unpack("<qqB16s", att.to_bytes())
             msg = self.store.deserialize_cdr(sample.payload.to_bytes(), e.ros_type)
             with box.lock:
-                box.messages.append((msg, seq, src_ns, time.time_ns()))
+                box.messages.append((msg, seq, src_ns, arrival))
 
         if e.transient_local:  # rmw_zenoh: an AdvancedSubscriber asking late publishers for history
             sub = zenoh.ext.declare_advanced_subscriber(
