@@ -203,3 +203,23 @@ def test_bad_cdr_is_refused_with_a_kind(payload, kind):
     with pytest.raises(CdrError) as exc:
         TS.from_cdr(payload, "geometry_msgs/msg/Twist")
     assert exc.value.kind == kind
+
+
+def test_the_shipped_rviz_config_shows_topics_the_bridge_publishes():
+    """config/ros2/ezreal.rviz names real bridge topics (namespace /scout) with the table's durability."""
+    from pathlib import Path
+
+    import yaml
+
+    from services.ros2_bridge import names
+
+    rviz = yaml.safe_load((Path(__file__).parent.parent / "config/ros2/ezreal.rviz").read_text())
+    published = {names.resolve(r.topic, "/scout"): r for r in OUTBOUND}
+    shown = [d for d in rviz["Visualization Manager"]["Displays"] if "Topic" in d]
+    assert len(shown) >= 6
+    for d in shown:
+        topic = d["Topic"]["Value"]
+        assert topic in published, (d["Name"], topic, sorted(published))
+        want = "Transient Local" if published[topic].qos.transient_local else "Volatile"
+        assert d["Topic"]["Durability Policy"] == want, d["Name"]
+    assert rviz["Visualization Manager"]["Global Options"]["Fixed Frame"] == "odom"
