@@ -72,21 +72,29 @@ def test_snapshot_folders_play_bit_for_bit_at_the_rate(graph, tmp_path):
     rec = Rec(bus)
     t = graph.start(node)
     try:
-        assert wait_for(lambda: rec.n("camera/depth") >= 6, 10)
+        def done() -> bool:
+            h = node.ctx.health.extra if hasattr(node, "ctx") else {}
+            published = h.get("frames_published", 0)
+            return published + h.get("frames_skipped", 0) >= 6 and rec.n("camera/depth") >= published > 0
+
+        assert wait_for(done, 10)
     finally:
         t.stop()
         bus.close()
     assert t.error is None
     imgs, depths = rec.msgs["camera/rgb"], rec.msgs["camera/depth"]
-    assert [m.seq for m in imgs] == list(range(6)) and [m.seq for m in depths] == list(range(6))
+    assert [m.seq for m in imgs] == list(range(len(imgs))) and [m.seq for m in depths] == [m.seq for m in imgs]
+    played = [int(img.to_array()[0, 0, 0]) for img in imgs]
+    assert played[0] == 0 and played[-1] == 5 and all(b > a for a, b in itertools.pairwise(played))
     for img, dep in zip(imgs, depths, strict=True):
-        rgb, depth = frames[img.seq]
+        rgb, depth = frames[int(img.to_array()[0, 0, 0])]
         assert np.array_equal(img.to_array(), rgb)
         assert dep.depth.tobytes() == depth.tobytes()
         assert dep.stamp == img.stamp
     info = rec.msgs["camera/info"][0]
     assert tuple(float(x) for row in K for x in row) == info.K and (info.width, info.height) == (W, H)
     assert imgs[-1].stamp - imgs[0].stamp == pytest.approx(5 / 20.0, rel=0.25)
+    assert len(imgs) + node.ctx.health.extra["frames_skipped"] == 6  # latest-only: a skip is counted
 
 
 def test_recording_layout_with_16_bit_millimetre_depth(tmp_path):

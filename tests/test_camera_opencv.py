@@ -3,6 +3,7 @@ cv2.VideoCapture by the camera node on a real Zenoh graph, raw and undistorted w
 
 from __future__ import annotations
 
+import itertools
 import threading
 from pathlib import Path
 
@@ -68,18 +69,22 @@ def test_video_file_frames_come_out_bit_for_bit(graph, tmp_path):
     _write_video(tmp_path / "clip.mkv", frames)
     cfg = CameraConfig(source="opencv", opencv=OpenCVSettings(hfov_deg=90.0), node=NodeSettings(stall_timeout_ms=1000))
     images, infos, node = _run(graph, cfg, str(tmp_path / "clip.mkv"), N)
-    assert [img.seq for img in images[:N]] == list(range(N))
-    for img in images[:N]:
+    assert [img.seq for img in images] == list(range(len(images)))
+    # the first play of the file (at its end the source re-opens and plays it again)
+    idx = [int(img.to_array()[0, 0, 0]) for img in images]
+    first = idx[: next((i for i in range(1, len(idx)) if idx[i] <= idx[i - 1]), len(idx))]
+    for img in images[: len(first)]:
         rgb = img.to_array()
         assert np.array_equal(rgb, frames[int(rgb[0, 0, 0])])
-    assert [int(img.to_array()[0, 0, 0]) for img in images[:N]] == list(range(N))  # in order, none twice
+    assert first[0] == 0 and all(b > a for a, b in itertools.pairwise(first))  # in order, none twice
+    # latest-only: a frame the loop had not published when the next came is skipped, and counted
+    assert len(first) >= N - 3 and node.ctx.health.extra["frames_skipped"] >= N - len(first)
     info = infos[0]
     assert (info.width, info.height) == (W, H)
     assert pytest.approx((W / 2, 0.0, W / 2, 0.0, W / 2, H / 2, 0.0, 0.0, 1.0), abs=1e-12) == info.K  # 90 deg pinhole
     # the file is paced at its own 30 fps, not read as fast as possible
-    span = images[N - 1].stamp - images[0].stamp
-    assert span == pytest.approx((N - 1) / 30, rel=0.3)
-    assert node.ctx.health.extra["frames_published"] >= N
+    span = images[len(first) - 1].stamp - images[0].stamp
+    assert span == pytest.approx(first[-1] / 30, rel=0.3)
 
 
 def test_calibrated_video_is_undistorted_with_the_new_camera_matrix(graph, tmp_path):
