@@ -5,10 +5,15 @@ model forward (cutting, resizing, normalising, scoring, fusion, direction, visib
 image encoder, the same frame's tiles through the reference implementation's per-tile path (PIL
 crop + resize + per-tile float normalisation) for comparison with the batched OpenCV path.
 
-Entries: `compact` (the shipped weights), `oracle` (segmentation counting), and `hf-vit-b32`: a
+Entries: `compact` (the shipped weights), `oracle` (segmentation counting), `hf-vit-b32`: a
 locally built, randomly initialised checkpoint with ViT-B/32's shape (no download; built once into
---hf-dir). Speed does not depend on the weights. --json prints one object keyed by encoder name,
-each with at least `frames_per_s` and `non_model_share` (0..1).
+--hf-dir), and `hf-vit-b32-dense`: the same checkpoint through `--impl dense` (one whole-frame
+pass, tiles pooled from patch tokens; encoders/dense.py), timed in the same run so that
+`dense_vs_tiles` (tile ms / dense ms) compares like with like. Speed does not depend on the
+weights. --hf-dir may name a real checkpoint (e.g. openai/clip-vit-base-patch32 saved locally).
+--json prints one object keyed by entry name, each with at least `frames_per_s` and
+`non_model_share` (0..1), plus `machine`: a one-thread fp32 GEMM rate measured at the start
+(GFLOP/s), so a run on a loaded machine shows as one.
 """
 
 from __future__ import annotations
@@ -34,8 +39,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="timed frames for the ViT-B/32-shaped hf entry; 0 skips it (default %(default)s)")
     p.add_argument("--hf-dir", default=os.path.join(tempfile.gettempdir(), "ezreal-clip-vit-b32-random"),
                    help="where the random ViT-B/32-shaped checkpoint is built once (default %(default)s)")
-    p.add_argument("--encoders", default="compact,oracle,hf-vit-b32",
-                   help="comma-separated subset of compact, oracle, hf-vit-b32 (default %(default)s)")
+    p.add_argument("--dense-frames", type=int, default=5,
+                   help="timed frames for the hf-vit-b32-dense entry (default %(default)s)")
+    p.add_argument("--encoders", default="compact,oracle,hf-vit-b32,hf-vit-b32-dense",
+                   help="comma-separated subset of compact, oracle, hf-vit-b32, hf-vit-b32-dense "
+                        "(default %(default)s)")
     p.add_argument("--threads", type=int, default=1, help="torch/OpenCV threads (default %(default)s: one core)")
     p.add_argument("--width", type=int, default=640, help="frame width in pixels (default %(default)s)")
     p.add_argument("--height", type=int, default=480, help="frame height in pixels (default %(default)s)")
@@ -87,6 +95,30 @@ def _pil_path(enc: Any, img: np.ndarray, boxes: np.ndarray, size: int, repeats: 
     return {"pil_preprocess_ms": statistics.median(pil)}
 
 
+def _gemm_gflops(threads: int, n: int = 1024, repeats: int = 5) -> float:
+    """Best-of-`repeats` fp32 n x n matmul rate (GFLOP/s): the machine's state during this run."""
+    import torch
+
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    a @ b
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        a @ b
+        best = min(best, time.perf_counter() - t0)
+    return 2 * n ** 3 / best / 1e9
+
+
+def _hf_folder(args: argparse.Namespace, log: Any) -> Path:
+    from services.perception.encoders.hf_local import VIT_B32, build_random_clip
+
+    folder = Path(args.hf_dir)
+    if not (folder / "config.json").is_file():
+        log(f"building a random ViT-B/32-shaped CLIP checkpoint in {folder} (once) ...")
+        build_random_clip(folder, VIT_B32)
+    return folder
+
+
 def run(args: argparse.Namespace) -> int:
     import cv2
     import torch
@@ -104,8 +136,12 @@ def run(args: argparse.Namespace) -> int:
     wanted = [e.strip() for e in args.encoders.split(",") if e.strip()]
     out: dict[str, Any] = {}
     log = (lambda *a: None) if args.json else print
+    machine = {"gemm_gflops_1024": _gemm_gflops(args.threads), "threads": args.threads,
+               "cpus": os.cpu_count(), "load_avg_1min": os.getloadavg()[0]}
+    log(f"machine: fp32 GEMM {machine['gemm_gflops_1024']:.1f} GFLOP/s on {args.threads} thread(s), "
+        f"load average {machine['load_avg_1min']:.1f} on {machine['cpus']} CPUs")
     for name in wanted:
-        aux = None
+        aux, impl = None, None
         if name == "compact":
             enc = make_encoder("compact", pc)
             size, frames, warm = enc.input_size, args.frames, 3
@@ -117,18 +153,21 @@ def run(args: argparse.Namespace) -> int:
             if args.hf_frames <= 0:
                 continue
             from services.perception.encoders.hf import HFEncoder
-            from services.perception.encoders.hf_local import VIT_B32, build_random_clip
 
-            folder = Path(args.hf_dir)
-            if not (folder / "config.json").is_file():
-                log(f"building a random ViT-B/32-shaped CLIP checkpoint in {folder} (once) ...")
-                build_random_clip(folder, VIT_B32)
-            enc = HFEncoder(str(folder))
+            enc = HFEncoder(str(_hf_folder(args, log)))
             size, frames, warm = enc.image_size, args.hf_frames, 0
+        elif name == "hf-vit-b32-dense":
+            if args.dense_frames <= 0:
+                continue
+            from services.perception.encoders.dense import DenseHFEncoder
+
+            impl = "dense"
+            enc = DenseHFEncoder(str(_hf_folder(args, log)), scale=pc.dense.scale, last_block=pc.dense.last_block)
+            size, frames, warm = None, args.dense_frames, 1
         else:
             raise SystemExit(f"unknown encoder entry {name!r}")
-        kind = "hf" if name.startswith("hf") else name
-        pipe = Pipeline(enc, Options.from_config(pc, kind))
+        kind = f"hf:{args.hf_dir}" if name.startswith("hf") else name
+        pipe = Pipeline(enc, Options.from_config(pc, kind, impl=impl))
         log(f"{name}: timing {frames} frame(s) at {args.width}x{args.height}, {pipe.spec.n_tiles} tiles ...")
         rec = _time_encoder(pipe, img, aux, frames, warm)
         if size is not None:
@@ -138,13 +177,21 @@ def run(args: argparse.Namespace) -> int:
             rec["pil_non_model_share"] = 1.0 - rec["forward_ms"] / rec["pil_ms_per_frame"]
         rec["encoder"] = enc.name
         rec["threads"] = args.threads
+        if impl == "dense":
+            rec.update(impl="dense", patch_grid=list(enc.grid), last_block=enc.last_block, scale=enc.scale)
         out[name] = rec
+    if "hf-vit-b32" in out and "hf-vit-b32-dense" in out:
+        out["hf-vit-b32-dense"]["dense_vs_tiles"] = (out["hf-vit-b32"]["ms_per_frame"]
+                                                     / out["hf-vit-b32-dense"]["ms_per_frame"])
+    out["machine"] = machine
     if args.json:
         print(json.dumps(out))
         return 0
     print(f"\n{'encoder':<12} {'ms/frame':>9} {'frames/s':>9} {'tiles/s':>9} {'forward ms':>11} {'non-model':>10}"
           f" {'prep ms':>8} {'PIL prep ms':>12} {'PIL non-model':>14}")
     for name, r in out.items():
+        if name == "machine":
+            continue
         pil = ""
         if "pil_preprocess_ms" in r:
             pil = f"{r['pil_preprocess_ms']:12.1f} {100 * r['pil_non_model_share']:13.1f}%"
@@ -152,4 +199,8 @@ def run(args: argparse.Namespace) -> int:
               f" {r['forward_ms']:11.1f} {100 * r['non_model_share']:9.1f}% {r['preprocess_ms']:8.1f} {pil}")
     print(f"(threads={args.threads}; 'non-model' = share of the frame outside the model forward; "
           "PIL = the same tiles through per-tile PIL resize + normalise)")
+    if "dense_vs_tiles" in out.get("hf-vit-b32-dense", {}):
+        d = out["hf-vit-b32-dense"]
+        print(f"dense vs tiles (ViT-B/32 shape, same run): {d['dense_vs_tiles']:.1f}x faster; "
+              f"patch grid {d['patch_grid'][0]}x{d['patch_grid'][1]}, last block {d['last_block']!r}")
     return 0

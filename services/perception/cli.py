@@ -1,6 +1,6 @@
 """Perception: tile pyramid + CLIP-style encoder -> target direction, visibility (method §1-4).
 
-`ezreal run perception [--encoder compact|oracle|hf:FOLDER] [--impl pyramid|whole-image]
+`ezreal run perception [--encoder compact|oracle|hf:FOLDER] [--impl pyramid|whole-image|dense]
 [--refined-direction | --centre-direction] [--no-amplification] [--no-fusion]` runs the node; the same options drive
 `ezreal perceive` on single images.
 """
@@ -19,9 +19,10 @@ def add_pipeline_arguments(parser: argparse.ArgumentParser | argparse._ArgumentG
     parser.add_argument("--encoder", default=None,
                         help="compact (offline default), oracle (sim segmentation) or hf:<folder-or-cached-name> "
                              "(default: perception.encoder)")
-    parser.add_argument("--impl", choices=["pyramid", "whole-image"], default=None,
-                        help="pyramid = the method; whole-image = the no-pyramid ablation, coarse tiles only "
-                             "(default: perception.impl)")
+    parser.add_argument("--impl", choices=["pyramid", "whole-image", "dense"], default=None,
+                        help="pyramid = the method; whole-image = the no-pyramid ablation, coarse tiles only; "
+                             "dense = hf encoders only: every tile pooled from ONE whole-frame forward "
+                             "(MaskCLIP-style, perception.dense) (default: perception.impl)")
     direction = parser.add_mutually_exclusive_group()
     direction.add_argument("--refined-direction", dest="refined_direction", action="store_const", const=True,
                            default=None,

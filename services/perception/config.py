@@ -74,6 +74,15 @@ class HFConfig(_Strict):
     local_files_only: bool = True
 
 
+class DenseConfig(_Strict):
+    """`impl: dense` (hf encoders only): one whole-frame pass, tiles pooled from patch tokens."""
+
+    # Patch grid = the frame's size x scale in patches (1: native; 2: 4x the tokens, finer pooling).
+    scale: float = Field(default=1.0, gt=0.0, le=4.0)
+    # "value": MaskCLIP's last block (each patch's own value path); "tokens": the stock last block.
+    last_block: Literal["value", "tokens"] = "value"
+
+
 class FillsViewConfig(_Strict):
     score: dict[str, float] = Field(default_factory=dict)
     fraction: float = Field(default=0.4, gt=0.0, le=1.0)
@@ -106,7 +115,7 @@ class NodeConfig(_Strict):
 class PerceptionConfig(_Strict):
     levels: list[tuple[int, int]] = Field(default_factory=lambda: [(8, 12), (4, 6), (2, 3)], min_length=1)
     encoder: str = "compact"
-    impl: Literal["pyramid", "whole-image"] = "pyramid"
+    impl: Literal["pyramid", "whole-image", "dense"] = "pyramid"
     torch_threads: int = Field(default=1, ge=1, le=64)
     min_tile_px: int = Field(default=4, ge=1)
     background_exclude_cos: float = Field(default=0.8, ge=-1.0, le=1.0)
@@ -115,6 +124,7 @@ class PerceptionConfig(_Strict):
     direction: DirectionConfig = Field(default_factory=DirectionConfig)
     compact: CompactConfig = Field(default_factory=CompactConfig)
     hf: HFConfig = Field(default_factory=HFConfig)
+    dense: DenseConfig = Field(default_factory=DenseConfig)
     fills_view: FillsViewConfig = Field(default_factory=FillsViewConfig)
     depth: DepthConfig = Field(default_factory=DepthConfig)
     descriptor: DescriptorConfig = Field(default_factory=DescriptorConfig)

@@ -6,7 +6,9 @@ No I/O, no bus: the node, the `ezreal perceive` CLI, the calibration and the ben
 0. encoders     the prompt must be one the encoder can ground (closed vocabularies: compact, oracle),
                 else UngroundablePrompt naming what it knows;
 1. pyramid.py   tile boxes of every level, cut from the one image;
-2. encoder      every tile of every level in ONE batch -> unit embeddings -> scores (>= 0);
+2. encoder      every tile of every level in ONE batch -> unit embeddings -> scores (>= 0); with
+                impl "dense" (hf only) the tiles are pooled from one whole-frame pass instead
+                (encoders/dense.py), behind the same interface;
 3. fusion.py    s2', s3' (method §2), or the ablations;
 4. direction.py anchor = argmax s3', its centre (or the refined centroid) -> camera ray, bearing;
 5. visibility.py per-level r, sigma -> visible / partial / occluded (method §4);
@@ -28,6 +30,7 @@ import numpy as np
 
 from services.perception import direction, fusion, visibility
 from services.perception.config import PerceptionConfig, encoder_kind
+from services.perception.encoders import check_impl
 from services.perception.encoders.base import Encoder, FrameAux
 from services.perception.pyramid import PyramidSpec, children_block
 from shared.config import ConfigError
@@ -59,6 +62,8 @@ class Options:
     @staticmethod
     def from_config(pc: PerceptionConfig, encoder_name: str, *, impl: str | None = None) -> Options:
         kind = encoder_kind(encoder_name)
+        impl = impl or pc.impl
+        check_impl(encoder_name, impl)  # before any session opens: dense is for hf: only
         th = pc.visibility.thresholds.get(kind)
         if th is None:
             raise ConfigError(f"config field perception.visibility.thresholds: no thresholds for encoder "
@@ -66,7 +71,6 @@ class Options:
         if len(th) < len(pc.levels):
             raise ConfigError(f"config field perception.visibility.thresholds.{kind}: {len(th)} levels, "
                               f"the pyramid has {len(pc.levels)}")
-        impl = impl or pc.impl
         return Options(
             levels=tuple(tuple(lv) for lv in pc.levels), pyramid=impl != "whole-image",
             bases=tuple(pc.fusion.bases), top_k=tuple(pc.fusion.top_k),

@@ -1,4 +1,5 @@
-"""Encoder backends behind one interface (base.Encoder): `compact`, `oracle`, `hf:<name-or-folder>`.
+"""Encoder backends behind one interface (base.Encoder): `compact`, `oracle`, `hf:<name-or-folder>`
+(crop per tile, or with impl "dense" one whole-frame pass: dense.py).
 
 A name that is not an encoder, or a checkpoint that cannot be loaded, is a ConfigError naming it
 (`check_name` checks what it can without loading anything, before a service opens its session;
@@ -35,9 +36,17 @@ def check_name(name: str) -> None:
     raise ConfigError(f"unknown encoder {name!r}: use {KNOWN}")
 
 
+def check_impl(name: str, impl: str) -> None:
+    """ConfigError unless encoder `name` can run implementation `impl`: the dense pass pools a ViT's
+    patch tokens, so only hf: (CLIP ViT) checkpoints have it."""
+    if impl == "dense" and not name.startswith("hf:"):
+        raise ConfigError(f"config field perception.impl: 'dense' needs an hf:<folder> CLIP encoder, not {name!r}")
+
+
 def make_encoder(name: str, pc) -> Encoder:  # pc: services.perception.config.PerceptionConfig
     """Build the encoder a config/CLI name asks for; weights load here (call it lazily, in setup)."""
     check_name(name)
+    check_impl(name, pc.impl)
     try:
         enc = _make(name, pc)
     except (OSError, RuntimeError, ValueError) as exc:  # missing or unreadable weights, an uncached hub name
@@ -61,9 +70,15 @@ def _make(name: str, pc) -> Encoder:
     if name.startswith("hf:") and len(name) > 3:
         from services.perception.encoders.hf import HFEncoder
 
+        if pc.impl == "dense":
+            from services.perception.encoders.dense import DenseHFEncoder
+
+            return DenseHFEncoder(name[3:], scale=pc.dense.scale, last_block=pc.dense.last_block,
+                                  score_mode=pc.hf.score_mode, background=pc.hf.background_captions,
+                                  local_files_only=pc.hf.local_files_only)
         return HFEncoder(name[3:], score_mode=pc.hf.score_mode, background=pc.hf.background_captions,
                          batch_size=pc.hf.batch_size, local_files_only=pc.hf.local_files_only)
     raise ConfigError(f"unknown encoder {name!r}: use {KNOWN}")
 
 
-__all__ = ["Encoder", "FrameAux", "check_name", "make_encoder"]
+__all__ = ["Encoder", "FrameAux", "check_impl", "check_name", "make_encoder"]
