@@ -220,6 +220,11 @@ def test_ros2_cmd_vel_drives_only_when_enabled_and_never_under_the_planner(graph
         assert t2.error is None and t2.thread.is_alive()
         health = json.loads(json.dumps(node.ctx.health.snapshot(0.0).extra, default=str))
         assert health["ros2"]["teleop"]["forwarded"] == 4
+
+        # 6. a bridge stopping right after it drove leaves the base a zero command, not its last one.
+        t2.stop()
+        assert wait_for(lambda: len(got) == 5, 10)
+        assert (got[-1].linear, got[-1].angular, got[-1].source) == (0.0, 0.0, "ros2_teleop")
     finally:
         stop(t, session, peer)
         stop(t2, session2)

@@ -41,3 +41,21 @@ def test_lease_held_elsewhere_refuses():
     g.lease_refused = "role teleop is already served by teleop/ros2 (pid 1)"
     assert g.offer(0.1, 0.0).reason == "teleop lease held elsewhere"
     assert g.snapshot()["lease"].startswith("role teleop")
+
+
+def test_the_base_gate_takes_a_forwarded_teleop_command_and_would_not_arbitrate_itself():
+    """Why the bridge gates: the base's fail-safe core (services/base_driver/failsafe.py) drives on
+    a `ros2_teleop` command, and while a planner is present it would take one too (it refuses only
+    a *lost* commander's own commands), so planner and teleop would interleave without this gate."""
+    from services.base_driver.config import FailsafeConfig
+    from services.base_driver.failsafe import CommandGate
+    from services.ros2_bridge.convert import TELEOP_SOURCE
+
+    base = CommandGate(FailsafeConfig())
+    base.commander(True, 0.0)                      # a planner is up
+    assert base.command(0.4, 0.1, 0.1, source=TELEOP_SOURCE) is None
+    assert base.verdict(0.15).command == (0.4, 0.1)  # the base alone would let teleop drive
+    g = TeleopGate(enabled=True, max_linear=1.0, max_angular=1.0)
+    g.planner(PLANNER, True)
+    assert g.offer(0.4, 0.1).command is None       # the bridge does not forward it
+    assert base.verdict(0.5).command is None       # and the base's watchdog drops what it held
