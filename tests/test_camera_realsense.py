@@ -221,3 +221,21 @@ def test_a_stalled_device_is_counted_reopened_and_streams_again(graph):
     seqs = [img.seq for img in images]
     assert seqs == list(range(len(seqs)))
     assert node.ctx.health.extra["state"] in ("streaming", "stopped")
+
+
+def test_list_and_find_describe_a_device_with_its_serial_and_modes():
+    intr = exact(W, H)
+    cam = SoftwareD4xx(intr, intr, serial="923322071234")
+
+    class Ctx:  # a context holding the software device, as rs.context holds a plugged-in one
+        def query_devices(self):
+            return [cam.dev]
+
+    (dev,) = list_devices(rs, Ctx())
+    assert dev["serial"] == "923322071234" and dev["name"] == "EZREAL software D4xx"
+    assert [s["name"] for s in dev["sensors"]] == ["Depth", "Color"]
+    assert dev["sensors"][0]["modes"] == [f"Depth {W}x{H} z16 @30"]
+    assert dev["sensors"][1]["modes"] == [f"Color {W}x{H} rgb8 @30"]
+    assert find_device(rs, "923322071234", Ctx()) is not None
+    with pytest.raises(SourceError, match="no RealSense device with serial 1 \\(found: 923322071234\\)"):
+        find_device(rs, "1", Ctx())
