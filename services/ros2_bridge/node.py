@@ -240,6 +240,7 @@ class Ros2BridgeNode(Node):
         out.seq += 1
         out.pub.put(data, attachment=rmw.attachment(out.seq, time.time_ns(), out.gid))
         self.stats["published"][name] += 1
+        self.ctx.health.sent(f"ros2/{name}")  # `ezreal status` OUT and per-topic rates
 
     def _reject(self, entry: _In, kind: str, reason: str) -> None:
         self.ctx.bus.reject(f"ros2/{entry.route.name}", kind, f"{entry.fq}: {reason}")
@@ -261,6 +262,7 @@ class Ros2BridgeNode(Node):
         except (CdrError, InboundError) as exc:
             return self._reject(entry, exc.kind, exc.reason)
         self.stats["received"][entry.route.name] += 1
+        self.ctx.health.received(f"ros2/{entry.route.name}")
         if entry.route.name == "goal" and self.pub_goal is not None:
             self.pub_goal.put(ours)
             return
