@@ -121,6 +121,9 @@ def test_robot_profile_drives_the_emulated_base_from_the_camera_service(tmp_path
           f"{zero - t_unplug:.2f} s; base at rest after {rest - t_unplug:.2f} s; first frame "
           f"{back:.2f} s after the replug")
     assert last_frame < 0.15            # no frame once the source is gone (one 10 Hz period at most)
-    assert zero - t_unplug < 3.5        # the planner holds (its outage policy: 2 s, then zero)
-    assert rest - t_unplug < 4.0        # and the base stops (stop deceleration 2.5 m/s^2 from 1 m/s)
+    # The planner's camera-loss rule (node.camera_lost_stop_s = 0.25 s; before it, the perception
+    # outage policy held the robot only after 2 s: 2.38 s to zero, 2.90 s to rest, measured here),
+    # plus a control cycle and this loaded machine's scheduling.
+    assert zero - t_unplug < 0.6
+    assert rest - t_unplug < 1.2        # and the base stops (stop deceleration 2.5 m/s^2 from 1 m/s)
     assert back < 2.5                   # re-opened within the backoff (1 s here) plus a frame

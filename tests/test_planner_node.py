@@ -448,3 +448,43 @@ def test_perception_outage_crawls_then_holds_then_resumes(graph):
     for k in range(34, 40):  # perception back
         answer(k, True)
     assert speed[39] > 0.3
+
+
+def test_wall_clock_camera_loss_stops_within_its_timeout_and_drives_again(graph):
+    """The camera unplugged (issue 14): odometry still fresh, no depth frame any more. Before, the
+    planner kept driving on its last frame until the perception outage policy held it (2.4 s to a
+    zero command, measured end to end); now no depth frame for camera_lost_stop_s is a zero command."""
+    node = PlannerNode(config(control_rate_hz=50.0, camera_lost_stop_s=0.25))
+    graph.start(node, robot="test", clock_kind="wall")
+    d = Driver(graph)
+    assert wait_for(d.connected)
+    d.info()
+    time.sleep(0.2)
+    moving: list[m.Twist] = []
+    k = [1]
+
+    def drives() -> bool:
+        d.frame(k[0], time.time())
+        k[0] += 1
+        moving.extend(c for c in d.cmds.drain() if c.linear > 0)
+        return bool(moving)
+
+    assert wait_for(drives, 10.0, interval=0.05)
+    d.cmds.drain()
+    lost_at = time.monotonic()
+    stopped_at: list[float] = []
+    seen: list[m.Twist] = []
+
+    def stopped() -> bool:  # odometry keeps coming, frames do not
+        d.pubs["odom"].put(m.Odometry(seq=k[0], stamp=time.time(), frame_id="odom", pose=m.Pose()))
+        seen.extend(d.cmds.drain())
+        if len(seen) >= 3 and all(c.linear == 0.0 and c.angular == 0.0 for c in seen[-3:]):
+            stopped_at.append(time.monotonic())
+            return True
+        return False
+
+    assert wait_for(stopped, 5.0, interval=0.02)
+    assert stopped_at[0] - lost_at < 0.25 + 0.25, stopped_at[0] - lost_at  # the timeout + a few cycles
+    assert node.stats["camera_lost_stops"] > 0
+    moving.clear()
+    assert wait_for(drives, 10.0, interval=0.05)  # frames are back: it drives again

@@ -209,6 +209,7 @@ class NodeParams(_Strict):
     state_rate_hz: float = Field(2.0, gt=0.0, le=50.0)
     grid_publish_window_m: float = Field(60.0, ge=2.0, le=400.0)
     odom_timeout_s: float = Field(0.5, gt=0.0)
+    camera_lost_stop_s: float = Field(0.25, gt=0.0)
     lockstep_input_timeout_s: float = Field(10.0, gt=0.0)
     seq_buffer: int = Field(8, ge=1, le=256)
     reid_timeout_s: float = Field(0.3, gt=0.0)

@@ -15,7 +15,10 @@ Two timing modes, the same core:
   The cycle's time is the frame's stamp (simulated), so an episode depends on its seed, not on this
   machine's speed.
 - wall clock: it runs at control_rate_hz on the newest inputs; the command carries the seq of the
-  newest depth frame. A stale odom (older than odom_timeout_s) gives a zero command.
+  newest depth frame. A stale odom (older than odom_timeout_s) gives a zero command, and so does a
+  camera loss: depth frames came, and none has for camera_lost_stop_s (wall s; an unplugged or
+  stalled camera would otherwise leave the robot driving on a frozen map until the perception
+  outage policy holds it, 2.4 s measured).
 Per-seq buffers hold at most `seq_buffer` frames; older ones are dropped.
 
 Arrival depth: the planner reads the target's depth itself, in its own depth frame (frame k in
@@ -83,6 +86,7 @@ class PlannerNode(Node):
         self._lock = threading.Lock()
         self._bufs: dict[str, dict[int, Any]] = {k: {} for k in INPUTS}
         self._arrival: dict[int, float] = {}
+        self._depth_mono = 0.0  # when the newest depth frame arrived (monotonic)
         self._latest: dict[str, Any] = {k: None for k in INPUTS}
         self._answered = -1
         self._outage = outage.OutageState()  # the perception outage policy's memory (outage.py)
@@ -96,7 +100,8 @@ class PlannerNode(Node):
         self._last_cmd: m.Twist | None = None
         self.lockstep = False
         self.stats = {"cycles": 0, "lockstep_timeouts": 0, "lockstep_missing": {}, "skipped_frames": 0,
-                      "stale_odom_stops": 0, "no_camera_info": 0, "reid_queries": 0, "reid_unanswered": 0,
+                      "stale_odom_stops": 0, "camera_lost_stops": 0, "no_camera_info": 0, "reid_queries": 0,
+                      "reid_unanswered": 0,
                       "reid_no_reference": 0, "reid_rejected": 0, "stuck_recoveries": 0, "seq_restarts": 0,
                       "resent_commands": 0,
                       "stale_targets": 0, "stale_headings": 0, "perception_lost_stops": 0,
@@ -148,6 +153,7 @@ class PlannerNode(Node):
                 buf[seq] = msg
                 if name == "depth":
                     self._arrival.setdefault(seq, time.monotonic())
+                    self._depth_mono = time.monotonic()  # the camera-loss clock (wall-clock mode)
                 while len(buf) > keep:
                     old = min(buf)
                     del buf[old]
@@ -247,8 +253,9 @@ class PlannerNode(Node):
             # The depth frame the target's tiles were cut from, while it is buffered; else the newest.
             view = self._bufs["depth"].get(target.seq, depth) if target is not None else depth
         fresh = odom is not None and now - odom.stamp <= self.cfg.node.odom_timeout_s
-        if not fresh:
-            self.stats["stale_odom_stops"] += 1
+        camera_lost = depth is not None and mono - self._depth_mono > self.cfg.node.camera_lost_stop_s
+        if not fresh or camera_lost:
+            self.stats["camera_lost_stops" if fresh else "stale_odom_stops"] += 1
             self.core.follower.reset()
             self.pub_cmd.put(m.Twist(stamp=now, frame_id="base_link", linear=0.0, angular=0.0,
                                      seq=depth.seq if depth is not None else None, source="planner"))
