@@ -14,6 +14,9 @@ shown, and the source re-opened once the read returns), "stopped". Faults, each 
 - a read raised (unplugged, end of a file, a folder that vanished): `read_errors`;
 - no frame for `stall_s` while streaming (`first_frame_s` after an open, which takes longer):
   `stalls`.
+With a `gate` (lockstep, services/camera/lockstep.py) each read first takes the gate's permit;
+time spent waiting for it is the consumers' answer, not the device, so it is never a stall, and a
+read that hands out no frame gives the permit back.
 No Zenoh here: the node (services/camera/node.py) publishes; tests drive this with fake sources.
 """
 
@@ -25,13 +28,16 @@ import time
 from collections.abc import Callable
 
 from services.camera.frames import Frame, Source, SourceError
+from services.camera.lockstep import Gate
 from shared.log import RateLimitedLog
 
 
 class Capture:
     def __init__(self, make_source: Callable[[], Source], on_frame: Callable[[Frame], None], *,
                  stall_s: float, backoff_initial_s: float, backoff_max_s: float,
-                 first_frame_s: float | None = None, log: logging.Logger | None = None) -> None:
+                 first_frame_s: float | None = None, log: logging.Logger | None = None,
+                 gate: Gate | None = None) -> None:
+        self.gate = gate
         self.make_source = make_source
         self.on_frame = on_frame
         self.stall_s = stall_s
@@ -122,6 +128,9 @@ class Capture:
                     last_frame, first = time.monotonic(), True
                     continue
                 limit = self.first_frame_s if first else self.stall_s
+                if self.gate is not None and not self.gate.take(0.05):
+                    last_frame = time.monotonic()  # waiting for the answer, not for the device
+                    continue
                 with self._lock:
                     self._read_since, self._limit = time.monotonic(), limit + 0.2
                 try:
@@ -130,6 +139,7 @@ class Capture:
                     with self._lock:
                         self._read_since = None
                     self._count("read_errors", exc)
+                    self._give_back()
                     self._rlog.warning("read", "camera source failed (%s): %s; re-opening in %.1f s",
                                        exc.kind, exc.reason, backoff)
                     self._fault()
@@ -143,13 +153,16 @@ class Capture:
                         frame.check()
                     except ValueError as exc:  # a source bug: drop the frame, never publish it
                         self._count("read_errors", SourceError(str(exc), "bad_frame"))
+                        self._give_back()
                         self._rlog.warning("bad", "camera source gave a bad frame: %s", exc)
                         continue
                     last_frame, first = now, False
                     backoff = self.backoff_initial_s
                     self._count("frames")
                     self.on_frame(frame)
-                elif now - last_frame > limit:
+                    continue
+                self._give_back()
+                if now - last_frame > limit:
                     err = SourceError(f"no frame for {1000 * (now - last_frame):.0f} ms", "stall")
                     self._count("stalls", err)
                     self._rlog.warning("stall", "camera stalled: %s; re-opening in %.1f s", err.reason, backoff)
@@ -158,6 +171,11 @@ class Capture:
         finally:
             self._close()
             self._set(state="stopped")
+
+    def _give_back(self) -> None:
+        """No frame came of this read: the next read may go ahead without a new answer."""
+        if self.gate is not None:
+            self.gate.grant()
 
     def _fault(self) -> None:
         self._close()

@@ -81,8 +81,24 @@ class OpenCVSettings(_Strict):
 
 class FolderSettings(_Strict):
     path: str = ""                              # docs/camera.md "Folder format"
-    rate_hz: Pos = 10.0
+    rate_hz: Pos = 10.0                         # at most this rate (lockstep: also waits for the answer)
     loop: bool = True
+    # Lockstep (docs/camera.md "Lockstep"): frame k+1 only once a cmd_vel with seq k arrived, the
+    # simulated driver's protocol, with each frame's recorded stamp; frame k re-sent every
+    # lockstep_republish_s while unanswered, given up on (counted) after lockstep_timeout_s.
+    lockstep: bool = False
+    lockstep_timeout_s: Pos = 20.0
+    lockstep_republish_s: Pos = 1.0
+
+    @model_validator(mode="after")
+    def _lockstep_plays_once(self) -> FolderSettings:
+        # A second pass would repeat the recorded stamps: every frame stale, nothing answered.
+        if self.lockstep and self.loop:
+            raise ValueError("lockstep plays the folder once: set camera.folder.loop=false")
+        if self.lockstep and self.lockstep_republish_s > self.lockstep_timeout_s:
+            raise ValueError(f"lockstep_republish_s={self.lockstep_republish_s} is above "
+                             f"lockstep_timeout_s={self.lockstep_timeout_s}")
+        return self
 
 
 class NodeSettings(_Strict):

@@ -18,6 +18,11 @@ Out: camera/rgb (rgb8), camera/depth (float32 m, inf = no return; not for RGB-on
   shows them in health.extra (state, stalls, open_failures, read_errors, last_error, frame_age_s)
   and publishes nothing while there is no new frame: the planner's perception-outage policy then
   holds the robot, and the base's own cmd_vel watchdog is untouched (another process).
+- Lockstep (folder source, camera.folder.lockstep; services/camera/lockstep.py): the simulated
+  driver's protocol. The node also subscribes cmd_vel; frame k+1 is read only after a cmd_vel with
+  seq k arrived; frame k is re-sent unchanged (same seq, stamp and bytes, as the simulator re-sends)
+  every lockstep_republish_s meanwhile, and given up on after lockstep_timeout_s
+  (health.extra lockstep_timeouts, lockstep_resends).
 """
 
 from __future__ import annotations
@@ -30,6 +35,7 @@ from services.camera.capture import Capture
 from services.camera.config import CameraConfig
 from services.camera.extrinsics import base_camera
 from services.camera.frames import CameraModel, Frame, Source
+from services.camera.lockstep import Action, Gate, Pacer
 from shared import messages as m
 from shared.runner import Node, NodeContext
 
@@ -57,6 +63,12 @@ class CameraNode(Node):
         self._fps_window: list[float] = []
         self.capture: Capture | None = None
         self.on_published: Callable[[int, float], None] | None = None  # (seq, monotonic in-time): bench
+        fs = cfg.folder
+        self.lockstep = cfg.source == "folder" and fs.lockstep
+        self.gate = Gate() if self.lockstep else None
+        self.pacer = Pacer(fs.lockstep_timeout_s, fs.lockstep_republish_s) if self.lockstep else None
+        self._info: m.CameraInfo | None = None  # the newest camera/info published
+        self._sent: list[tuple[str, object]] = []  # lockstep: the last frame's messages, for re-sending
 
     # --- lifecycle ---------------------------------------------------------------------------
 
@@ -66,10 +78,15 @@ class CameraNode(Node):
         ctx.health.extra.update(source=self.cfg.source, state="opening", frames_published=0, frames_skipped=0,
                                 stale_dropped=0, stalls=0, open_failures=0, read_errors=0, reopens=0,
                                 last_error="", frame_age_s=None, fps=0.0)
+        if self.pacer is not None:
+            ctx.health.extra.update(lockstep_timeouts=0, lockstep_resends=0)
+            pacer = self.pacer
+            ctx.bus.subscribe("cmd_vel", depth=1,
+                              on_message=lambda msg: (pacer.answer(getattr(msg, "seq", None)), ctx.bus.wake()))
         nc = self.cfg.node
         self.capture = Capture(self.make_source, self._on_frame, stall_s=nc.stall_timeout_ms / 1000.0,
                                backoff_initial_s=nc.reopen_backoff_initial_s, backoff_max_s=nc.reopen_backoff_max_s,
-                               log=ctx.log)
+                               log=ctx.log, gate=self.gate)
         self.capture.start()
 
     def teardown(self) -> None:
@@ -96,33 +113,59 @@ class CameraNode(Node):
         frame, arrived = self._take()
         if frame is not None:
             self._publish(frame, arrived)
+        if self.pacer is not None:
+            self._pace()
         self._update_health()
+
+    def _pace(self) -> None:
+        action = self.pacer.tick(time.monotonic())
+        if action is Action.RESEND:
+            for stream, msg in self._sent:
+                self.pub[stream].put(msg)
+        elif action in (Action.RELEASE, Action.TIMEOUT):
+            if action is Action.TIMEOUT:
+                self.ctx.log.warning("no cmd_vel for frame %d within %.1f s: going on",
+                                     self.seq - 1, self.cfg.folder.lockstep_timeout_s)
+            self.gate.grant()
+        h = self.ctx.health.extra
+        h["lockstep_timeouts"], h["lockstep_resends"] = self.pacer.timeouts, self.pacer.resends
 
     def _publish(self, frame: Frame, arrived: float) -> None:
         h = self.ctx.health.extra
         if frame.stamp <= self.last_stamp:
             h["stale_dropped"] += 1
+            if self.gate is not None:  # nothing went out: nothing to answer
+                self.gate.grant()
             return
         stats = self.capture.snapshot() if self.capture is not None else {}
         reopened = stats.get("opens", 0) != self._opens_seen
         self._opens_seen = stats.get("opens", 0)
         seq, stamp, fid = self.seq, frame.stamp, self.cfg.node.frame_id
         now = time.monotonic()
+        out: list[tuple[str, object]] = []
         if reopened or not frame.model.same_as(self._model) or now >= self._next_info:
             K = frame.model
-            self.pub["camera/info"].put(m.CameraInfo(
-                stamp=stamp, frame_id=fid, width=K.width, height=K.height,
-                K=tuple(float(x) for x in K.K.ravel()), T_base_camera=self.T_base_camera))
+            self._info = m.CameraInfo(stamp=stamp, frame_id=fid, width=K.width, height=K.height,
+                                      K=tuple(float(x) for x in K.K.ravel()), T_base_camera=self.T_base_camera)
+            out.append(("camera/info", self._info))
             self._model = K
             self._next_info = now + self.cfg.node.info_period_s
-        self.pub["camera/rgb"].put(m.Image.from_array(frame.rgb, seq=seq, stamp=stamp, frame_id=fid))
+        if self.pacer is not None:  # before the frame goes out: its answer may come at once
+            self.pacer.sent(seq, now)
+        out.append(("camera/rgb", m.Image.from_array(frame.rgb, seq=seq, stamp=stamp, frame_id=fid)))
+        for stream, msg in out:
+            self.pub[stream].put(msg)
         if self.on_published is not None:
             self.on_published(seq, arrived)
         if frame.depth is not None:
-            self.pub["camera/depth"].put(m.DepthImage(seq=seq, stamp=stamp, frame_id=fid, depth=frame.depth))
+            out.append(("camera/depth", m.DepthImage(seq=seq, stamp=stamp, frame_id=fid, depth=frame.depth)))
+            self.pub["camera/depth"].put(out[-1][1])
         if self.pub["camera/rgb_jpeg"].has_subscribers():
             self.pub["camera/rgb_jpeg"].put(m.Image.from_array(frame.rgb, seq=seq, stamp=stamp, frame_id=fid,
                                                                jpeg_quality=self.cfg.node.jpeg_quality))
+        if self.pacer is not None:
+            # Re-sent while unanswered, with the newest camera/info (a late joiner needs the model).
+            self._sent = [("camera/info", self._info)] + [x for x in out if x[0] != "camera/info"]
         self.seq += 1
         self.last_stamp = stamp
         self.last_published = now

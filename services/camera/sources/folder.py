@@ -12,7 +12,9 @@ Two layouts (docs/camera.md "Folder format"):
 
 Frames are read from disk when due, one at a time: a folder renamed or deleted while playing shows
 at the next frame as a SourceError (the service's unplugged-camera path), and comes back when the
-folder does. Stamps are the host time a frame is handed out.
+folder does. Stamps are the host time a frame is handed out, except in lockstep (folder.lockstep):
+there a recording's frame may carry `<name>.json` ({"stamp": s}), the stamp it was recorded with,
+so a recorded episode's frames keep the time base of its recorded odometry and clock.
 """
 
 from __future__ import annotations
@@ -150,15 +152,48 @@ class FolderSource(Source):
             raise SourceError(f"{rgb_path} is {rgb.shape[1]}x{rgb.shape[0]}, its camera model says "
                               f"{model.width}x{model.height}", "bad_config")
         depth = read_depth(depth_path, rgb.shape[:2]) if depth_path is not None else None
+        stamp = self._recorded_stamp(rgb_path) if self.settings.lockstep else None
         index = self._i
         self._i += 1
         self._next = max(self._next + 1.0 / self.settings.rate_hz, self._now() - 1.0 / self.settings.rate_hz)
-        return Frame(rgb=rgb, depth=depth, model=model, stamp=self._now(), index=index,
+        return Frame(rgb=rgb, depth=depth, model=model, stamp=self._now() if stamp is None else stamp, index=index,
                      extra={"file": rgb_path.name})
+
+    @staticmethod
+    def _recorded_stamp(rgb_path: Path) -> float | None:
+        """The frame's `<name>.json` stamp, or None when it has none (then: the host time)."""
+        side = rgb_path.with_name(rgb_path.name[: -len(rgb_path.suffix)] + ".json")
+        if not side.is_file():
+            return None
+        stamp = _read_json(side).get("stamp")
+        if isinstance(stamp, bool) or not isinstance(stamp, (int, float)) or not np.isfinite(stamp):
+            raise SourceError(f"{side}: 'stamp' must be a finite number of seconds", "bad_config")
+        return float(stamp)
 
     def close(self) -> None:
         self._frames = []
 
     def describe(self) -> dict:
         return {"source": self.name, "folder": str(self.folder), "frames": len(self._frames),
-                "rate_hz": self.settings.rate_hz}
+                "rate_hz": self.settings.rate_hz, "lockstep": self.settings.lockstep}
+
+
+def write_model(folder: Path, model: CameraModel) -> None:
+    """camera.json of the recording layout: what `scan` reads back as the folder's camera model."""
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "camera.json").write_text(json.dumps(
+        {"width": model.width, "height": model.height, "K": [float(x) for x in model.K.ravel()]}))
+
+
+def write_frame(folder: Path, name: str, rgb: np.ndarray, depth: np.ndarray | None = None,
+                stamp: float | None = None) -> None:
+    """One frame of the recording layout, lossless: `<name>.png` (RGB), `<name>.depth.npy` (float32
+    m) and, with a stamp, `<name>.json` (read in lockstep), so recorded frames play back bit for bit."""
+    if name == "camera" or "." in name:
+        raise ValueError(f"frame name {name!r}: no dots, not 'camera' (camera.json is the model)")
+    if not cv2.imwrite(str(folder / f"{name}.png"), cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR)):
+        raise OSError(f"cannot write {folder / name}.png")
+    if depth is not None:
+        np.save(folder / f"{name}.depth.npy", np.asarray(depth, np.float32), allow_pickle=False)
+    if stamp is not None:
+        (folder / f"{name}.json").write_text(json.dumps({"stamp": float(stamp)}))
