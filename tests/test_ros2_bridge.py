@@ -56,7 +56,8 @@ def test_a_ros2_node_discovers_and_decodes_what_we_publish(graph):
         node, t, session = start_bridge(graph, Ros2BridgeConfig())
         bus = Bus(graph.session(), ROBOT, HealthCounters("test", "pub"))
         pubs = {s: bus.publisher(s) for s in ("odom", "camera/rgb_jpeg", "camera/depth", "planner/state",
-                                              "memory/heading", "planner/grid", "camera/info")}
+                                              "memory/heading", "planner/grid", "camera/info",
+                                              "perception/saliency")}
         # Published before any ROS node exists: only a TRANSIENT_LOCAL cache can give them to it.
         grid = np.array([[-1, 0, 100, 0], [0, 0, 0, 100], [100, -1, -1, 0]], np.int8)
         assert wait_for(lambda: pubs["planner/grid"].has_subscribers(), 10)
@@ -71,7 +72,7 @@ def test_a_ros2_node_discovers_and_decodes_what_we_publish(graph):
         peer = Ros2Peer(graph.endpoint, name="rviz2")
         assert wait_for(lambda: "/test/ezreal_bridge" in peer.nodes(), 10), peer.tokens()
         listed = peer.topic_list()
-        assert wait_for(lambda: len(peer.topic_list()) >= 11, 10)
+        assert wait_for(lambda: len(peer.topic_list()) >= 12, 10)
         listed = peer.topic_list()
         for topic, ros_type in {"/test/odom": "nav_msgs/msg/Odometry", "/tf": "tf2_msgs/msg/TFMessage",
                                 "/tf_static": "tf2_msgs/msg/TFMessage", "/test/map": "nav_msgs/msg/OccupancyGrid",
@@ -80,6 +81,7 @@ def test_a_ros2_node_discovers_and_decodes_what_we_publish(graph):
                                 "/test/camera/depth/image_raw": "sensor_msgs/msg/Image",
                                 "/test/planner/path": "nav_msgs/msg/Path", "/test/planner/state": "std_msgs/msg/String",
                                 "/test/memory/heading": "geometry_msgs/msg/PoseStamped",
+                                "/test/perception/saliency": "sensor_msgs/msg/Image",
                                 "/clock": "rosgraph_msgs/msg/Clock"}.items():
             assert listed.get(topic) == ros_type, (topic, listed)
         assert peer.find("/test/map").qos == ":1:,1:,:,:,,"
@@ -88,7 +90,8 @@ def test_a_ros2_node_discovers_and_decodes_what_we_publish(graph):
 
         rx = {topic: peer.subscribe(topic) for topic in ("/test/odom", "/tf", "/test/camera/image_raw/compressed",
                                                           "/test/camera/depth/image_raw", "/test/planner/path",
-                                                          "/test/planner/state", "/test/memory/heading")}
+                                                          "/test/planner/state", "/test/memory/heading",
+                                                          "/test/perception/saliency")}
         rx_map = peer.subscribe("/test/map", depth=1)
         rx_static = peer.subscribe("/tf_static", depth=1)
         assert wait_for(lambda: len(rx_map.messages) == 1 and len(rx_static.messages) == 1, 10), \
@@ -117,6 +120,10 @@ def test_a_ros2_node_discovers_and_decodes_what_we_publish(graph):
                                                  path=np.array([[0, 0], [2, 0], [2, 3]], np.float32)))
         pubs["memory/heading"].put(m.Heading(stamp=101.5, frame_id="odom", seq=9, source="fused",
                                              bearing_world=0.75, confidence=0.9))
+        coarse = np.array([[0.0, 3.5, 7.0], [1.75, 0.0, 0.0]], np.float32)  # full scale 7 (fusion defaults)
+        pubs["perception/saliency"].put(m.Saliency(stamp=101.0, seq=9, prompt="the water tower", levels=[
+            m.LevelSaliency(rows=4, cols=6, raw=np.full((4, 6), 0.5, np.float32)),
+            m.LevelSaliency(rows=2, cols=3, raw=np.zeros((2, 3), np.float32), fused=coarse)]))
 
         assert wait_for(lambda: all(rx[k].messages for k in rx) and len(rx["/test/odom"].messages) == 5, 10), \
             {k: len(v.messages) for k, v in rx.items()}
@@ -139,6 +146,9 @@ def test_a_ros2_node_discovers_and_decodes_what_we_publish(graph):
         p = rx["/test/planner/path"].messages[0][0]
         assert [(q.pose.position.x, q.pose.position.y) for q in p.poses] == [(0, 0), (2, 0), (2, 3)]
         assert rx["/test/planner/state"].messages[0][0].data == "ACTIVE_SEARCH"
+        sal = rx["/test/perception/saliency"].messages[0][0]  # two levels: the coarse one's bound is 4
+        assert (sal.encoding, sal.height, sal.width, sal.header.frame_id) == ("mono8", 2, 3, "camera_optical")
+        assert np.asarray(sal.data).reshape(2, 3).tolist() == [[0, 223, 255], [112, 0, 0]]
         h = rx["/test/memory/heading"].messages[0][0]
         assert h.pose.position.x == 4.0 and 2 * math.atan2(h.pose.orientation.z, h.pose.orientation.w) == \
             pytest.approx(0.75)

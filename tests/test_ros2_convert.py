@@ -223,3 +223,50 @@ def test_the_shipped_rviz_config_shows_topics_the_bridge_publishes():
         want = "Transient Local" if published[topic].qos.transient_local else "Volatile"
         assert d["Topic"]["Durability Policy"] == want, d["Name"]
     assert rviz["Visualization Manager"]["Global Options"]["Fixed Frame"] == "odom"
+
+
+def test_saliency_full_scale_is_the_fusions_bound():
+    assert cv.fused_full_scale(3) == (1.0, 4.0, 7.0) == cv.SALIENCY_FULL_SCALE  # 1 + 1.5*2*1, 1 + 1.5*1*4
+    assert cv.fused_full_scale(3, amplify=False) == (1.0, 3.0, 4.0)
+    assert cv.fused_full_scale(3, hierarchical=False) == (1.0, 1.0, 1.0)
+    assert cv.fused_full_scale(2, bases=(0.5,), top_k=(2,)) == (1.0, 3.0)  # beta <= 1 when base < 1
+    from services.perception.fusion import fuse_pyramid
+
+    rng = np.random.default_rng(3)
+    worst = np.zeros(3)
+    for _ in range(200):  # peaked and flat maps in [0, 1]: never above the bound
+        raw = [(rng.random(shape) > rng.random()).astype(float) * rng.random(shape) for shape in
+               ((8, 12), (4, 6), (2, 3))]
+        worst = np.maximum(worst, [f.max() for f in fuse_pyramid(raw)])
+    assert np.all(worst <= cv.SALIENCY_FULL_SCALE) and worst[2] > 0.5 * cv.SALIENCY_FULL_SCALE[2]
+
+
+def _saliency(coarse_fused: np.ndarray) -> m.Saliency:
+    r, c = coarse_fused.shape
+    lv = [m.LevelSaliency(rows=4 * r, cols=4 * c, raw=np.full((4 * r, 4 * c), 0.9, np.float32)),
+          m.LevelSaliency(rows=2 * r, cols=2 * c, raw=np.zeros((2 * r, 2 * c), np.float32),
+                          fused=np.full((2 * r, 2 * c), 3.9, np.float32)),
+          m.LevelSaliency(rows=r, cols=c, raw=np.zeros((r, c), np.float32), fused=coarse_fused.astype(np.float32))]
+    return m.Saliency(seq=4, stamp=12.25, prompt="the water tower", levels=lv)
+
+
+def test_saliency_image_is_the_coarse_fused_level_on_an_absolute_scale():
+    fused = np.array([[0.0, 3.5, 7.0], [7.7, -0.1, 1.75]])  # full scale 7: 0, 1/2, 1, clipped, clipped, 1/4
+    img = cv.saliency_image(TS, _saliency(fused), CTX)
+    assert (img.encoding, img.height, img.width, img.step, img.is_bigendian) == ("mono8", 2, 3, 3, 0)
+    assert (img.header.frame_id, img.header.stamp.sec, img.header.stamp.nanosec) == ("camera_optical", 12, 250_000_000)
+    assert bytes(img.data) == bytes([0, 128, 255, 255, 0, 64])
+    # absolute, not per frame: a dim map stays dim (a per-frame stretch would make 1.4 white)
+    dim = cv.saliency_image(TS, _saliency(np.full((2, 3), 1.4)), CTX)
+    assert set(bytes(dim.data)) == {51}
+    # another fusion config, another bound; a one-level pyramid shows raw scores (full scale 1)
+    ctx = cv.Context(saliency_scale=cv.fused_full_scale(3, amplify=False))
+    assert bytes(cv.saliency_image(TS, _saliency(fused), ctx).data)[:3] == bytes([0, 223, 255])
+    one = m.Saliency(seq=1, stamp=1.0, prompt="x", levels=[m.LevelSaliency(rows=1, cols=2,
+                                                                          raw=np.array([[0.5, 1.0]], np.float32))])
+    assert bytes(cv.saliency_image(TS, one, CTX).data) == bytes([128, 255])
+    with pytest.raises(ValueError, match="full scale"):
+        cv.saliency_image(TS, _saliency(fused), cv.Context(saliency_scale=(1.0, 4.0)))
+    # CDR round trip through the type store, as the bridge sends it
+    back = TS.from_cdr(TS.cdr(img, "sensor_msgs/msg/Image"), "sensor_msgs/msg/Image")
+    assert bytes(back.data) == bytes([0, 128, 255, 255, 0, 64]) and back.encoding == "mono8"

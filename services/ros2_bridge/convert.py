@@ -12,6 +12,7 @@ change of container, never of meaning; stamps are our stamps.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -26,6 +27,27 @@ from shared import messages as m
 JPEG_FORMAT = "rgb8; jpeg compressed bgr8"
 
 
+def fused_full_scale(levels: int, bases: Sequence[float] = (1.5, 1.5), top_k: Sequence[int] = (2, 1),
+                     amplify: bool = True, hierarchical: bool = True) -> tuple[float, ...]:
+    """The largest score perception's fusion (services/perception/fusion.py) can give each level,
+    finest first, from tile scores in [0, 1]: level i's fused score is its own score (<= 1) plus
+    beta (<= max(base, 1): sigma is clipped to 1) times its top_k children (each <= level i-1's
+    bound). A fixed bound per configuration, never a per-frame maximum: so the same score is the
+    same grey in every frame, and a frame with no target stays dark instead of stretched bright."""
+    out = [1.0]
+    for i in range(1, levels):
+        if not hierarchical:
+            out.append(1.0)
+            continue
+        beta = max(float(bases[i - 1]), 1.0) if amplify else 1.0
+        out.append(1.0 + beta * int(top_k[i - 1]) * out[-1])
+    return tuple(out)
+
+
+# perception.fusion's defaults (config/defaults/perception.json5) over its three levels: (1, 4, 7).
+SALIENCY_FULL_SCALE = fused_full_scale(3)
+
+
 class InboundError(ValueError):
     """A ROS message that cannot become one of ours (a blank prompt, a non-finite velocity)."""
 
@@ -38,11 +60,13 @@ class InboundError(ValueError):
 @dataclass
 class Context:
     """What converters may read besides their message: the frame prefix (two robots in one RViz),
-    the JPEG quality for raw frames, and the newest odometry (kept by the node)."""
+    the JPEG quality for raw frames, the newest odometry (kept by the node) and the saliency maps'
+    full scale (perception's fusion settings)."""
 
     frame_prefix: str = ""
     jpeg_quality: int = 80
     odom: m.Odometry | None = None
+    saliency_scale: tuple[float, ...] = SALIENCY_FULL_SCALE  # per level, finest first: fused_full_scale
     extra: dict[str, Any] = field(default_factory=dict)
 
     def frame(self, frame_id: str) -> str:
@@ -169,6 +193,36 @@ def depth_image(ts: TypeStore, d: m.DepthImage, ctx: Context) -> Any:
     return ts.msg("sensor_msgs/msg/Image", header=header(ts, d.stamp, ctx.frame(d.frame_id or "camera_optical")),
                   height=h, width=w, encoding="32FC1", is_bigendian=0, step=4 * w,
                   data=np.frombuffer(arr.tobytes(), np.uint8))
+
+
+def saliency_grey(s: m.Saliency, scale: Sequence[float]) -> np.ndarray:
+    """The coarsest level's fused scores as uint8, 255 = that level's full scale (clipped to 0..255).
+
+    Why the coarsest fused level: it is the map the robot acts on (the anchor tile, hence the
+    heading, and the "visible" test come from it) and it already folds the finer levels in through
+    the fusion. One pixel per tile: the tiles are the measurement, a viewer scales them up. A level
+    without fused scores (a pyramid of one level) shows its raw scores, whose full scale is 1."""
+    i = len(s.levels) - 1
+    lv = s.levels[i]
+    if lv.fused is None:
+        scores, full = lv.raw, 1.0
+    elif i < len(scale):
+        scores, full = lv.fused, float(scale[i])
+    else:
+        raise ValueError(f"saliency has {len(s.levels)} levels, the full scale covers {len(scale)}")
+    return np.rint(np.clip(np.asarray(scores, np.float64) / full, 0.0, 1.0) * 255.0).astype(np.uint8)
+
+
+def saliency_image(ts: TypeStore, s: m.Saliency, ctx: Context) -> Any:
+    """perception/saliency -> sensor_msgs/Image mono8 (saliency_grey), in the camera's optical frame
+    (the tile grid covers the camera image; its pixels are tiles, so camera_info's K does not apply).
+    mono8 rather than 32FC1: RViz2's Image display and rqt_image_view show mono8 as it is, whereas a
+    float image is stretched to each frame's own min..max by default, which would undo the absolute
+    scale."""
+    grey = np.ascontiguousarray(saliency_grey(s, ctx.saliency_scale))
+    h, w = grey.shape
+    return ts.msg("sensor_msgs/msg/Image", header=header(ts, s.stamp, ctx.frame(s.frame_id or "camera_optical")),
+                  height=h, width=w, encoding="mono8", is_bigendian=0, step=w, data=grey.ravel())
 
 
 def occupancy_grid(ts: TypeStore, g: m.OccupancyGrid, ctx: Context) -> Any:

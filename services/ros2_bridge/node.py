@@ -73,8 +73,11 @@ class Ros2BridgeNode(Node):
     role: ClassVar[str] = "ros2_bridge"
     impl: ClassVar[str] = "rmw_zenoh"
 
-    def __init__(self, cfg: Ros2BridgeConfig) -> None:
+    def __init__(self, cfg: Ros2BridgeConfig, *, saliency_scale: tuple[float, ...] | None = None) -> None:
+        """`saliency_scale`: the saliency image's full scale per level (convert.fused_full_scale of
+        the perception config in use); None = perception.fusion's defaults."""
         self.cfg = cfg
+        self.saliency_scale = saliency_scale
         self.period_s = cfg.period_s
         self._declared: list[Any] = []
         self._lock = threading.Lock()
@@ -91,6 +94,8 @@ class Ros2BridgeNode(Node):
         self.identity = rmw.NodeIdentity(domain=cfg.domain, zid=str(session.info.zid()),
                                          namespace=self.namespace, name=cfg.node_name)
         self.conv = Context(frame_prefix=cfg.frame_prefix, jpeg_quality=cfg.jpeg_quality)
+        if self.saliency_scale is not None:
+            self.conv.saliency_scale = tuple(self.saliency_scale)
         self._eid = 0
         self.stats: dict[str, Any] = {
             "domain": cfg.domain, "distro": cfg.distro, "namespace": self.namespace, "node": cfg.node_name,

@@ -65,6 +65,8 @@ OUTBOUND: tuple[Outbound, ...] = (
     Outbound("state", "planner/state", "planner/state", "std_msgs/msg/String", RELIABLE_10, cv.behaviour_state),
     Outbound("heading", "memory/heading", "memory/heading", "geometry_msgs/msg/PoseStamped", RELIABLE_10,
              cv.heading_pose),
+    Outbound("saliency", "perception/saliency", "perception/saliency", "sensor_msgs/msg/Image", SENSOR,
+             cv.saliency_image, latest_only=True),
     Outbound("clock", "clock", "/clock", "rosgraph_msgs/msg/Clock", RELIABLE_10, cv.clock),
 )
 
