@@ -2,8 +2,10 @@
 
 Prints every level's scores, the fused coarse scores, the anchor, the camera-frame bearing
 (degrees, positive to the left) and the visibility state; --json prints one object instead,
---overlay writes the image with tiles coloured by score. Without --camera-info (or a snapshot
-truth.json that holds the camera) the intrinsics come from perception.direction.default_vfov_deg
+--overlay writes the image with the fine tiles coloured by score on the absolute 0..1 scale of
+`ezreal view` (a colour bar with its numbers below), the coarse fused scores, the prompt and the
+visibility above, and the anchor box unless the target is occluded. Without --camera-info (or a
+snapshot truth.json that holds the camera) the intrinsics come from perception.direction.default_vfov_deg
 (60 deg vertical, the simulator's camera), square pixels, principal point at the image centre.
 """
 
@@ -28,7 +30,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--prompt", default=None,
                    help="text naming the target (default for a snapshot: the target kind's first prompt)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--overlay", default=None, metavar="OUT.png", help="write the tiles coloured by score")
+    p.add_argument("--overlay", default=None, metavar="OUT.png",
+                   help="write a PNG: tiles coloured on the absolute 0..1 saliency scale, prompt, anchor")
     p.add_argument("--camera-info", default=None, metavar="FILE",
                    help="JSON with K (9 numbers) + width + height, or fx, fy, cx, cy, width, height")
     add_pipeline_arguments(p)
@@ -129,7 +132,7 @@ def run(args: argparse.Namespace) -> int:
                         **{k: frame.truth[k] for k in ("target_kind", "distance_m", "visible_px")
                            if k in frame.truth}}
     if args.overlay:
-        cv2.imwrite(args.overlay, cv2.cvtColor(draw_overlay(frame.rgb, res), cv2.COLOR_RGB2BGR))
+        cv2.imwrite(args.overlay, cv2.cvtColor(draw_overlay(frame.rgb, res, prompt), cv2.COLOR_RGB2BGR))
         out["overlay"] = args.overlay
     if args.json:
         print(json.dumps(out))
