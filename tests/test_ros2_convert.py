@@ -270,3 +270,14 @@ def test_saliency_image_is_the_coarse_fused_level_on_an_absolute_scale():
     # CDR round trip through the type store, as the bridge sends it
     back = TS.from_cdr(TS.cdr(img, "sensor_msgs/msg/Image"), "sensor_msgs/msg/Image")
     assert bytes(back.data) == bytes([0, 128, 255, 255, 0, 64]) and back.encoding == "mono8"
+
+
+def test_the_bridge_command_scales_saliency_for_the_configured_fusion():
+    """`ezreal bridge ros2` used the default fusion's scale whatever perception ran with: with top_k
+    (3, 1) the coarse level reaches 9.25, and a fixed 7.0 would clip the brightest tiles to white."""
+    from ezreal.commands.bridge import saliency_scale
+    from services.ros2_bridge.convert import SALIENCY_FULL_SCALE
+    from shared.config import load_config
+
+    assert saliency_scale(load_config()) == SALIENCY_FULL_SCALE
+    assert saliency_scale(load_config(overrides=["perception.fusion.top_k=[3, 1]"])) == (1.0, 5.5, 9.25)

@@ -60,8 +60,21 @@ def _ros2(args: argparse.Namespace) -> int:
     from shared.config import load_config
     from shared.runner import serve
 
-    cfg = ros2_bridge_config(load_config(args.config, overrides(args)))
+    raw = load_config(args.config, overrides(args))
+    cfg = ros2_bridge_config(raw)
     zo = zenoh_overrides(args)
     zo["settings"] = {**(zo.get("settings") or {}), "timestamping/enabled": True}
-    return serve(Ros2BridgeNode(cfg), robot=args.robot, profile=args.profile, zenoh_overrides=zo,
-                 clock_kind=args.clock, wait_s=args.wait)
+    return serve(Ros2BridgeNode(cfg, saliency_scale=saliency_scale(raw)), robot=args.robot, profile=args.profile,
+                 zenoh_overrides=zo, clock_kind=args.clock, wait_s=args.wait)
+
+
+def saliency_scale(raw: dict) -> tuple[float, ...]:
+    """The saliency image's full scale for the fusion perception runs with (the same config files):
+    a perception with other bases or top_k fuses to other bounds, and a fixed default scale would
+    clip or dim its image."""
+    from services.perception.config import load as perception_config
+    from services.ros2_bridge.convert import fused_full_scale
+
+    pc = perception_config(raw)
+    return fused_full_scale(len(pc.levels), pc.fusion.bases, pc.fusion.top_k, pc.fusion.amplification,
+                            pc.fusion.hierarchical)
