@@ -38,10 +38,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     ps = p.add_subparsers(dest="perception_command", metavar="ACTION", required=True)
 
     t = ps.add_parser("train", help="train the compact encoder on simulator renderings (one seed = one result)")
+    t.add_argument("--arch", choices=("compact", "clip-vit"), default="compact",
+                   help="compact: the CNN + bag-of-words encoder (compact.pt); clip-vit: a small transformers "
+                        "CLIPModel saved with save_pretrained, loadable as hf:<out> (train_clip.py) "
+                        "(default %(default)s)")
     t.add_argument("--seed", type=int, default=0, help="data + training seed (default %(default)s)")
     t.add_argument("--frames", type=int, default=360, help="training frames to render (default %(default)s)")
     t.add_argument("--holdout", type=int, default=48, help="held-out frames, unseen seeds (default %(default)s)")
-    t.add_argument("--epochs", type=int, default=12, help="training epochs (default %(default)s)")
+    t.add_argument("--epochs", type=int, default=None, help="training epochs (default 12 compact, 8 clip-vit)")
     t.add_argument("--input-size", type=int, default=32, help="tile input size in px (default %(default)s)")
     t.add_argument("--threads", type=int, default=1, help="torch threads (default %(default)s)")
     t.add_argument("--scenario-every", type=int, default=0, metavar="N",
@@ -59,8 +63,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "(default %(default)s)")
     t.add_argument("--exposure-aug", type=float, default=0.0,
                    help="strength of the per-tile exposure + haze augmentation; 0 = off (default)")
-    t.add_argument("--out", default=f"{OUT_DIR}/compact",
-                   help=f"output folder (default %(default)s; the shipped weights live in {WEIGHTS_DIR})")
+    t.add_argument("--out", default=None,
+                   help=f"output folder (default {OUT_DIR}/<arch>; the shipped weights live in {WEIGHTS_DIR})")
     t.add_argument("--cache", default=None, metavar="DIR",
                    help="keep the rendered training tiles here and reuse them on a rerun with the same data params")
     t.set_defaults(func=_train)
@@ -109,6 +113,14 @@ def register(sub: argparse._SubParsersAction) -> None:
 def _train(args: argparse.Namespace) -> int:
     from services.perception.train_compact import DataParams, TrainParams, run
 
+    if args.epochs is not None and args.epochs < 1:
+        print("ezreal perception train: --epochs must be >= 1", file=sys.stderr)
+        return 2
+    if args.out is None:
+        args.out = f"{OUT_DIR}/{args.arch}"
+    if args.arch == "clip-vit":
+        return _train_clip(args)
+    args.epochs = args.epochs or 12
     if args.scenario_every < 0 or args.distractor_every < 0:
         print("ezreal perception train: --scenario-every and --distractor-every must be >= 0", file=sys.stderr)
         return 2
@@ -125,6 +137,31 @@ def _train(args: argparse.Namespace) -> int:
     print(json.dumps({k: report[k] for k in ("fine_tile_accuracy", "target_tile_recall", "mean_err_deg",
                                              "bearing_by_distance", "final_loss")}, indent=2))
     print(f"done in {time.time() - t0:.0f} s; weights and report in {args.out}")
+    return 0
+
+
+def _train_clip(args: argparse.Namespace) -> int:
+    """--arch clip-vit: the compact trainer's data options that change its frames apply as well;
+    the CNN-only ones (--pool, --exposure-aug, --input-size) do not."""
+    from services.perception.train_clip import ClipTrainParams, run
+    from services.perception.train_compact import DataParams
+
+    if args.scenario_every < 0 or args.distractor_every < 0 or not 0.0 <= args.far_share <= 1.0 \
+            or args.target_boost < 1.0:
+        print("ezreal perception train: need --scenario-every, --distractor-every >= 0, --far-share in [0, 1], "
+              "--target-boost >= 1", file=sys.stderr)
+        return 2
+    if args.pool != "avg" or args.exposure_aug != 0.0 or args.input_size != 32:
+        print("ezreal perception train: --pool, --exposure-aug and --input-size are for --arch compact",
+              file=sys.stderr)
+        return 2
+    dp = DataParams(n_frames=args.frames, n_holdout=args.holdout, seed=args.seed, scenario_every=args.scenario_every,
+                    far_share=args.far_share, distractor_every=args.distractor_every, target_boost=args.target_boost)
+    tp = ClipTrainParams(epochs=args.epochs or 8, seed=args.seed, threads=args.threads)
+    t0 = time.time()
+    report = run(Path(args.out), dp, tp, Path(args.cache) if args.cache else None)
+    print(json.dumps({k: report[k] for k in ("paths", "final_loss", "weights_bytes", "parameters")}, indent=2))
+    print(f"done in {time.time() - t0:.0f} s; checkpoint (load it as hf:{args.out}) and report in {args.out}")
     return 0
 
 

@@ -1,0 +1,365 @@
+"""A CLIP of our own in Hugging Face format: `ezreal perception train --arch clip-vit`.
+
+Why: the hf: path (crop per tile, and `--impl dense`) had only ever run with random weights, so
+nothing on it was measured. This trains a small transformers `CLIPModel` (transformers' own
+CLIPConfig / CLIPVisionModel / CLIPTextModel classes: a ViT image tower and a transformer text
+tower) on the same simulator renderings and labels as the compact encoder, and saves it with
+`save_pretrained` plus a CLIPTokenizer's files and a preprocessor_config.json, so that
+`hf:<folder>` loads it through exactly the code a downloaded openai/clip-vit-base-patch32 takes
+(HFEncoder: CLIPModel.from_pretrained + CLIPTokenizer.from_pretrained, local files only).
+
+- Data: train_compact's frame plan, renderer and tile labelling (frame_plan, render,
+  tiles_of_frame, boosted: class histograms, target pixels boosted), tiles cut at the ViT's input
+  size by the same TileBatcher the encoder uses at run time, normalised with CLIP's mean/std.
+- Tokenizer: byte-level BPE as CLIP's (hf_local.write_tokenizer), with merges that make every word
+  of the training captions one token (so a caption is a few tokens; an unseen word still encodes,
+  letter by letter: the text tower is open-vocabulary in form, though it only learned our words).
+- Loss: compact's soft cross-entropy of tile-vs-caption logits against the label distribution, one
+  random caption per class per batch (the text tower runs on those ~11 captions each step).
+- Report (in the checkpoint folder, beside the HF files): training.csv, loss.png, heldout.json:
+  held-out fine-tile accuracy, target-tile recall and bearing error per distance, for the tile
+  path AND the dense path (`--impl dense` at each of `dense_scales`) on the same held-out frames.
+
+Reproducible: one seed fixes the data plan, the weights' init, the batch order and the
+augmentation; one thread. The default ViT (32 px input, 8 px patches, width 96, 4 layers; text
+tower width 64, 2 layers) has 0.45 M parameters, 1.8 MB of float32 weights; on the cached tiles of
+the shipped compact data (62,640 tiles) an epoch takes about a minute on one loaded core.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from services.perception.encoders.hf import CLIP_MEAN, CLIP_STD
+from services.perception.encoders.hf_local import write_tokenizer
+from services.perception.encoders.preprocessing import Normalizer
+from services.perception.pyramid import PyramidSpec
+from services.perception.train_compact import (
+    DataParams,
+    boosted,
+    captions_by_class,
+    frame_plan,
+    label_histograms,
+    min_distances,
+    render,
+    tiles_of_frame,
+)
+
+
+@dataclass
+class ClipArch:
+    """transformers CLIPConfig fields of the small model (vision and text towers)."""
+
+    image_size: int = 32
+    patch_size: int = 8
+    vision_width: int = 96
+    vision_layers: int = 4
+    vision_heads: int = 4
+    text_width: int = 64
+    text_layers: int = 2
+    text_heads: int = 4
+    projection_dim: int = 64
+
+
+@dataclass
+class ClipTrainParams:
+    epochs: int = 8
+    batch: int = 256
+    lr: float = 2e-3
+    weight_decay: float = 0.05
+    seed: int = 0
+    threads: int = 1
+    dense_scales: tuple[float, ...] = (0.5, 1.0)
+    arch: ClipArch = field(default_factory=ClipArch)
+
+
+# --- tokenizer ------------------------------------------------------------------------------------
+
+
+def caption_merges(captions: list[str]) -> tuple[str, ...]:
+    """BPE merges (CLIP's format: "left right" per line, end-of-word marked '</w>') that join every
+    word of `captions` into one token, letter by letter from the left, in first-seen order."""
+    merges: dict[str, None] = {}
+    for text in captions:
+        for word in text.lower().split():
+            parts = [*word[:-1], word[-1] + "</w>"]
+            left = parts[0]
+            for right in parts[1:]:
+                merges[f"{left} {right}"] = None
+                left += right
+    return tuple(merges)
+
+
+# --- model ----------------------------------------------------------------------------------------
+
+
+def build_model(arch: ClipArch, vocab_size: int, seed: int) -> Any:
+    """A freshly initialised transformers CLIPModel of `arch` (eos = the last vocab id, as
+    hf_local.write_tokenizer lays the vocabulary out)."""
+    import torch
+    from transformers import CLIPConfig, CLIPModel
+
+    torch.manual_seed(seed)
+    text = dict(hidden_size=arch.text_width, intermediate_size=2 * arch.text_width,
+                num_hidden_layers=arch.text_layers, num_attention_heads=arch.text_heads, vocab_size=vocab_size,
+                max_position_embeddings=77, bos_token_id=vocab_size - 2, eos_token_id=vocab_size - 1,
+                pad_token_id=vocab_size - 1)
+    vision = dict(hidden_size=arch.vision_width, intermediate_size=2 * arch.vision_width,
+                  num_hidden_layers=arch.vision_layers, num_attention_heads=arch.vision_heads,
+                  image_size=arch.image_size, patch_size=arch.patch_size)
+    return CLIPModel(CLIPConfig(text_config=text, vision_config=vision, projection_dim=arch.projection_dim))
+
+
+def image_features(model: Any, x: Any) -> Any:
+    """Unnormalised joint-space image vectors, exactly as HFEncoder.forward computes them."""
+    return model.visual_projection(model.vision_model(pixel_values=x).pooler_output)
+
+
+def text_features(model: Any, ids: Any, mask: Any) -> Any:
+    return model.text_projection(model.text_model(input_ids=ids, attention_mask=mask).pooler_output)
+
+
+def train(tiles: np.ndarray, labels: np.ndarray, captions: list[list[str]], tokenizer: Any, vocab_size: int,
+          tp: ClipTrainParams, log: Any = print) -> tuple[Any, list[dict[str, float]]]:
+    """Contrastive training of a fresh CLIPModel on (tiles, label distributions)."""
+    import torch
+    from torch.nn import functional
+
+    torch.set_num_threads(tp.threads)
+    rng = np.random.default_rng(tp.seed)
+    model = build_model(tp.arch, vocab_size, tp.seed)
+    opt = torch.optim.AdamW(model.parameters(), lr=tp.lr, weight_decay=tp.weight_decay)
+    steps = tp.epochs * math.ceil(len(tiles) / tp.batch)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=tp.lr, total_steps=steps, pct_start=0.15)
+    norm = Normalizer(CLIP_MEAN, CLIP_STD)
+    tok = [[tokenizer([c], return_tensors="pt")["input_ids"][0] for c in cs] for cs in captions]
+    eos = int(tokenizer.eos_token_id)
+    y_all = torch.from_numpy(labels)
+    history = []
+    for epoch in range(tp.epochs):
+        model.train()
+        order = rng.permutation(len(tiles))
+        tot, n, correct = 0.0, 0, 0
+        t0 = time.time()
+        for i in range(0, len(order), tp.batch):
+            idx = order[i:i + tp.batch]
+            batch = tiles[idx]
+            if rng.random() < 0.5:
+                batch = batch[:, :, ::-1]
+            x = norm(np.ascontiguousarray(batch))
+            jitter = torch.from_numpy(rng.normal(0.0, 0.1, (2, len(x), 3, 1, 1)).astype(np.float32))
+            x = x * (1.0 + jitter[0]) + jitter[1]
+            picks = [cs[rng.integers(len(cs))] for cs in tok]
+            width = max(len(p) for p in picks)
+            ids = torch.full((len(picks), width), eos, dtype=torch.long)
+            mask = torch.zeros((len(picks), width), dtype=torch.long)
+            for j, p in enumerate(picks):
+                ids[j, :len(p)], mask[j, :len(p)] = p, 1
+            img = functional.normalize(image_features(model, x), dim=-1)
+            txt = functional.normalize(text_features(model, ids, mask), dim=-1)
+            logits = model.logit_scale.exp().clamp(max=100.0) * img @ txt.T
+            y = y_all[idx]
+            loss = -(y * torch.log_softmax(logits, dim=1)).sum(1).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            sched.step()
+            tot += loss.item() * len(idx)
+            n += len(idx)
+            correct += int((logits.argmax(1) == y.argmax(1)).sum())
+        rec = {"epoch": epoch + 1, "loss": tot / n, "train_acc": correct / n, "seconds": time.time() - t0,
+               "logit_scale": model.logit_scale.exp().item()}
+        history.append(rec)
+        log(f"epoch {epoch + 1}/{tp.epochs}: loss {rec['loss']:.4f} acc {rec['train_acc']:.3f} "
+            f"({rec['seconds']:.1f} s)")
+    return model.eval(), history
+
+
+def save(folder: Path, model: Any, merges: tuple[str, ...], arch: ClipArch, meta: dict[str, Any]) -> None:
+    """The checkpoint as a hub download has it: config.json + weights (save_pretrained), vocab.json +
+    merges.txt + tokenizer_config.json, preprocessor_config.json (mean/std/size); our own
+    ezreal_training.json beside them (captions, parameters)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    model.save_pretrained(folder)
+    write_tokenizer(folder, merges)
+    (folder / "preprocessor_config.json").write_text(json.dumps({
+        "image_processor_type": "CLIPImageProcessor", "do_resize": True, "size": {"shortest_edge": arch.image_size},
+        "do_center_crop": True, "crop_size": {"height": arch.image_size, "width": arch.image_size},
+        "do_normalize": True, "image_mean": list(CLIP_MEAN), "image_std": list(CLIP_STD),
+    }, indent=2))
+    (folder / "ezreal_training.json").write_text(json.dumps(meta, indent=2))
+
+
+# --- data + evaluation ----------------------------------------------------------------------------
+
+
+def training_tiles(dp: DataParams, input_size: int, kinds: list[str], hfov: float, cache: Path | None,
+                   log: Any = print) -> tuple[np.ndarray, np.ndarray]:
+    """train_compact's frames and tiles at `input_size` (cached under `cache` with the same key
+    rule as the compact trainer, so a cache made by either is reused by both)."""
+    from services.base_driver.sim import CLASS_NAMES
+
+    key = json.dumps({"data": asdict(dp), "input": input_size, "min_distance": min_distances(kinds)}, sort_keys=True)
+    if cache is not None and (cache / "train.npz").is_file() and (cache / "key.json").read_text() == key:
+        z = np.load(cache / "train.npz")
+        log(f"loaded {len(z['tiles'])} cached tiles from {cache}")
+        return z["tiles"], z["hists"]
+    rng = np.random.default_rng(dp.seed)
+    t0 = time.time()
+    all_t, all_h = [], []
+    for j, item in enumerate(frame_plan(dp, False, kinds, hfov, min_distances(kinds))):
+        fr = render(item)
+        t, h = tiles_of_frame(fr["rgb"], fr["labels"], dp, input_size, len(CLASS_NAMES), rng)
+        all_t.append(t)
+        all_h.append(h)
+        if (j + 1) % 50 == 0:
+            log(f"rendered {j + 1}/{dp.n_frames} training frames ({time.time() - t0:.0f} s)")
+    tiles, hists = np.concatenate(all_t), np.concatenate(all_h)
+    if cache is not None:
+        cache.mkdir(parents=True, exist_ok=True)
+        np.savez(cache / "train.npz", tiles=tiles, hists=hists)
+        (cache / "key.json").write_text(key)
+    return tiles, hists
+
+
+def evaluate(folder: Path, dp: DataParams, kinds: list[str], hfov: float, dense_scales: tuple[float, ...],
+             log: Any = print) -> dict[str, Any]:
+    """Held-out frames (unseen seeds), each rendered once and run through the tile path and the
+    dense path at each scale, loaded from `folder` as hf:<folder>: fine-tile class accuracy,
+    target-tile recall, and the pipeline's bearing error (anchor centre, no visibility gate) per
+    distance band."""
+    from services.base_driver.sim import CLASS_NAMES, TARGET_KINDS
+    from services.perception.encoders.dense import DenseHFEncoder
+    from services.perception.encoders.hf import HFEncoder
+    from services.perception.pipeline import Options, Pipeline
+
+    captions = captions_by_class(CLASS_NAMES, TARGET_KINDS)
+    encoders = {"tiles": HFEncoder(str(folder))}
+    for s in dense_scales:
+        encoders[f"dense@{s:g}"] = DenseHFEncoder(str(folder), scale=s)
+    opts = Options(levels=tuple(tuple(lv) for lv in dp.levels), thresholds=((math.inf, math.inf),) * len(dp.levels))
+    pipes = {k: Pipeline(e, opts) for k, e in encoders.items()}
+    spec = PyramidSpec(tuple(tuple(lv) for lv in dp.levels))
+    target_ids = [CLASS_NAMES.index(k) for k in kinds]
+    stats = {k: {"n": 0, "ok": 0, "tn": 0, "tok": 0, "rows": [], "ms": []} for k in encoders}
+    for item in frame_plan(dp, True, kinds, hfov, min_distances(kinds)):
+        fr = render(item)
+        boxes, sl = spec.flat_boxes(*fr["rgb"].shape[:2])
+        truth_cls = label_histograms(fr["labels"], boxes[sl[0]], len(CLASS_NAMES)).argmax(1)
+        is_t = np.isin(truth_cls, target_ids)
+        tb = fr["truth"].get("target_bearing_camera")
+        prompt = captions[CLASS_NAMES.index(item["kind"])][0]
+        for name, enc in encoders.items():
+            txt = np.stack([enc.encode_text(cs[0]) for cs in captions])
+            st = stats[name]
+            t0 = time.perf_counter()
+            res = pipes[name].run(fr["rgb"], prompt, fr["K"])
+            st["ms"].append((time.perf_counter() - t0) * 1e3)
+            emb = enc.encode_tiles(fr["rgb"], boxes)[sl[0]]
+            pred = (emb @ txt.T).argmax(1)
+            st["n"] += len(pred)
+            st["ok"] += int((pred == truth_cls).sum())
+            st["tn"] += int(is_t.sum())
+            st["tok"] += int((pred[is_t] == truth_cls[is_t]).sum())
+            if not item["negative"] and tb is not None:
+                st["rows"].append({"distance": item["distance"], "kind": item["kind"],
+                                   "err_deg": abs(math.degrees(res.bearing_camera) - math.degrees(tb))})
+    tile_deg = hfov / dp.levels[-1][1]
+    bins = [(10, 20), (20, 40), (40, 70), (70, 110), (110, 151)]
+    out: dict[str, Any] = {"heldout_frames": dp.n_holdout, "coarse_tile_deg": tile_deg, "paths": {}}
+    for name, st in stats.items():
+        by_d = {}
+        for lo, hi in bins:
+            e = [r["err_deg"] for r in st["rows"] if lo <= r["distance"] < hi]
+            if e:
+                by_d[f"{lo}-{hi}m"] = {"n": len(e), "mean_err_deg": float(np.mean(e)),
+                                       "within_one_coarse_tile": float(np.mean([x <= tile_deg for x in e]))}
+        out["paths"][name] = {
+            "fine_tile_accuracy": st["ok"] / max(st["n"], 1), "target_tile_recall": st["tok"] / max(st["tn"], 1),
+            "target_tiles": st["tn"], "bearing_by_distance": by_d,
+            "mean_err_deg": float(np.mean([r["err_deg"] for r in st["rows"]])) if st["rows"] else None,
+            "median_ms_per_frame": float(np.median(st["ms"])) if st["ms"] else None,
+        }
+        p = out["paths"][name]
+        log(f"held-out {name}: fine-tile accuracy {p['fine_tile_accuracy']:.3f}, target-tile recall "
+            f"{p['target_tile_recall']:.3f}, mean bearing error {p['mean_err_deg']}")
+    return out
+
+
+def write_loss_plot(history: list[dict[str, float]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.2))
+    ax.plot([h["epoch"] for h in history], [h["loss"] for h in history], marker="o")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("contrastive loss (soft CE)")
+    ax.set_title("clip-vit training")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def run(out_dir: Path, dp: DataParams, tp: ClipTrainParams, cache: Path | None = None, log: Any = print
+        ) -> dict[str, Any]:
+    """Data (or cached tiles), training, save as an HF checkpoint in out_dir, held-out report."""
+    import torch
+    from transformers import CLIPTokenizer
+
+    from services.base_driver.sim import CLASS_NAMES, TARGET_KINDS, SimConfig
+
+    torch.set_num_threads(tp.threads)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    kinds = sorted(TARGET_KINDS)
+    cam = SimConfig().camera
+    hfov = math.degrees(2 * math.atan(math.tan(math.radians(cam.effective_vfov_deg) / 2) * cam.width / cam.height))
+    t0 = time.time()
+    tiles, hists = training_tiles(dp, tp.arch.image_size, kinds, hfov, cache, log)
+    t_data = time.time() - t0
+    labels = boosted(hists, [CLASS_NAMES.index(k) for k in kinds], dp.target_boost)
+    captions = captions_by_class(CLASS_NAMES, TARGET_KINDS)
+    merges = caption_merges([c for cs in captions for c in cs])
+    vocab_size = write_tokenizer(out_dir, merges)  # the tokenizer it trains with is the one it ships with
+    tokenizer = CLIPTokenizer.from_pretrained(str(out_dir), local_files_only=True)
+    t1 = time.time()
+    model, history = train(tiles, labels, captions, tokenizer, vocab_size, tp, log)
+    t_train = time.time() - t1
+    meta = {"format": "ezreal-clip-vit-v1", "class_names": list(CLASS_NAMES), "captions": captions,
+            "background_captions": [cs[0] for cs in captions], "data": asdict(dp), "train": asdict(tp),
+            "tiles": len(tiles), "command": train_command(dp, tp)}
+    save(out_dir, model, merges, tp.arch, meta)
+    with open(out_dir / "training.csv", "w", newline="") as f:
+        wr = csv.DictWriter(f, fieldnames=list(history[0]))
+        wr.writeheader()
+        wr.writerows(history)
+    write_loss_plot(history, out_dir / "loss.png")
+    report = evaluate(out_dir, dp, kinds, hfov, tp.dense_scales, log)
+    weights = sum(p.stat().st_size for p in out_dir.glob("*.safetensors"))
+    report.update(data_seconds=round(t_data, 1), train_seconds=round(t_train, 1), tiles=len(tiles),
+                  final_loss=history[-1]["loss"], weights_bytes=weights,
+                  parameters=int(sum(p.numel() for p in model.parameters())), command=meta["command"])
+    (out_dir / "heldout.json").write_text(json.dumps(report, indent=2))
+    return report
+
+
+def train_command(dp: DataParams, tp: ClipTrainParams) -> str:
+    """The `ezreal perception train --arch clip-vit` line that reproduces this run (data options
+    that differ from the defaults included)."""
+    d0 = DataParams()
+    opts = [("--scenario-every", dp.scenario_every, d0.scenario_every), ("--far-share", dp.far_share, d0.far_share),
+            ("--distractor-every", dp.distractor_every, d0.distractor_every),
+            ("--target-boost", dp.target_boost, d0.target_boost)]
+    extra = "".join(f" {flag} {v:g}" if isinstance(v, float) else f" {flag} {v}" for flag, v, dv in opts if v != dv)
+    return (f"ezreal perception train --arch clip-vit --seed {dp.seed} --frames {dp.n_frames} "
+            f"--holdout {dp.n_holdout} --epochs {tp.epochs} --threads {tp.threads}{extra}")
