@@ -26,7 +26,9 @@ def _segment(x0: float, y0: float, x1: float, y1: float, r: float) -> np.ndarray
 
 
 def footprints(world) -> list[tuple[np.ndarray, str]]:
-    """(polygon (N, 2), kind) for every primitive of a WorldSpec, kind from its class label."""
+    """(polygon (N, 2), kind) for every primitive of a WorldSpec, kind from its class label, except
+    the scenario's gates (role "gate"): they carry a building or billboard label for the camera,
+    but a plot must tell the occluder the robot drives through apart from a building."""
     from services.base_driver.sim import CLASS_NAMES, TARGET_KINDS
 
     target_labels = {k.label for k in TARGET_KINDS.values()}
@@ -35,7 +37,7 @@ def footprints(world) -> list[tuple[np.ndarray, str]]:
         name = CLASS_NAMES[p.label] if p.label < len(CLASS_NAMES) else "other"
         if name in ("sky", "ground", "robot"):
             continue
-        kind = "target" if p.label in target_labels else name
+        kind = "target" if p.label in target_labels else "gate" if p.role == "gate" else name
         if p.fromto is not None:
             x0, y0, _, x1, y1, _ = p.fromto
             poly = _segment(x0, y0, x1, y1, p.size[0])
