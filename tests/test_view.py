@@ -226,3 +226,17 @@ def test_live_mode_shows_what_the_bus_carries(graph, tmp_path):
     assert not worker.is_alive() and result["by_stream"]["planner/state"] >= 1
     rows, _ = _rrd_rows(tmp_path / "live.rrd")
     assert rows["/timeline/state"] == result["by_stream"]["planner/state"]
+
+
+def test_web_mode_hosts_a_grpc_server_on_the_asked_port():
+    """`ezreal view --web` raised TypeError with rerun-sdk 0.46.1 (its GrpcServerSink takes `port`,
+    not `grpc_port`): the web mode had never run."""
+    from ezreal.view.sink import open_stream
+    from shared.testing import free_port
+
+    grpc_port, web_port = free_port(), free_port()
+    rec, url = open_stream(web=True, web_port=web_port, grpc_port=grpc_port)
+    try:
+        assert url is not None and f":{grpc_port}/" in url, url
+    finally:
+        rec.disconnect()

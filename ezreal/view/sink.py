@@ -73,7 +73,7 @@ def open_stream(save: Path | None = None, web: bool = False, web_port: int = 0, 
     rec.set_log_tick_enabled(False)
     url = None
     if web:
-        server = rr.GrpcServerSink(grpc_port=grpc_port)
+        server = rr.GrpcServerSink(port=grpc_port or 9876)  # 0.46: `port`, not `grpc_port`
         sinks: list[Any] = [server] + ([rr.FileSink(str(save))] if save is not None else [])
         rec.set_sinks(*sinks)
         rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=server.uri)
