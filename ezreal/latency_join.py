@@ -53,42 +53,52 @@ class FrameLatency:
 
 def join(events: list[Event]) -> tuple[list[FrameLatency], dict[str, int]]:
     """Per-frame latencies of every frame whose target, heading and answering command were all seen,
-    in seq order, and counts of what did not join (a target without heading, a heading without a
-    later command, a heading of a frame whose target was not seen, a frame superseded by a newer
-    heading before any command went out)."""
+    in seq order, and counts of what did not join: a heading of a frame whose target was never seen,
+    a target without heading, a heading with no command after it, and a frame superseded (a newer
+    heading arrived before any command did: the planner acts on the newest, so that frame never
+    reached a command).
+
+    A heading is only published after memory received its target, yet the observer may stamp the
+    target later than the heading (its callback waited for the interpreter lock): the target's
+    arrival is then taken as the heading's (memory hop 0) and the frame counted as "reordered"."""
     targets: dict[int, Event] = {}
-    headed: dict[int, float] = {}
-    waiting: list[int] = []          # the frame whose heading arrived, waiting for the next command
-    done: list[FrameLatency] = []
-    counts = {"targets": 0, "headings_without_target": 0, "duplicate_messages": 0, "superseded": 0}
+    headings: dict[int, float] = {}
+    cmds: list[float] = []
+    counts = {"targets": 0, "headings_without_target": 0, "duplicate_messages": 0, "superseded": 0,
+              "reordered": 0, "headings_without_command": 0}
     for ev in sorted(events, key=lambda e: e.at):
-        if ev.kind == "target" and ev.seq is not None:
-            if ev.seq in targets:
-                counts["duplicate_messages"] += 1
-                continue
+        if ev.kind == "cmd":
+            cmds.append(ev.at)
+        elif ev.seq is None:
+            continue
+        elif (ev.seq in targets) if ev.kind == "target" else (ev.seq in headings):
+            counts["duplicate_messages"] += 1
+        elif ev.kind == "target":
             targets[ev.seq] = ev
-            counts["targets"] += 1
-        elif ev.kind == "heading" and ev.seq is not None:
-            if ev.seq not in targets:
-                counts["headings_without_target"] += 1
-            elif ev.seq in headed:
-                counts["duplicate_messages"] += 1
-            else:
-                headed[ev.seq] = ev.at
-                # A newer heading before any command: the older frame never reached a command
-                # (the planner acts on the newest), so it is superseded, not answered.
-                counts["superseded"] += len(waiting)
-                waiting = [ev.seq]
-        elif ev.kind == "cmd":
-            for seq in waiting:
-                t, h = targets[seq], headed[seq]
-                to_perc = (t.at - t.stamp) * 1e3 - t.latency_ms
-                done.append(FrameLatency(seq=seq, total_ms=(ev.at - t.stamp) * 1e3, to_perception_ms=to_perc,
-                                         perception_ms=t.latency_ms, memory_ms=(h - t.at) * 1e3,
-                                         planner_ms=(ev.at - h) * 1e3))
-            waiting = []
-    counts["targets_without_heading"] = counts["targets"] - len(headed)
-    counts["headings_without_command"] = len(waiting)
+        elif ev.kind == "heading":
+            headings[ev.seq] = ev.at
+    counts["targets"] = len(targets)
+    order = sorted((at, seq) for seq, at in headings.items() if seq in targets)
+    counts["headings_without_target"] = len(headings) - len(order)
+    counts["targets_without_heading"] = sum(1 for seq in targets if seq not in headings)
+    done: list[FrameLatency] = []
+    for i, (h, seq) in enumerate(order):
+        j = int(np.searchsorted(cmds, h, side="left"))
+        if j == len(cmds):
+            counts["headings_without_command"] += 1
+            continue
+        c = cmds[j]
+        if i + 1 < len(order) and order[i + 1][0] < c:
+            counts["superseded"] += 1
+            continue
+        t = targets[seq]
+        t_at = t.at
+        if t_at > h:
+            counts["reordered"] += 1
+            t_at = h
+        done.append(FrameLatency(seq=seq, total_ms=(c - t.stamp) * 1e3,
+                                 to_perception_ms=(t_at - t.stamp) * 1e3 - t.latency_ms,
+                                 perception_ms=t.latency_ms, memory_ms=(h - t_at) * 1e3, planner_ms=(c - h) * 1e3))
     return sorted(done, key=lambda f: f.seq), counts
 
 

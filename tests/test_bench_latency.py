@@ -25,18 +25,24 @@ def test_join_times_each_frame_to_the_first_command_after_its_heading():
         Event("heading", 10.400, seq=9),                                 # no target seen for it
         Event("target", 10.450, seq=4, stamp=10.400),                    # never got a heading
         Event("target", 10.451, seq=4, stamp=10.400),                    # re-sent
+        Event("heading", 10.520, seq=5),                                 # stamped before its own target
+        Event("target", 10.530, seq=5, stamp=10.480, latency_ms=10.0),
+        Event("cmd", 10.560, seq=5),
     ]
     frames, counts = join(ev)
-    assert [f.seq for f in frames] == [1, 3]
+    assert [f.seq for f in frames] == [1, 3, 5]
     f1 = frames[0]
     assert f1.total_ms == pytest.approx(100.0) and f1.perception_ms == 30.0
     assert f1.to_perception_ms == pytest.approx(20.0) and f1.memory_ms == pytest.approx(10.0)
     assert f1.planner_ms == pytest.approx(40.0)
     assert frames[1].total_ms == pytest.approx(100.0) and frames[1].planner_ms == pytest.approx(40.0)
-    assert counts == {"targets": 4, "headings_without_target": 1, "duplicate_messages": 1, "superseded": 1,
-                      "targets_without_heading": 1, "headings_without_command": 0}
+    f5 = frames[2]
+    assert f5.memory_ms == 0.0 and f5.to_perception_ms == pytest.approx(30.0) and f5.total_ms == pytest.approx(80.0)
+    assert f5.to_perception_ms + f5.perception_ms + f5.memory_ms + f5.planner_ms == pytest.approx(f5.total_ms)
+    assert counts == {"targets": 5, "headings_without_target": 1, "duplicate_messages": 1, "superseded": 1,
+                      "reordered": 1, "targets_without_heading": 1, "headings_without_command": 0}
     s = summarise(frames)
-    assert s["frames"] == 2 and s["total_ms"]["p50"] == pytest.approx(100.0)
+    assert s["frames"] == 3 and s["total_ms"]["p50"] == pytest.approx(100.0)
     assert set(s["hops"]) == set(HOPS)
 
 

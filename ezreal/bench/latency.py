@@ -217,20 +217,21 @@ def measure(encoder: str, args: argparse.Namespace, log_dir: Path, log: Any) -> 
                 launcher.start("base_driver", ["run", "base_driver", *common, *cfg_args, "--driver", "sim",
                                                "--seed", str(args.seed), "--scenario", args.scenario, "--target",
                                                kind, "--camera-hz", str(args.camera_hz), *seg])
-                start, last_goal, last_log = time.monotonic(), 0.0, 0.0
+                start, last_goal, last_join = time.monotonic(), 0.0, 0.0
                 while True:
                     _check(launcher)
                     now = time.monotonic()
                     if now - last_goal > 1.0:
                         goal_pub.put(goal)
                         last_goal = now
-                    frames, _ = join(obs.snapshot())
-                    timed = _timed(frames, args.warmup)
-                    if len(timed) >= args.frames or now - start > timeout:
-                        break
-                    if now - last_log > 5.0:
+                    if now - last_join > 2.0:  # seldom: the join holds the GIL the observer's callbacks need
+                        timed = _timed(join(obs.snapshot())[0], args.warmup)
+                        if len(timed) >= args.frames:
+                            break
                         log(f"  {len(timed)}/{args.frames} frames timed")
-                        last_log = now
+                        last_join = now
+                    if now - start > timeout:
+                        break
                     time.sleep(0.2)
                 health = {e["role"]: e["health"] for e in collect_health(session, ROBOT, 1.0)}
             finally:
