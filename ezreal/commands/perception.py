@@ -63,8 +63,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "(default %(default)s)")
     t.add_argument("--exposure-aug", type=float, default=0.0,
                    help="strength of the per-tile exposure + haze augmentation; 0 = off (default)")
-    t.add_argument("--out", default=None,
-                   help=f"output folder (default {OUT_DIR}/<arch>; the shipped weights live in {WEIGHTS_DIR})")
+    t.add_argument("--out", default=f"{OUT_DIR}/<arch>",
+                   help=f"output folder (default %(default)s; the shipped weights live in {WEIGHTS_DIR})")
     t.add_argument("--cache", default=None, metavar="DIR",
                    help="keep the rendered training tiles here and reuse them on a rerun with the same data params")
     t.set_defaults(func=_train)
@@ -116,8 +116,7 @@ def _train(args: argparse.Namespace) -> int:
     if args.epochs is not None and args.epochs < 1:
         print("ezreal perception train: --epochs must be >= 1", file=sys.stderr)
         return 2
-    if args.out is None:
-        args.out = f"{OUT_DIR}/{args.arch}"
+    args.out = args.out.replace("<arch>", args.arch)
     if args.arch == "clip-vit":
         return _train_clip(args)
     args.epochs = args.epochs or 12
