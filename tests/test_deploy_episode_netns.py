@@ -434,7 +434,9 @@ def test_perception_reads_the_jpeg_stream_without_depth(graph):
     targets = bus.subscribe("perception/target", depth=8)
     pubs = {s: bus.publisher(s) for s in ("camera/rgb", "camera/rgb_jpeg", "camera/depth", "camera/info",
                                           "camera/segmentation", "goal")}
-    assert wait_for(lambda: all(pubs[s].has_subscribers() for s in ("camera/rgb_jpeg", "camera/info", "goal")), 15)
+    # camera/segmentation too: a put before the oracle's subscriber matched was lost (seen once in CI)
+    assert wait_for(lambda: all(pubs[s].has_subscribers() for s in ("camera/rgb_jpeg", "camera/info", "goal",
+                                                                    "camera/segmentation")), 15)
     assert not pubs["camera/rgb"].has_subscribers() and not pubs["camera/depth"].has_subscribers()
     W, H = 640, 480
     K = CameraIntrinsics.from_vfov(W, H, 60.0)

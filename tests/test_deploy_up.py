@@ -115,7 +115,7 @@ def test_swap_is_checked_before_anything_stops(tmp_path):
             ("memory", "nosuch", r"unknown implementation 'nosuch' for memory \(known: fixed-heading, fused, latest\)"),
             ("planner", "fused", r"unknown implementation 'fused' for planner \(known: default\)"),
             ("planner", "default", r"nothing to swap to"),
-            ("perception", "latest", r"known: pyramid, whole-image")):
+            ("perception", "latest", r"known: dense, pyramid, whole-image")):
         with pytest.raises(SwapRejected, match=message):
             sup.check_swap(role, impl)
     # the profile's own arguments are checked with the new implementation, before the old one stops
