@@ -25,3 +25,15 @@ def test_bench_record_prints_size_cpu_and_latency_ratio(tmp_path):
         assert f["latency_ms"]["with"][k]["n"] > 0 and f["latency_ms"]["without"][k]["n"] > 0
         assert f["latency_ratio_with_over_without"][k]["p50"] > 0
     assert (tmp_path / "phase0.mcap").stat().st_size > 0
+
+
+def test_procstat_reads_this_process_and_ranks_like_the_benches_did():
+    import os
+
+    from ezreal.procstat import cpu_seconds, nearest_rank
+
+    t0 = cpu_seconds(os.getpid())
+    sum(i * i for i in range(200_000))
+    assert cpu_seconds(os.getpid()) >= t0 > 0
+    assert nearest_rank([5.0, 1.0, 3.0, 2.0, 4.0], 0.95) == 5.0 and nearest_rank([1.0, 2.0], 0.5) == 2.0
+    assert nearest_rank([], 0.5) != nearest_rank([], 0.5)  # NaN

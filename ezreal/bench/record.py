@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import signal
 import statistics
 import subprocess
@@ -27,6 +26,8 @@ import threading
 import time
 from collections import defaultdict, deque
 from pathlib import Path
+
+from ezreal.procstat import cpu_seconds, nearest_rank
 
 BIG = {"camera/rgb", "camera/depth", "camera/rgb_jpeg", "camera/segmentation"}
 
@@ -43,19 +44,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, default=None, help="keep the recordings in this folder (default: a temp folder)")
     p.add_argument("--json", action="store_true", help="print one JSON object of named figures")
     p.set_defaults(func=_run)
-
-
-def _cpu_s(pid: int) -> float:
-    with open(f"/proc/{pid}/stat") as f:
-        fields = f.read().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
-def _pct(xs: list[float], q: float) -> float:
-    if not xs:
-        return float("nan")
-    xs = sorted(xs)
-    return xs[min(len(xs) - 1, int(q * len(xs)))]
 
 
 class _Latency:
@@ -155,7 +143,7 @@ def _phase(graph, player, lat, frames, period, args, work, r, recording, summari
         proc.stderr.readline()  # "recording ..." once subscribed
         time.sleep(0.5)
     lat.take()
-    cpu0 = _cpu_s(proc.pid) if proc else 0.0
+    cpu0 = cpu_seconds(proc.pid) if proc else 0.0
     start = time.monotonic()
     n = 0
     while time.monotonic() - start < args.phase_s:
@@ -170,7 +158,7 @@ def _phase(graph, player, lat, frames, period, args, work, r, recording, summari
              "big_ms": [x for s, v in got.items() if s in BIG for x in v],
              "small_ms": [x for s, v in got.items() if s not in BIG for x in v]}
     if proc is not None:
-        phase["recorder_cpu_s"] = _cpu_s(proc.pid) - cpu0
+        phase["recorder_cpu_s"] = cpu_seconds(proc.pid) - cpu0
         proc.send_signal(signal.SIGTERM)
         proc.communicate(timeout=60)
         s = summarize(out)
@@ -181,7 +169,8 @@ def _phase(graph, player, lat, frames, period, args, work, r, recording, summari
 def _figures(size: dict, phases: list[dict], period: float, args) -> dict:
     def stats(key: str, recording: bool) -> dict:
         xs = [x for p in phases if p["recording"] == recording for x in p[key]]
-        return {"p50": round(statistics.median(xs), 3) if xs else None, "p95": round(_pct(xs, 0.95), 3), "n": len(xs)}
+        return {"p50": round(statistics.median(xs), 3) if xs else None, "p95": round(nearest_rank(xs, 0.95), 3),
+                "n": len(xs)}
 
     lat = {c: {k: stats(k, c == "with") for k in ("big_ms", "small_ms")} for c in ("without", "with")}
     ratio = {k: {q: round(lat["with"][k][q] / lat["without"][k][q], 2) if lat["without"][k][q] else None

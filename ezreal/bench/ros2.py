@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
 import subprocess
 import sys
@@ -27,6 +26,8 @@ import threading
 import time
 
 import numpy as np
+
+from ezreal.procstat import cpu_seconds, nearest_rank
 
 BASE_STAMP = 1000.0
 PHASES = {"odom": ("odom", "/bench/odom", 50.0),
@@ -40,17 +41,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--phase-s", type=float, default=10.0, help="seconds per phase (default %(default)s)")
     p.add_argument("--json", action="store_true", help="print one JSON object of named figures")
     p.set_defaults(func=_run)
-
-
-def _cpu_s(pid: int) -> float:
-    with open(f"/proc/{pid}/stat") as f:
-        fields = f.read().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
-def _pct(xs: list[float], q: float) -> float:
-    xs = sorted(xs)
-    return xs[min(len(xs) - 1, int(q * len(xs)))] if xs else float("nan")
 
 
 def _messages(kind: str, k: int, rgb_jpeg: bytes | None, depth: np.ndarray):
@@ -118,9 +108,9 @@ def _run(args: argparse.Namespace) -> int:
             while not all(p.has_subscribers() for p in pubs.values()) and time.monotonic() < deadline:
                 time.sleep(0.05)
             time.sleep(1.0)
-            c0 = _cpu_s(proc.pid)
+            c0 = cpu_seconds(proc.pid)
             time.sleep(args.phase_s)
-            idle_cpu_per_s = (_cpu_s(proc.pid) - c0) / args.phase_s
+            idle_cpu_per_s = (cpu_seconds(proc.pid) - c0) / args.phase_s
             figures["bridge_idle_cpu_pct_of_one_core"] = round(100 * idle_cpu_per_s, 2)
             for kind, (_stream, _topic, hz) in PHASES.items():
                 figures["phases"][kind] = _phase(kind, hz, pubs[kind], rx[kind], got_direct[kind], lock, proc.pid,
@@ -146,7 +136,7 @@ def _phase(kind, hz, pub, rx, got_direct, lock, pid, idle_cpu_per_s, phase_s, jp
         rx.messages.clear()
     put: dict[int, int] = {}
     n = int(phase_s * hz)
-    c0 = _cpu_s(pid)
+    c0 = cpu_seconds(pid)
     start = time.monotonic()
     for k in range(n):
         msg = _messages(kind, k, jpeg, depth)
@@ -155,7 +145,7 @@ def _phase(kind, hz, pub, rx, got_direct, lock, pid, idle_cpu_per_s, phase_s, jp
         time.sleep(max(0.0, start + (k + 1) / hz - time.monotonic()))
     time.sleep(0.5)
     wall = time.monotonic() - start
-    cpu = _cpu_s(pid) - c0 - idle_cpu_per_s * wall
+    cpu = cpu_seconds(pid) - c0 - idle_cpu_per_s * wall
     with rx.lock:
         ros = {_index(seconds(msg.header.stamp)): t for msg, _s, _src, t in rx.messages}
     with lock:
@@ -167,7 +157,7 @@ def _phase(kind, hz, pub, rx, got_direct, lock, pid, idle_cpu_per_s, phase_s, jp
     added = [(ros[k] - dct[k]) / 1e6 for k in both]
 
     def q(xs: list[float]) -> dict:
-        return {"p50": round(statistics.median(xs), 3) if xs else None, "p95": round(_pct(xs, 0.95), 3)}
+        return {"p50": round(statistics.median(xs), 3) if xs else None, "p95": round(nearest_rank(xs, 0.95), 3)}
 
     return {"rate_hz": hz, "sent": n, "bridged": len(ros), "direct": len(dct),
             "latency_direct_ms": q(lat_dir), "latency_bridged_ms": q(lat_ros), "added_ms": q(added),
