@@ -182,7 +182,7 @@ def measure(encoder: str, args: argparse.Namespace, log_dir: Path, log: Any) -> 
     import zenoh
 
     from ezreal.commands.status import collect as collect_health
-    from ezreal.episode_runner import EpisodeSpec, SystemFault, _check, resolve_target
+    from ezreal.episode_runner import EpisodeSpec, SystemFault, _check, _hand_out_goal, resolve_target
     from ezreal.latency_join import join, summarise
     from ezreal.launch import Launcher
     from ezreal.supervisor import wait_for_port
@@ -212,7 +212,8 @@ def measure(encoder: str, args: argparse.Namespace, log_dir: Path, log: Any) -> 
                 obs.attach(bus)
                 goal_pub = bus.publisher("goal")
                 goal = m.Goal(prompt=prompt, episode_id=f"latency-{args.scenario}-{args.seed}", target_kind=kind)
-                _hold_goal(session, goal_pub, goal, launcher, collect_health, _check)
+                # before the camera starts: otherwise the first frames are only counted, not answered
+                _hand_out_goal(session, goal_pub, goal, launcher, timeout_s=120.0)
                 seg = ["--publish-segmentation"] if encoder == "oracle" else []
                 launcher.start("base_driver", ["run", "base_driver", *common, *cfg_args, "--driver", "sim",
                                                "--seed", str(args.seed), "--scenario", args.scenario, "--target",
@@ -249,26 +250,6 @@ def measure(encoder: str, args: argparse.Namespace, log_dir: Path, log: Any) -> 
                complete=len(timed) >= args.frames, overrides=list(args.overrides),
                planner_control_rate_hz=_control_rate(args), perception_health=_short(health.get("perception")))
     return res
-
-
-def _hold_goal(session: Any, goal_pub: Any, goal: Any, launcher: Any, collect_health: Any, check: Any,
-               timeout_s: float = 120.0) -> None:
-    """Publish the goal until perception, memory and the planner report holding it (health extra
-    'goal'), before the camera starts: otherwise the first frames are only counted, not answered."""
-    from ezreal.episode_runner import SystemFault
-
-    want = {"perception", "memory", "planner"}
-    deadline = time.monotonic() + timeout_s
-    while True:
-        goal_pub.put(goal)
-        holding = {e["role"] for e in collect_health(session, ROBOT, 0.5)
-                   if (e["health"] or {}).get("extra", {}).get("goal") == goal.episode_id}
-        if want <= holding:
-            return
-        check(launcher)
-        if time.monotonic() > deadline:
-            raise SystemFault(f"services {sorted(want - holding)} did not take the goal within {timeout_s:.0f} s")
-        time.sleep(0.2)
 
 
 def _control_rate(args: argparse.Namespace) -> float:
