@@ -51,6 +51,7 @@ from services.perception.train_compact import (
     min_distances,
     render,
     tiles_of_frame,
+    write_loss_plot,
 )
 
 
@@ -294,23 +295,6 @@ def evaluate(folder: Path, dp: DataParams, kinds: list[str], hfov: float, dense_
     return out
 
 
-def write_loss_plot(history: list[dict[str, float]], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(5, 3.2))
-    ax.plot([h["epoch"] for h in history], [h["loss"] for h in history], marker="o")
-    ax.set_xlabel("epoch")
-    ax.set_ylabel("contrastive loss (soft CE)")
-    ax.set_title("clip-vit training")
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-
-
 def run(out_dir: Path, dp: DataParams, tp: ClipTrainParams, cache: Path | None = None, log: Any = print
         ) -> dict[str, Any]:
     """Data (or cached tiles), training, save as an HF checkpoint in out_dir, held-out report."""
@@ -343,7 +327,7 @@ def run(out_dir: Path, dp: DataParams, tp: ClipTrainParams, cache: Path | None =
         wr = csv.DictWriter(f, fieldnames=list(history[0]))
         wr.writeheader()
         wr.writerows(history)
-    write_loss_plot(history, out_dir / "loss.png")
+    write_loss_plot(history, out_dir / "loss.png", title="clip-vit training")
     report = evaluate(out_dir, dp, kinds, hfov, tp.dense_scales, log)
     weights = sum(p.stat().st_size for p in out_dir.glob("*.safetensors"))
     report.update(data_seconds=round(t_data, 1), train_seconds=round(t_train, 1), tiles=len(tiles),

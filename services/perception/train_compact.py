@@ -362,7 +362,7 @@ def exposure_haze(x: Any, rng: np.random.Generator, strength: float) -> Any:
     return (1.0 - hz) * x + hz * haze
 
 
-def write_loss_plot(history: list[dict[str, float]], path: Path) -> None:
+def write_loss_plot(history: list[dict[str, float]], path: Path, title: str = "compact encoder training") -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -372,7 +372,7 @@ def write_loss_plot(history: list[dict[str, float]], path: Path) -> None:
     ax.plot([h["epoch"] for h in history], [h["loss"] for h in history], marker="o")
     ax.set_xlabel("epoch")
     ax.set_ylabel("contrastive loss (soft CE)")
-    ax.set_title("compact encoder training")
+    ax.set_title(title)
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
