@@ -24,6 +24,8 @@ Finite = Annotated[float, Field(allow_inf_nan=False)]
 NonNegFinite = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
 Seq = Annotated[int, Field(ge=0, le=2**62)]
 MAX_IMAGE_SIDE = 8192
+MAX_KEYFRAME_RAYS = 2048  # above memory's largest window (1000) with its provisional keyframes
+MAX_FRONTIERS = 1024
 
 
 class Message(BaseModel):
@@ -422,6 +424,19 @@ class Heading(Message):
     track_start: NonNegFinite | None = None
     track_provisional: bool = False
     provisional_count: int = Field(default=0, ge=0)
+    # Every keyframe's ray, for the viewer and for post-mortems (no service steers by it): one row
+    # (x, y, bearing_world, committed) per keyframe, committed ones oldest first, then provisional
+    # ones: the robot's x-y when it was taken, the world bearing it saw the target at, and 1.0 for
+    # committed / 0.0 for provisional.
+    keyframe_rays: ndarray_field("float32", ndim=2, finite=True) = Field(
+        default_factory=lambda: np.zeros((0, 4), np.float32))
+
+    @model_validator(mode="after")
+    def _rays(self) -> Heading:
+        k = self.keyframe_rays
+        if (k.size and k.shape[1] != 4) or k.shape[0] > MAX_KEYFRAME_RAYS:
+            raise ValueError(f"keyframe_rays must be (K <= {MAX_KEYFRAME_RAYS}, 4), got {k.shape}")
+        return self
 
 
 class ReidRequest(BaseModel):
@@ -502,6 +517,17 @@ class PlannerState(Message):
     goal: tuple[Finite, Finite] | None = None
     path: ndarray_field("float32", ndim=2, finite=True) | None = None
     frontiers_searched: int = Field(default=0, ge=0)
+    # Every frontier the planner chose among this cycle (x, y of each, nearest first), so a viewer
+    # can show what the choice of `frontier` was made from.
+    frontiers: ndarray_field("float32", ndim=2, finite=True) = Field(
+        default_factory=lambda: np.zeros((0, 2), np.float32))
+
+    @model_validator(mode="after")
+    def _frontiers(self) -> PlannerState:
+        f = self.frontiers
+        if (f.size and f.shape[1] != 2) or f.shape[0] > MAX_FRONTIERS:
+            raise ValueError(f"frontiers must be (N <= {MAX_FRONTIERS}, 2), got {f.shape}")
+        return self
 
 
 # --- service health -----------------------------------------------------------------------------

@@ -8,12 +8,14 @@ import math
 
 import numpy as np
 import pytest
-from test_memory_support import obs, scripted_sequence, unit_desc, visible_weighted_mean
+from pydantic import ValidationError
+from test_memory_support import obs, same_heading, scripted_sequence, unit_desc, visible_weighted_mean
 
 from services.memory.config import FusionParams, MemoryConfig, TargetPointParams
 from services.memory.impls import IMPLS, FixedHeadingMemory, FusedMemory, LatestMemory, make_core
+from shared.codec import decode, encode
 from shared.geometry import angle_diff
-from shared.messages import ReidRequest
+from shared.messages import Heading, PlannerState, ReidRequest
 
 CFG = MemoryConfig()
 SEQ = scripted_sequence()
@@ -103,7 +105,7 @@ def test_restored_core_continues_exactly_like_the_original():
         b = make_core(cls.name, CFG, a.state())  # what a restart from the persisted window gets
         for o in SEQ[cut:]:
             ha, hb = a.observe(o).heading, b.observe(o).heading
-            assert ha == hb
+            assert same_heading(ha, hb)
 
 
 def test_empty_memory_heads_along_the_robot_with_zero_confidence():
@@ -206,3 +208,26 @@ def test_a_hot_swap_inherits_the_window_of_the_previous_impl():
     assert latest.keyframe_count == fixed.keyframe_count == len(fused.window)
     newest = fused.window.newest.bearing
     assert latest.bearing_world == pytest.approx(newest) and fixed.bearing_world == pytest.approx(newest)
+
+
+def test_every_heading_carries_every_keyframes_ray():
+    """Heading.keyframe_rays (for the viewer, issue 15): one row per committed keyframe, from where it
+    was taken, at the bearing it saw; provisional keyframes flagged 0."""
+    core = FusedMemory(CFG)
+    h = run(core)[-1]
+    kfs = core.window.keyframes()
+    assert h.keyframe_rays.shape == (len(kfs), 4) and len(kfs) > 3
+    for row, k in zip(h.keyframe_rays, kfs, strict=True):
+        assert row[:2] == pytest.approx(k.position[:2], abs=1e-4)
+        assert row[2] == pytest.approx(math.atan2(k.direction[1], k.direction[0]), abs=1e-5)
+        assert row[3] == 1.0
+    assert np.array_equal(decode(encode(h), Heading).keyframe_rays, h.keyframe_rays)  # survives the wire
+
+
+def test_keyframe_rays_of_the_wrong_shape_are_rejected():
+    with pytest.raises(ValidationError, match="keyframe_rays"):
+        Heading(seq=0, source="none", keyframe_rays=np.zeros((2, 3), np.float32))
+    with pytest.raises(ValidationError, match="frontiers"):
+        PlannerState(seq=0, state="IDLE", frontiers=np.zeros((3, 3), np.float32))
+    with pytest.raises(ValidationError, match="frontiers"):
+        PlannerState(seq=0, state="IDLE", frontiers=np.zeros((2000, 2), np.float32))

@@ -16,6 +16,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from test_memory_support import RATE_HZ, obs, scripted_sequence, visible_weighted_mean
 
@@ -138,6 +139,9 @@ def _same(a, b) -> bool:
         x, y = da[k], db[k]
         if isinstance(x, float):
             if abs(x - y) > 1e-9:
+                return False
+        elif isinstance(x, np.ndarray):
+            if x.shape != y.shape or not np.allclose(x, y, atol=1e-6):
                 return False
         elif x != y:
             return False

@@ -9,8 +9,9 @@ import math
 
 import numpy as np
 
+from shared.codec import encode
 from shared.geometry import quat_from_yaw, wrap_angle
-from shared.messages import LevelStats, Pose, TargetObservation
+from shared.messages import Heading, LevelStats, Pose, TargetObservation
 
 DESC_DIM = 32
 
@@ -104,3 +105,8 @@ def visible_weighted_mean(seq: list[TargetObservation], now: float, half_life_s:
         num += w * float(wrap_angle(o.bearing_world - ref))
         den += w
     return float(wrap_angle(ref + num / den))
+
+
+def same_heading(a: Heading, b: Heading) -> bool:
+    """Equal on the wire (Heading carries an ndarray, which pydantic's == cannot compare)."""
+    return encode(a) == encode(b)

@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 import pytest
-from test_memory_support import obs, unit_desc
+from test_memory_support import obs, same_heading, unit_desc
 
 from services.memory import tracks
 from services.memory.config import MemoryConfig, TrackParams
@@ -168,7 +168,7 @@ def test_a_rejected_track_leaves_window_heading_reference_and_fallback_unchanged
     for k in range(end, end + 30):  # occluded again: both memories answer exactly alike
         o = hidden(k, 0.1 * k, 0.1 * k)
         a, b = clean.observe(o).heading, dirty.observe(o).heading
-        assert a == b
+        assert same_heading(a, b)
     assert a.reference_bearing_world is not None and a.newest_keyframe_pose is not None
     assert a.target_xy is not None  # the target estimate is unchanged too (compared above)
 
@@ -296,12 +296,12 @@ def test_restart_keeps_committed_and_provisional_state(tmp_path):
     for k in range(nxt, nxt + 5):  # the same track goes on in both
         o = seen(k, 0.1 * k, 0.1 * k, desc=D_FAKE, target=np.array([30.0, -20.0]))
         ha, hb = a.observe(o).heading, b.observe(o).heading
-        assert ha == hb and hb.track_start == hs[0].track_start and hb.track_provisional
+        assert same_heading(ha, hb) and hb.track_start == hs[0].track_start and hb.track_provisional
     ra = a.reid(reid_req(D_FAKE, hs[0].track_start, settle=True))
     rb = b.reid(reid_req(D_FAKE, hs[0].track_start, settle=True))
     assert ra == rb and rb.dropped > 0
     o = hidden(nxt + 5, 0.1 * (nxt + 5), 0.1 * (nxt + 5))
-    assert a.observe(o).heading == b.observe(o).heading
+    assert same_heading(a.observe(o).heading, b.observe(o).heading)
 
 
 def test_a_settle_with_reject_drops_the_track_even_when_its_descriptor_matches():

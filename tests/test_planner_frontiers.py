@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from services.planner.config import FrontierParams
-from services.planner.frontiers import extract, frontier_mask
+from services.planner.frontiers import Frontier, as_points, extract, frontier_mask
 from services.planner.occupancy import GridWindow, inflate
 
 
@@ -68,3 +68,14 @@ def test_unreachable_frontier_behind_wall_excluded():
 def test_no_frontier_when_all_known():
     free = np.ones((50, 50), bool)
     assert extract(window(free), (0.0, 0.0), P) == []
+
+
+def test_as_points_keeps_the_nearest_in_order_and_drops_what_float32_cannot_hold():
+    def f(x: float, y: float) -> Frontier:
+        return Frontier(point=(x, y), centroid=(x, y), size=5, distance=float(np.hypot(x, y)), bearing=0.0)
+
+    fs = [f(9.0, 0.0), f(1.0, 1.0), f(0.0, -4.0), f(1e300, 0.0)]
+    pts = as_points(fs, 3)
+    assert pts.dtype == np.float32 and pts.tolist() == [[1.0, 1.0], [0.0, -4.0], [9.0, 0.0]]
+    assert as_points(fs, 0).shape == (0, 2)
+    assert as_points(fs, 10).shape == (3, 2)  # the one at 1e300 m does not fit the wire's float32

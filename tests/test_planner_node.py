@@ -121,6 +121,25 @@ def test_lockstep_one_command_per_frame(graph):
     assert (g.cells == 0).any()  # the floor in front was seen free
 
 
+def test_the_state_carries_every_frontier_it_chose_from(graph):
+    """PlannerState.frontiers (issue 15, for the viewer): the candidates, nearest first, capped."""
+    cfg = config(publish_frontiers=3)  # the floor seen free reaches 3 m: frontiers from 0.5 m on count
+    node = PlannerNode(cfg.model_copy(update={"frontier": cfg.frontier.model_copy(update={"min_distance_m": 0.5})}))
+    graph.start(node, robot="test", clock_kind="sim")
+    d = Driver(graph)
+    assert wait_for(d.connected)
+    d.info()
+    time.sleep(0.2)
+    for k in range(1, 5):  # 1 s apart: every cycle publishes its state (state_rate_hz 2)
+        d.frame(k, 1.0 * k)
+        d.wait_cmd(k, resend_s=1.0)
+    assert wait_for(lambda: (s := d.states.latest()) is not None and s.seq == 4)
+    st = d.states.latest()
+    assert st.frontiers.shape == (3, 2), st.frontiers
+    dist = np.hypot(*st.frontiers.T)  # the robot stands at the origin
+    assert (np.diff(dist) >= -1e-3).all() and dist.max() < 20.0
+
+
 def test_lockstep_answers_after_input_timeout(graph):
     node = PlannerNode(config(lockstep_input_timeout_s=0.3))
     graph.start(node, robot="test", clock_kind="sim")

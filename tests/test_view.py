@@ -95,10 +95,22 @@ def test_scene_maps_hand_built_messages_to_entities():
     h = dict(scene.entities("memory/heading", m.Heading(seq=2, source="fused", bearing_world=0.3, confidence=0.7,
                                                         target_xy=(10.0, 3.0), target_range_sigma_m=1.5)))
     assert {"timeline/heading_confidence", "world/heading", "world/target_estimate"} <= set(h)
+    assert isinstance(h["world/keyframes"], rr.Clear)  # no keyframes yet: last picture's rays cleared
+    rays = np.array([[0.0, 0.0, 0.1, 1.0], [2.0, 1.0, 0.2, 1.0], [4.0, 1.0, -0.5, 0.0]], np.float32)
+    kf = dict(scene.entities("memory/heading", m.Heading(seq=3, source="fused", keyframe_rays=rays)))["world/keyframes"]
+    assert isinstance(kf, rr.Arrows3D)
+    origins = kf.origins.as_arrow_array().to_pylist()
+    assert len(origins) == 3 and origins[1][:2] == [2.0, 1.0]  # one ray per keyframe, from where it was taken
+    colours = kf.colors.as_arrow_array().to_pylist()
+    assert colours[0] == colours[1] != colours[2]  # provisional drawn apart from committed
 
     assert isinstance(dict(scene.entities("planner/grid", _grid(0)))["world/grid"], rr.Mesh3D)
     first = dict(scene.entities("planner/state", _state(0, "ACTIVE_SEARCH")))
     assert {"timeline/state", "log/transitions", "world/path", "world/frontier"} <= set(first)
+    assert isinstance(first["world/frontiers"], rr.Clear)  # the state carried no candidates
+    many = _state(0, "ACTIVE_SEARCH").model_copy(update={"frontiers": np.array([[3.0, 4.0], [5.0, -1.0]], np.float32)})
+    cand = dict(scene.entities("planner/state", many))["world/frontiers"]
+    assert isinstance(cand, rr.Points3D) and len(cand.positions.as_arrow_array()) == 2
     assert isinstance(first["world/goal"], rr.Clear)
     again = dict(scene.entities("planner/state", _state(1, "ACTIVE_SEARCH")))
     assert "log/transitions" not in again  # only a change of state is a transition
@@ -163,6 +175,23 @@ def test_view_from_a_hand_written_recording_saves_an_rrd(tmp_path):
     assert main(["view", "--from", str(mcap), "--save", str(rrd)]) == 0
     n = _check_rrd(rrd, mcap)
     assert n["planner/state"] == 5
+    # --exclude leaves the images out and keeps everything else
+    light = tmp_path / "light.rrd"
+    assert main(["view", "--from", str(mcap), "--exclude", "camera/rgb,perception/saliency", "--save", str(light)]) == 0
+    rows, _ = _rrd_rows(light)
+    assert "/camera/image" not in rows and not any(e.startswith("/camera/saliency") for e in rows)
+    assert rows["/world/grid"] == 5 and rows["/timeline/state"] == 5
+    only = tmp_path / "only.rrd"
+    assert main(["view", "--from", str(mcap), "--only", "planner/grid", "--save", str(only)]) == 0
+    static = {"/__properties", "/world", "/timeline/state/legend", "/timeline/visibility/legend"}
+    assert {e for e in _rrd_rows(only)[0] if not e.startswith("/scale")} - static == {"/world/grid"}
+    assert main(["view", "--from", str(mcap), "--exclude", "camera/nope", "--save", str(light)]) == 2
+    # --since / --until: only that stretch of stamps is logged (k = 2, 3 of stamps k / 10)
+    late = tmp_path / "late.rrd"
+    assert main(["view", "--from", str(mcap), "--since", "0.2", "--until", "0.3", "--save", str(late)]) == 0
+    rows, _ = _rrd_rows(late)
+    assert rows["/world/grid"] == rows["/timeline/state"] == rows["/camera/image"] == 2
+    assert main(["view", "--from", str(mcap), "--since", "0.5", "--until", "0.1", "--save", str(late)]) == 2
 
 
 @pytest.mark.slow

@@ -5,11 +5,16 @@
   ezreal view --from run.mcap --web             the same in the web viewer (URL printed; Ctrl-C ends)
   ezreal view --web                             the live bus of --robot
   ezreal view --save live.rrd --duration 60     the live bus for a minute into a file
+  ezreal view --from run.mcap --exclude camera/rgb,camera/depth --save light.rrd
+                                                the top-down picture and timelines without the images
+  ezreal view --from run.mcap --since 52 --until 54 --save late.rrd
+                                                two seconds late in a run, with the trail and rays so far
 
 What it shows: the camera image with every pyramid level's saliency as a heat map on an absolute
 scale (0..1, colour bar under scale/, never rescaled per image), the anchor, visibility and prompt;
-top-down in the REP-103 world frame the occupancy grid, chosen frontier, goal, planned path, the
-robot's trail, the fused heading, every visible sighting's ray and the target estimate; timelines of
+top-down in the REP-103 world frame the occupancy grid, every frontier and the chosen one, goal,
+planned path, the robot's trail, the fused heading, memory's keyframe rays (committed, provisional),
+every visible sighting's ray and the target estimate; timelines of
 behaviour state, visibility, heading confidence and cmd_vel, transitions as text; in simulation the
 ground truth (episode/events) under world/ground_truth. Timelines: sim_time or wall_time (the
 stamps), frame (camera seq), message (one step per message).
@@ -21,12 +26,13 @@ rerun-sdk is an optional extra: pip install 'ezreal[view]'. Rerun's usage analyt
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import sys
 import threading
 from pathlib import Path
 
-from ezreal.commands.record import positive
+from ezreal.commands.record import positive, stream_list
 from ezreal.common import UsageError, add_bus_arguments, client_session
 
 EXTRA = "view"
@@ -43,6 +49,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--web-port", type=int, default=0, help="HTTP port of the web viewer (default: a free one)")
     p.add_argument("--duration", type=positive, default=None, metavar="S",
                    help="live: stop after S seconds (default: until Ctrl-C or SIGTERM)")
+    p.add_argument("--only", type=stream_list, action="extend", default=None, metavar="S[,S...]",
+                   help="show only these streams (comma-separated, repeatable)")
+    p.add_argument("--exclude", type=stream_list, action="extend", default=None, metavar="S[,S...]",
+                   help="leave these streams out, e.g. camera/rgb,camera/depth for a light file of a long run")
+    p.add_argument("--since", type=float, default=None, metavar="T",
+                   help="log only messages stamped at or after T (s; the picture still holds what came before: "
+                        "trail, rays, state)")
+    p.add_argument("--until", type=float, default=None, metavar="T", help="log only messages stamped at or before T")
     add_bus_arguments(p)
     p.set_defaults(func=_view)
 
@@ -57,6 +71,12 @@ def _check(args: argparse.Namespace) -> None:
             raise UsageError(f"--save {args.save}: is a folder, give a file name")
     if args.source is not None and args.duration is not None:
         raise UsageError("--duration is for the live bus, not --from")
+    for name in ("since", "until"):
+        v = getattr(args, name)
+        if v is not None and not math.isfinite(v):
+            raise UsageError(f"--{name} {v}: give a finite time in seconds")
+    if args.since is not None and args.until is not None and args.since > args.until:
+        raise UsageError(f"--since {args.since} is after --until {args.until}")
 
 
 def _rerun_missing() -> bool:
@@ -83,7 +103,8 @@ def _view(args: argparse.Namespace) -> int:
         print(f"web viewer serving {url} (open the printed HTTP address; Ctrl-C ends)", file=sys.stderr, flush=True)
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
-    viewer = Viewer(rec)
+    viewer = Viewer(rec, only=None if args.only is None else frozenset(args.only),
+                    exclude=frozenset(args.exclude or ()), since=args.since, until=args.until)
     try:
         if args.source is not None:
             try:

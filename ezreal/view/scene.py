@@ -13,8 +13,10 @@ Entity tree (one Rerun space each for the camera, the world and the timelines):
   depth/image                                   the depth frame (metres);
   status/perception                             prompt, visibility, anchor score (text);
   world/...                                     top-down in the REP-103 world frame (x forward,
-      y left, z up; the services' `odom` frame, which is the world in simulation): grid, frontier,
-      goal, path, robot/trail, robot/pose, heading, rays, target_estimate, observation;
+      y left, z up; the services' `odom` frame, which is the world in simulation): grid, frontiers
+      (every candidate), frontier (the chosen one), goal, path, robot/trail, robot/pose, heading,
+      keyframes (memory's keyframe rays: committed purple, provisional grey), rays (every visible
+      sighting), target_estimate, observation;
   world/ground_truth/...                        simulation only (episode/events): true target,
       true robot pose, true bearing, in its own entity so the eye sees where perception is wrong;
   timeline/...                                  behaviour state, visibility, heading confidence,
@@ -221,6 +223,7 @@ class Scene:
                 origins=[_xyz(self.robot_xy, 0.1)], vectors=[_ray(msg.bearing_world, HEADING_LENGTH_M)],
                 colors=[(255, 0, 255)], radii=0.08,
                 labels=[f"{msg.source} heading, confidence {msg.confidence:.2f}, {msg.keyframe_count} keyframes"])))
+        out.append(("world/keyframes", keyframe_rays(msg.keyframe_rays)))
         if msg.target_xy is not None:
             sigma = msg.target_range_sigma_m or 0.5
             out.append(("world/target_estimate", rr.Points3D([_xyz(msg.target_xy)], radii=[max(0.3, sigma)],
@@ -244,6 +247,9 @@ class Scene:
         for name, xy, colour in (("frontier", msg.frontier, (255, 140, 0)), ("goal", msg.goal, (255, 0, 0))):
             out.append((f"world/{name}", rr.Points3D([_xyz(xy, 0.2)], radii=[0.4], colors=[colour], labels=[name])
                         if xy is not None else rr.Clear(recursive=False)))
+        out.append(("world/frontiers", rr.Points3D([_xyz(q, 0.1) for q in msg.frontiers], radii=0.2,
+                                                   colors=[(255, 200, 120)])
+                    if len(msg.frontiers) else rr.Clear(recursive=False)))
         path = msg.path
         out.append(("world/path", rr.LineStrips3D([[_xyz(q, 0.05) for q in path]], colors=[(255, 60, 60)], radii=0.06)
                     if path is not None and len(path) >= 2 else rr.Clear(recursive=False)))
@@ -274,6 +280,16 @@ class Scene:
                 f"{', ' + msg.reason if msg.reason else ''}",
                 level=rr.TextLogLevel.WARN if msg.collision else rr.TextLogLevel.INFO)))
         return out
+
+
+def keyframe_rays(rays: np.ndarray) -> Any:
+    """memory's keyframes as rays from where each was taken: committed purple, provisional grey."""
+    if not len(rays):
+        return rr.Clear(recursive=False)
+    return rr.Arrows3D(origins=[[x, y, 0.05] for x, y, _, _ in rays],
+                       vectors=[_ray(float(b), RAY_LENGTH_M) for _, _, b, _ in rays],
+                       colors=[(170, 0, 255, 160) if c >= 0.5 else (150, 150, 150, 160) for *_, c in rays],
+                       radii=0.04)
 
 
 _HANDLERS = {

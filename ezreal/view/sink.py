@@ -91,16 +91,26 @@ class Viewer:
 
     rec: rr.RecordingStream
     scene: Scene = field(default_factory=Scene)
+    only: frozenset[str] | None = None      # --only: these streams and no other (None: all)
+    exclude: frozenset[str] = frozenset()   # --exclude: e.g. camera/rgb, for a light picture of a long run
+    # --since / --until (message stamps): only that stretch is logged, but the scene sees everything
+    # before it, so the trail, the rays and the last state are there at its first time point.
+    since: float | None = None
+    until: float | None = None
     index: int = 0  # messages logged so far: the `message` timeline
     counts: Counter = field(default_factory=Counter)       # logged, by stream
     malformed: Counter = field(default_factory=Counter)    # not decodable, by stream
     not_shown: Counter = field(default_factory=Counter)    # streams the picture has no place for
+    left_out: Counter = field(default_factory=Counter)     # left out by --only / --exclude / --since / --until
 
     def __post_init__(self) -> None:
         for entity, archetype in self.scene.static():
             self.rec.log(entity, archetype, static=True)
 
     def feed(self, stream: str, data: bytes) -> None:
+        if stream in self.exclude or (self.only is not None and stream not in self.only):
+            self.left_out[stream] += 1
+            return
         spec = STREAMS.get(stream)
         if spec is None:
             self.not_shown[stream] += 1
@@ -114,6 +124,9 @@ class Viewer:
         if not calls:
             self.not_shown[stream] += 1
             return
+        if (self.since is not None and msg.stamp < self.since) or (self.until is not None and msg.stamp > self.until):
+            self.left_out[stream] += 1
+            return
         for t in times(self.index, msg):
             self.rec.set_time(t.timeline, **{t.kind: t.value})
         for entity, archetype in calls:
@@ -123,7 +136,7 @@ class Viewer:
 
     def stats(self) -> dict:
         return {"logged": self.index, "by_stream": dict(self.counts), "malformed": dict(self.malformed),
-                "not_shown": dict(self.not_shown)}
+                "not_shown": dict(self.not_shown), "left_out": dict(self.left_out)}
 
 
 def from_recording(path: str | Path, viewer: Viewer) -> dict:

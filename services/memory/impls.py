@@ -78,7 +78,7 @@ from services.memory.store import WindowState
 from services.memory.tracks import Track
 from services.memory.triangulate import direction_to_point, estimate, triangulate
 from shared.geometry import wrap_angle
-from shared.messages import Heading, ReidReply, ReidRequest, TargetObservation
+from shared.messages import MAX_KEYFRAME_RAYS, Heading, ReidReply, ReidRequest, TargetObservation
 
 Settled = Literal["commit", "drop"]
 
@@ -349,7 +349,17 @@ class MemoryCore(ABC):
             track_start=None if track is None else track.start,
             track_provisional=track is not None and not track.verified,
             provisional_count=len(self._pending),
+            keyframe_rays=self._keyframe_rays(),
         )
+
+    def _keyframe_rays(self) -> np.ndarray:
+        """(x, y, bearing_world, committed) per keyframe, committed ones first (Heading.keyframe_rays)."""
+        rows = [(k, 1.0) for k in self.window.keyframes()] + [(k, 0.0) for _, k in self._pending]
+        rows = rows[-MAX_KEYFRAME_RAYS:]
+        out = np.zeros((len(rows), 4), np.float32)
+        for i, (k, committed) in enumerate(rows):
+            out[i] = (k.position[0], k.position[1], _bearing(k.direction), committed)
+        return out
 
     @abstractmethod
     def occluded(self, obs: TargetObservation) -> Estimate | None:

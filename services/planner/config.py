@@ -215,6 +215,7 @@ class NodeParams(_Strict):
     reid_timeout_s: float = Field(0.3, gt=0.0)
     lockstep_reid_timeout_s: float = Field(5.0, gt=0.0)
     publish_path_points: int = Field(200, ge=2, le=10000)
+    publish_frontiers: int = Field(200, ge=0, le=1024)
     target_timeout_s: float = Field(1.0, gt=0.0)
     target_max_seq_lag: int = Field(5, ge=0)
     heading_timeout_s: float = Field(2.0, gt=0.0)

@@ -85,3 +85,15 @@ def extract(win: GridWindow, robot_xy: tuple[float, float], p: FrontierParams) -
                             bearing=float(math.atan2(dy[i], dx[i]))))
     out.sort(key=lambda f: f.distance)
     return out
+
+
+def as_points(frontiers: list[Frontier], limit: int) -> np.ndarray:
+    """The `limit` nearest frontiers' points as an (N, 2) float32 array, nearest first.
+
+    For planner/state (PlannerState.frontiers): the viewer shows what the chosen frontier was chosen
+    from, and the nearest ones are where the choice is made.
+    """
+    near = sorted(frontiers, key=lambda f: f.distance)[:limit]
+    with np.errstate(over="ignore"):
+        pts = np.array([f.point for f in near], np.float64).reshape(-1, 2).astype(np.float32)
+    return pts[np.isfinite(pts).all(axis=1)]

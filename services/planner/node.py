@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from services.planner import outage, target_depth
+from services.planner import frontiers, outage, target_depth
 from services.planner.config import PlannerConfig, TargetDepthParams
 from services.planner.core import CycleOutput, PlannerCore
 from services.planner.fsm import FsmInput, HeadingView, ReidQuery, TargetView
@@ -423,7 +423,8 @@ class PlannerNode(Node):
                 path = None
         self.pub_state.put(m.PlannerState(
             stamp=now, frame_id="odom", seq=seq, state=out.state, reason=out.reason[:300],
-            frontier=out.frontier, goal=out.goal, path=path, frontiers_searched=fsm.frontiers_searched))
+            frontier=out.frontier, goal=out.goal, path=path, frontiers_searched=fsm.frontiers_searched,
+            frontiers=frontiers.as_points(out.frontiers, self.cfg.node.publish_frontiers)))
 
     def _publish_grid(self, seq: int, now: float, xy: tuple[float, float]) -> None:
         if now - self._last_grid < 1.0 / self.cfg.node.grid_rate_hz or self.core.map.origin is None:
