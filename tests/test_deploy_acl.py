@@ -58,7 +58,13 @@ def test_every_stream_has_an_owner_and_control_is_exclusive():
     owners = {name: publishers(acl, f"ezreal/scout/{name}") for name in STREAMS}
     unowned = sorted(n for n, o in owners.items() if not o)
     assert not unowned, f"streams nobody may publish under router-remote: {unowned} (add them to {PROFILE.name})"
-    assert owners["cmd_vel"] == {"planner"}
+    # the planner drives; so does the ROS 2 bridge, only with its deliberately issued teleop certificate
+    assert owners["cmd_vel"] == {"planner", "ros2_teleop"}
+    assert owners["goal"] == {"tools", "ros2_bridge", "ros2_teleop"}
+    # ROS 2 nodes on this router put only ROS keys (domain 0), never one of ours
+    assert not any("ros2" in o for o in owners.values())
+    assert "ros2" in publishers(acl, "0/scout/cmd_vel/geometry_msgs::msg::dds_::Twist_/RIHS01_x")
+    assert publishers(acl, "ezreal/scout/base/estop") == {"planner", "tools"}
     for name in ("odom", "base/status"):
         assert owners[name] == {"base_driver"}, (name, owners[name])
     # the camera streams: the simulated driver's, or the camera service's on the real robot

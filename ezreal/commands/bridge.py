@@ -3,7 +3,9 @@
 Runs the ros2_bridge role (services/ros2_bridge, docs/ros2.md) in this process until SIGINT/SIGTERM.
 `--domain`, `--distro` and `--namespace` override ros2_bridge.domain / distro / namespace; `--teleop`
 and `--goal` turn on the inbound routes (ROS 2 cmd_vel and goal), which are off by default. The
-session gets Zenoh timestamping, which the TRANSIENT_LOCAL topics (map, tf_static) need.
+session gets Zenoh timestamping, which the TRANSIENT_LOCAL topics (map, tf_static) need. Under a
+TLS profile the bridge presents the `ros2_bridge` certificate, or `ros2_teleop` with teleop on
+(router-remote's ACL lets only that one put cmd_vel); --tls-identity overrides.
 """
 
 from __future__ import annotations
@@ -62,10 +64,18 @@ def _ros2(args: argparse.Namespace) -> int:
 
     raw = load_config(args.config, overrides(args))
     cfg = ros2_bridge_config(raw)
+    args.tls_identity = args.tls_identity or tls_identity(cfg.teleop.enabled)
     zo = zenoh_overrides(args)
     zo["settings"] = {**(zo.get("settings") or {}), "timestamping/enabled": True}
     return serve(Ros2BridgeNode(cfg, saliency_scale=saliency_scale(raw)), robot=args.robot, profile=args.profile,
                  zenoh_overrides=zo, clock_kind=args.clock, wait_s=args.wait)
+
+
+def tls_identity(teleop: bool) -> str:
+    """The certificate the bridge presents by default under a TLS profile: router-remote's ACL lets
+    only `ros2_teleop` put our cmd_vel, so the bridge that may drive is a separate, deliberately
+    issued identity (`ezreal certs generate --identities ros2_teleop`)."""
+    return "ros2_teleop" if teleop else "ros2_bridge"
 
 
 def saliency_scale(raw: dict) -> tuple[float, ...]:

@@ -1,9 +1,11 @@
 """`ezreal certs generate`: a private CA and one certificate per identity for the mTLS links.
 
 Zenoh's TLS transport authenticates both ends with these (`enable_mtls`), and the router's access
-control matches the peer certificate's common name against config/acl/robot.json5, so each service
-gets a certificate whose CN is its role: that CN is what lets the router accept cmd_vel from
-`planner` and refuse it from `perception`.
+control matches the peer certificate's common name against the ACL of
+config/zenoh/router-remote.json5, so each service gets a certificate whose CN is its role: that CN
+is what lets the router accept cmd_vel from `planner` and refuse it from `perception`. Besides the
+roles: `tools` (operator commands), `ros2_bridge` (`ezreal bridge ros2`), `ros2` (ROS 2 nodes on
+this router) and, only when asked for, `ros2_teleop` (the bridge with --teleop, which may drive).
 
 Layout of DIR (what ezreal/tls.py expects):
   ca.pem             the root every side trusts (copy to every host)
@@ -24,7 +26,9 @@ import os
 import sys
 from pathlib import Path
 
-IDENTITIES = ("router", "planner", "base_driver", "camera", "perception", "memory", "tools")
+IDENTITIES = ("router", "planner", "base_driver", "camera", "perception", "memory", "tools", "ros2_bridge", "ros2")
+# Issued only when asked for (`--identities ... ros2_teleop`): the bridge certificate that may drive.
+OPTIONAL_IDENTITIES = ("ros2_teleop",)
 DEFAULT_HOSTS = ("localhost", "127.0.0.1", "ezreal-robot")
 CA_NAME = "ezreal-ca"
 
@@ -39,7 +43,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                      help="DNS names / IP addresses the robot's router is reached at, e.g. 192.168.1.10 "
                           f"(added to the router certificate; {', '.join(DEFAULT_HOSTS)} always are)")
     gen.add_argument("--identities", nargs="+", default=list(IDENTITIES), metavar="NAME",
-                     help="certificate common names to issue (default: %(default)s)")
+                     help="certificate common names to issue (default: %(default)s; also known: "
+                          f"{', '.join(OPTIONAL_IDENTITIES)}, the bridge that may drive)")
     gen.add_argument("--days", type=int, default=365, help="validity of every certificate (default %(default)s)")
     gen.add_argument("--force", action="store_true",
                      help="overwrite existing files (default: reuse an existing CA, refuse to overwrite a leaf)")

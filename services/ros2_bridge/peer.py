@@ -17,6 +17,7 @@ import json
 import struct
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -55,11 +56,18 @@ class Received:
 
 
 class Ros2Peer:
-    def __init__(self, endpoint: str, domain: int = 0, name: str = "rviz2", namespace: str = "/") -> None:
+    def __init__(self, endpoint: str, domain: int = 0, name: str = "rviz2", namespace: str = "/",
+                 tls: Callable[[zenoh.Config], None] | None = None) -> None:
+        """`tls` (a function completing the config with certificates) makes it a client of a TLS
+        router, as a ROS 2 node holding the `ros2` certificate would be under router-remote."""
         conf = zenoh.Config()
-        for k, v in (("mode", "peer"), ("connect/endpoints", [endpoint]), ("listen/endpoints", ["tcp/127.0.0.1:0"]),
-                     ("scouting/multicast/enabled", False), ("timestamping/enabled", True)):
+        listen = [] if tls is not None else ["tcp/127.0.0.1:0"]
+        for k, v in (("mode", "client" if tls is not None else "peer"), ("connect/endpoints", [endpoint]),
+                     ("listen/endpoints", listen), ("scouting/multicast/enabled", False),
+                     ("timestamping/enabled", True)):
             conf.insert_json5(k, json.dumps(v))
+        if tls is not None:
+            tls(conf)
         self.session = zenoh.open(conf)
         self.domain = domain
         self.zid = str(self.session.info.zid())
