@@ -50,13 +50,13 @@ def add_bus_arguments(parser: argparse.ArgumentParser, default_profile: str = "r
     g.add_argument("--mode", choices=["peer", "client", "router"], default=None,
                    help="Zenoh session mode (overrides the profile)")
     add_wait_argument(g)
-    from ezreal import tls
+    from ezreal.ops import tls
 
     tls.add_arguments(g)
 
 
 def zenoh_overrides(args: argparse.Namespace) -> dict:
-    from ezreal import tls
+    from ezreal.ops import tls
 
     return {"connect": args.connect, "listen": args.listen, "mode": args.mode,
             "settings": tls.settings_from_args(args)}

@@ -121,7 +121,7 @@ def zenoh_config(
 
     EZREAL_ZENOH_CONFIG replaces the profile file; EZREAL_ZENOH_MODE, EZREAL_ZENOH_CONNECT and
     EZREAL_ZENOH_LISTEN (comma-separated endpoints) override single settings. `settings` maps
-    config key paths to values (e.g. the TLS certificate paths from ezreal.tls).
+    config key paths to values (e.g. the TLS certificate paths from ezreal.ops.tls).
     """
     file = Path(path or os.environ.get("EZREAL_ZENOH_CONFIG") or ZENOH_DIR / f"{profile}.json5")
     if not file.exists():

@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np
 import zenoh
 
-from ezreal import tls
+from ezreal.ops import tls
 
 ATTACH = struct.Struct("<qdd")  # seq, t_capture, t_sent
 

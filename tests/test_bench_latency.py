@@ -7,7 +7,7 @@ import json
 import pytest
 
 from ezreal.cli import main
-from ezreal.latency_join import HOPS, Event, join, summarise
+from ezreal.eval.latency_join import HOPS, Event, join, summarise
 
 
 def test_join_times_each_frame_to_the_first_command_after_its_heading():

@@ -9,8 +9,8 @@ import sys
 import pytest
 
 from ezreal.bench.nav import plan_episodes
-from ezreal.nav_report import aggregate, by_duration, event_details, leaders, markdown, outcome
-from ezreal.stats import bootstrap_mean_ci, mean_ci, wilson
+from ezreal.eval.nav_report import aggregate, by_duration, event_details, leaders, markdown, outcome
+from ezreal.eval.stats import bootstrap_mean_ci, mean_ci, wilson
 
 
 def test_wilson_and_mean_ci():
@@ -35,7 +35,7 @@ def test_intervals_always_contain_their_value():
 
 
 def test_error_bars_are_never_negative():
-    from ezreal.figures import error_bars
+    from ezreal.eval.figures import error_bars
 
     assert error_bars(1.0, 0.8, 0.9999999999999999, 100.0) == (pytest.approx(20.0), 0.0)
     assert error_bars(None, None, None) == (0.0, 0.0) and error_bars(0.5, None, None) == (0.0, 0.0)

@@ -12,7 +12,7 @@ import random
 import numpy as np
 import pytest
 
-from ezreal import range_eval as rev
+from ezreal.eval import range_eval as rev
 from shared.config import REPO_ROOT
 
 # --- the metric ---------------------------------------------------------------------------------

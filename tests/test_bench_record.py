@@ -30,7 +30,7 @@ def test_bench_record_prints_size_cpu_and_latency_ratio(tmp_path):
 def test_procstat_reads_this_process_and_ranks_like_the_benches_did():
     import os
 
-    from ezreal.procstat import cpu_seconds, nearest_rank
+    from ezreal.ops.procstat import cpu_seconds, nearest_rank
 
     t0 = cpu_seconds(os.getpid())
     sum(i * i for i in range(200_000))

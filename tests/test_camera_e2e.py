@@ -35,7 +35,7 @@ def _ezreal(*args: str, timeout: float = 200) -> subprocess.CompletedProcess:
 
 def _profile(tmp_path: Path, endpoint: str, frames: Path) -> Path:
     """The shipped robot profile with the hardware swapped for the emulator and a folder."""
-    from ezreal.supervisor import load_profile
+    from ezreal.ops.supervisor import load_profile
 
     prof = load_profile("robot")
     assert set(prof.services) == {"base_driver", "camera", "perception", "memory", "planner"}

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from ezreal.episode_runner import EpisodeSpec, run_episode
+from ezreal.eval.episode_runner import EpisodeSpec, run_episode
 
 
 @pytest.mark.slow

@@ -22,9 +22,9 @@ import json5
 import pytest
 import zenoh
 
-from ezreal import tls
-from ezreal.acl_audit import DenialFilter
 from ezreal.commands.certs import generate
+from ezreal.ops import tls
+from ezreal.ops.acl_audit import DenialFilter
 from shared.config import CONFIG_DIR, ConfigError
 from shared.streams import STREAMS
 from shared.testing import free_port

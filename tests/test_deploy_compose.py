@@ -17,9 +17,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from ezreal import tls
 from ezreal.commands.certs import IDENTITIES
 from ezreal.common import UsageError
+from ezreal.ops import tls
 from shared.config import CONFIG_DIR, load_json5
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -66,7 +66,7 @@ INTRUDERS = ("perception", "intruder")  # authenticated but not authorised; our 
 def _open(args: argparse.Namespace):
     import zenoh
 
-    from ezreal import tls
+    from ezreal.ops import tls
     from shared.bus import zenoh_config
 
     zenoh.init_log_from_env_or("error")

@@ -98,7 +98,7 @@ def test_the_default_sim_profile_names_the_worlds_own_target_and_prompt_target_c
 # --- swaps that check first and roll back; crash loops in `ezreal status` (issue 13) --------------
 
 def _sim_supervisor(tmp_path, **services):
-    from ezreal.supervisor import Supervisor, load_profile
+    from ezreal.ops.supervisor import Supervisor, load_profile
 
     prof = load_profile("sim", {"run_dir": str(tmp_path)})
     for name, args in services.items():
@@ -107,7 +107,7 @@ def _sim_supervisor(tmp_path, **services):
 
 
 def test_swap_is_checked_before_anything_stops(tmp_path):
-    from ezreal.supervisor import SwapRejected
+    from ezreal.ops.supervisor import SwapRejected
 
     sup = _sim_supervisor(tmp_path)
     assert sup.check_swap("memory", "latest") == "memory"

@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from ezreal.determinism import compare_runs, describe
+from ezreal.eval.determinism import compare_runs, describe
 
 
 def _write(folder, steps, transitions):

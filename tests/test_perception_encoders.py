@@ -78,7 +78,7 @@ def test_shipped_compact_checkpoint_is_small_fast_shaped_and_rejects_unknown_wor
 
 
 def test_training_is_reproducible_from_its_seed():
-    from services.perception.train_compact import TrainParams, boosted, train
+    from ezreal.training.compact import TrainParams, boosted, train
 
     rng = np.random.default_rng(0)
     tiles = rng.integers(0, 255, (96, 32, 32, 3), dtype=np.uint8)

@@ -11,10 +11,10 @@ import torch
 from transformers import CLIPTokenizer
 
 from ezreal.cli import main
+from ezreal.training.clip import ClipArch, ClipTrainParams, caption_merges, train
 from services.perception.config import load
 from services.perception.encoders import make_encoder
 from services.perception.encoders.hf_local import write_tokenizer
-from services.perception.train_clip import ClipArch, ClipTrainParams, caption_merges, train
 from shared.config import load_config
 
 TINY = ClipArch(image_size=16, patch_size=8, vision_width=16, vision_layers=1, vision_heads=2, text_width=16,
@@ -57,7 +57,7 @@ def test_training_is_reproducible_and_learns_the_toy_classes(tmp_path):
 
 @pytest.mark.timeout(240)
 def test_train_command_writes_a_checkpoint_hf_loads(tmp_path, capsys, monkeypatch):
-    import services.perception.train_clip as tc
+    import ezreal.training.clip as tc
 
     monkeypatch.setattr(tc, "ClipTrainParams", lambda **kw: ClipTrainParams(**kw, arch=TINY, dense_scales=(0.5,)))
     out = tmp_path / "clip"

@@ -6,8 +6,8 @@ import math
 
 import pytest
 
+from ezreal.training.renderer import DataParams, frame_plan, min_distances, scenario_view
 from services.base_driver.sim import TARGET_KINDS, SimConfig, generate_world
-from services.perception.train_compact import DataParams, frame_plan, min_distances, scenario_view
 
 KINDS = sorted(TARGET_KINDS)
 HFOV = 67.2
@@ -41,8 +41,8 @@ def test_far_share_and_distractor_frames_leave_the_rest_of_the_plan_alone():
 
 @pytest.mark.timeout(120)
 def test_a_distractor_view_looks_at_a_distractor_from_the_asked_distance():
+    from ezreal.training.renderer import distractor_view
     from services.base_driver.sim import LABEL
-    from services.perception.train_compact import distractor_view
 
     sim = distractor_view(7, "water_tower", 12.0, 0.0, SimConfig())
     try:

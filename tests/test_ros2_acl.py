@@ -15,9 +15,9 @@ import pytest
 import zenoh
 from test_deploy_acl import ROBOT, client, key, secure_router
 
-from ezreal import tls
 from ezreal.commands.bridge import tls_identity
 from ezreal.commands.certs import generate
+from ezreal.ops import tls
 from services.ros2_bridge.config import Ros2BridgeConfig
 from services.ros2_bridge.node import Ros2BridgeNode
 from services.ros2_bridge.peer import Ros2Peer

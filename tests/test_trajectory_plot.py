@@ -1,4 +1,4 @@
-"""trajectory.png (ezreal/trajectory_plot.py): every drawn mark has a legend entry, the "target
+"""trajectory.png (ezreal/eval/trajectory_plot.py): every drawn mark has a legend entry, the "target
 hidden" entry is drawn the way hidden stretches are, gates are coloured apart from buildings."""
 
 from __future__ import annotations
@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from matplotlib.colors import to_rgba
 
-from ezreal import trajectory_plot as tp
-from ezreal.episode import EpisodeLog, Step
-from ezreal.world_view import _box
+from ezreal.eval import trajectory_plot as tp
+from ezreal.eval.episode import EpisodeLog, Step
+from ezreal.eval.world_view import _box
 
 
 def _episode() -> tuple[EpisodeLog, dict, list[tuple[np.ndarray, str]]]:
@@ -78,7 +78,7 @@ def test_gates_and_buildings_differ_and_a_gated_world_has_gates(tmp_path):
     assert face[tp.FOOTPRINT_LABELS["gate"]] != face[tp.FOOTPRINT_LABELS["building"]]
     plt.close(fig)
 
-    from ezreal.world_view import footprints as world_footprints
+    from ezreal.eval.world_view import footprints as world_footprints
     from services.base_driver.sim import generate_world
 
     world = generate_world(3, "short", "water_tower")
@@ -93,7 +93,7 @@ def test_success_outline_is_the_footprint_grown_by_the_radius():
     assert len(square) == 1
     line = square[0]
     # every outline point is 5 m from the 20 m square (the scorer's measure), not 5 m from its centre
-    from ezreal.world_view import distance_to_polygons
+    from ezreal.eval.world_view import distance_to_polygons
 
     d = [distance_to_polygons(x, y, [_box(0.0, 0.0, 10.0, 10.0, 0.0)]) for x, y in line[::7]]
     assert np.allclose(d, 5.0, atol=0.3)

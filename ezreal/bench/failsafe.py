@@ -77,7 +77,7 @@ class Proc:
     """A child process whose stdout is JSON lines of stamped events (the probe's), read in a thread."""
 
     def __init__(self, name: str, argv: list[str], log_dir: Path, standby: bool = False) -> None:
-        from ezreal.launch import service_env
+        from ezreal.ops.launch import service_env
         from shared.config import REPO_ROOT
 
         self.name = name

@@ -4,7 +4,7 @@ Per encoder, a fresh stack as separate processes, as `ezreal demo` starts it but
 the router, perception (the encoder under test), memory, the planner (wall clock: control_rate_hz on
 the newest inputs) and the simulated base driver as a wall-clock camera (frames at --camera-hz,
 stamped with the wall clock when they go out). This process is one more client of the router and
-subscribes perception/target, memory/heading and cmd_vel; ezreal/latency_join.py turns what it saw
+subscribes perception/target, memory/heading and cmd_vel; ezreal/eval/latency_join.py turns what it saw
 into per-frame latencies: from a frame's capture stamp to the arrival of the first cmd_vel computed
 with that frame's heading in hand, with the hops (to_perception: the frame's transfer and wait for
 perception; perception: its compute; memory; planner: its wait for a control cycle, compute and the
@@ -141,19 +141,19 @@ class _Observer:
 
     @staticmethod
     def _target(msg: Any, at: float) -> Any:
-        from ezreal.latency_join import Event
+        from ezreal.eval.latency_join import Event
 
         return Event("target", at, int(msg.seq), float(msg.stamp), float(msg.latency_ms or 0.0))
 
     @staticmethod
     def _heading(msg: Any, at: float) -> Any:
-        from ezreal.latency_join import Event
+        from ezreal.eval.latency_join import Event
 
         return Event("heading", at, int(msg.seq))
 
     @staticmethod
     def _cmd(msg: Any, at: float) -> Any:
-        from ezreal.latency_join import Event
+        from ezreal.eval.latency_join import Event
 
         return Event("cmd", at, msg.seq) if msg.source == "planner" else None
 
@@ -182,10 +182,10 @@ def measure(encoder: str, args: argparse.Namespace, log_dir: Path, log: Any) -> 
     import zenoh
 
     from ezreal.commands.status import collect as collect_health
-    from ezreal.episode_runner import EpisodeSpec, SystemFault, _check, _hand_out_goal, resolve_target
-    from ezreal.latency_join import join, summarise
-    from ezreal.launch import Launcher
-    from ezreal.supervisor import wait_for_port
+    from ezreal.eval.episode_runner import EpisodeSpec, SystemFault, _check, _hand_out_goal, resolve_target
+    from ezreal.eval.latency_join import join, summarise
+    from ezreal.ops.launch import Launcher
+    from ezreal.ops.supervisor import wait_for_port
     from shared import messages as m
     from shared.bus import Bus
     from shared.health import HealthCounters

@@ -1,14 +1,14 @@
 """`ezreal bench nav`: navigation under dynamic visibility (the paper's Table, method §10b).
 
 Scenarios short / long / mixed x K seeds x methods, each episode the real services over Zenoh in
-lockstep (ezreal.episode_runner), episodes in parallel. Resumable: one JSON line per finished
+lockstep (ezreal.eval.episode_runner), episodes in parallel. Resumable: one JSON line per finished
 episode is appended to OUT/episodes.jsonl and a rerun skips what is there. Writes OUT/nav.md,
 OUT/nav.csv, OUT/nav.json (what --json prints) and OUT/nav.png: RSR, RPL (m), SR, mean time and
 collisions, each with a 95 % CI. The numbers come first; a plotting error only warns.
 
 --repeat N runs every planned episode N times in all (the extra runs in the episode's folder as
 repeat-2, ..., with their own OUT/repeats.jsonl, out of the table) and reports per episode whether
-the runs agree: same steps, poses bit for bit, same behaviour transitions (ezreal.determinism).
+the runs agree: same steps, poses bit for bit, same behaviour transitions (ezreal.eval.determinism).
 """
 
 from __future__ import annotations
@@ -21,11 +21,12 @@ import time
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 
+from ezreal import progress
 from ezreal.common import add_config_arguments
-from ezreal.determinism import compare_runs, describe
-from ezreal.figures import save_figure
-from ezreal.nav_report import aggregate, by_duration, event_details, plot, write_outputs
-from ezreal.provenance import git_commit
+from ezreal.eval.determinism import compare_runs, describe
+from ezreal.eval.figures import save_figure
+from ezreal.eval.nav_report import aggregate, by_duration, event_details, plot, write_outputs
+from ezreal.eval.provenance import git_commit
 
 # Method -> how the stack is configured. Fixed-Heading: keep the last observed direction, no
 # recovery behaviour (method §10b).
@@ -112,7 +113,7 @@ def plan_episodes(stored: dict[str, dict], methods: list[str], scenarios: list[s
 
 
 def _one(method: str, scenario: str, seed: int, args: argparse.Namespace, commit: str, repeat: int = 1) -> dict:
-    from ezreal.episode_runner import EpisodeSpec, SystemFault, run_episode
+    from ezreal.eval.episode_runner import EpisodeSpec, SystemFault, run_episode
 
     m = METHODS[method]
     spec = EpisodeSpec(seed=seed, scenario=scenario, encoder=args.encoder, memory_impl=m["memory_impl"],
@@ -215,12 +216,11 @@ def _run(args: argparse.Namespace) -> int:
         runs.insert(len(runs) if after is None else after + 1 + (r - 2), (m, s, k, r))
     total = len(runs)
     lock = threading.Lock()
-    t0 = time.monotonic()
-    finished = 0
     print(f"bench nav: {len(done)} episodes already done, {len(todo)} to run"
           + (f" and {len(repeat_todo)} repeated run(s)" if repeat_todo else "") + f" with {args.jobs} job(s)",
           file=sys.stderr)
-    with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+    with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool, \
+            progress.bar(total, "bench nav", "episode", disable=total == 0) as episodes:
         futures = [pool.submit(_one, m, s, k, args, commit, r) for m, s, k, r in runs]
         for fut in as_completed(futures):
             row = fut.result()
@@ -229,13 +229,9 @@ def _run(args: argparse.Namespace) -> int:
                     f.write(json.dumps(row) + "\n")
                 if row["repeat"] == 1:
                     done[_key(row["method"], row["scenario"], row["seed"])] = row
-                finished += 1
-                elapsed = time.monotonic() - t0
-                eta = elapsed / finished * (total - finished)
-                bar = "#" * int(30 * finished / total) + "." * (30 - int(30 * finished / total))
-                print(f"[{bar}] {finished}/{total} {row['method']}/{row['scenario']}/{row['seed']}: "
-                      f"{'FAULT' if row['fault'] else ('success' if row['success'] else 'fail')}  "
-                      f"ETA {eta / 60:.1f} min", file=sys.stderr, flush=True)
+                verdict = "FAULT" if row["fault"] else ("success" if row["success"] else "fail")
+                episodes.set_postfix_str(f"{row['method']}/{row['scenario']}/{row['seed']}: {verdict}", refresh=False)
+                episodes.update(1)
     rows = [_with_event_details(r, args.out)
             for r in done.values() if r["method"] in methods and r["scenario"] in scenarios and r["seed"] in seeds]
     cells = aggregate(rows, methods, scenarios, pooled=True)

@@ -10,19 +10,19 @@ encoder (FrameCache): the variants differ only after the encoder, so this change
 
 Metric: e_avg = mean penalised angular error in degrees: the wrapped |bearing_hat - bearing_truth|
 when the view is "detected" (visibility visible or partial = the paper's "some level passes"), 180
-when not. Rules and their reasons: ezreal/range_eval.py.
+when not. Rules and their reasons: ezreal/eval/range_eval.py.
 
 Decisions, each an option: distance is measured to the near edge of the target's footprint
 (--distance-from); the clear corridor the world generator keeps along the line of sight is
 narrowed (--corridor-m) so buildings, trees and shrubs can partly hide the target; a view where
 less than --min-visible-fraction of the target's in-frame part is unoccluded is redrawn from
 another seed (it has no right answer). Lighting: per view the world's sun is turned (azimuth, elevation), scaled and
-tinted, the ambient fill scaled, and the camera's exposure varied (ezreal/range_eval.py Lighting);
+tinted, the ambient fill scaled, and the camera's exposure varied (ezreal/eval/range_eval.py Lighting);
 --lighting 0 keeps the simulator's own light rig.
 
 False detections: every target view gets one target-absent twin at the same distance under the
 same prompt (--negatives: the camera turned away, another target kind's world, a target-coloured
-distractor; ezreal/range_eval.py plan_negatives), and the report gives the false-detection rate
+distractor; ezreal/eval/range_eval.py plan_negatives), and the report gives the false-detection rate
 beside the detection rate. --render-cache DIR keeps every rendered view so that candidate encoders
 are compared on the very same frames without re-rendering. OUT/range_<D>m.png shows the missed and
 the hardest detected views at the farthest distance (--gallery-encoder).
@@ -52,9 +52,10 @@ from typing import Any
 
 import numpy as np
 
-from ezreal import range_eval as rev
-from ezreal.figures import save_figure
-from ezreal.provenance import git_commit
+from ezreal import progress
+from ezreal.eval import range_eval as rev
+from ezreal.eval.figures import save_figure
+from ezreal.eval.provenance import git_commit
 
 # World seeds disjoint from the compact encoder's training (0..), held-out (100_000..) and calibration
 # (200_000..) frames and from the tests' (900_000..): the benchmark never scores a training image.
@@ -283,8 +284,8 @@ def render_negative(view: rev.View, sim_cfg: Any, distance_from: str, max_redraw
     """Render a target-absent twin (role turned / other / distractor); redraw from another seed while
     any pixel of the prompted kind is in view (another world's landmark, the library's corner).
     visible_px holds the prompted kind's pixel count: 0 unless every draw showed some."""
+    from ezreal.training.renderer import distractor_view
     from services.base_driver.sim import LABEL, TARGET_KINDS, Simulator, snapshot_world
-    from services.perception.train_compact import distractor_view
 
     t0 = time.perf_counter()
     last: Rendered | None = None
@@ -849,20 +850,12 @@ def _run(args: argparse.Namespace) -> int:
     log(f"bench range: {len(views)} views ({len(targets)} target kinds x {len(distances)} distances x {args.views}"
         f", {sum(v.negative for v in views)} of them target-absent), "
         f"encoders {', '.join(encoders)}, {len(variants)} variants, {args.jobs} job(s)")
-    t0 = time.monotonic()
-
-    def progress(n: int, total: int) -> None:
-        if args.json or (n % max(1, total // 20) and n != total):
-            return
-        el = time.monotonic() - t0
-        bar = "#" * int(30 * n / total) + "." * (30 - int(30 * n / total))
-        log(f"[{bar}] {n}/{total} views  {el:.0f} s  ETA {el / n * (total - n):.0f} s")
-
-    try:
-        rows, timings = evaluate_views(views, settings, args.jobs, progress)
-    except (RuntimeError, ValueError) as exc:  # missing weights, a prompt the encoder cannot read, ...
-        err(str(exc))
-        return 2
+    with progress.bar(len(views), "bench range", "view", disable=args.json) as shown:
+        try:
+            rows, timings = evaluate_views(views, settings, args.jobs, lambda n, _total: shown.update(n - shown.n))
+        except (RuntimeError, ValueError) as exc:  # missing weights, a prompt the encoder cannot read, ...
+            err(str(exc))
+            return 2
     cells = rev.aggregate(rows)
     cost = cost_summary(timings, encoders, len(variants))
     wall = time.monotonic() - t_start

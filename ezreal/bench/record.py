@@ -27,7 +27,7 @@ import time
 from collections import defaultdict, deque
 from pathlib import Path
 
-from ezreal.procstat import cpu_seconds, nearest_rank
+from ezreal.ops.procstat import cpu_seconds, nearest_rank
 
 BIG = {"camera/rgb", "camera/depth", "camera/rgb_jpeg", "camera/segmentation"}
 

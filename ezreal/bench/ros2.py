@@ -27,7 +27,7 @@ import time
 
 import numpy as np
 
-from ezreal.procstat import cpu_seconds, nearest_rank
+from ezreal.ops.procstat import cpu_seconds, nearest_rank
 
 BASE_STAMP = 1000.0
 PHASES = {"odom": ("odom", "/bench/odom", 50.0),

@@ -7,7 +7,7 @@ is what lets the router accept cmd_vel from `planner` and refuse it from `percep
 roles: `tools` (operator commands), `ros2_bridge` (`ezreal bridge ros2`), `ros2` (ROS 2 nodes on
 this router) and, only when asked for, `ros2_teleop` (the bridge with --teleop, which may drive).
 
-Layout of DIR (what ezreal/tls.py expects):
+Layout of DIR (what ezreal/ops/tls.py expects):
   ca.pem             the root every side trusts (copy to every host)
   ca.key             the CA's private key: keep it off the robot once the certificates are issued
   <identity>.pem     certificate, CN = SAN DNS = identity, usable as TLS server and client

@@ -39,8 +39,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from ezreal.episode_runner import EpisodeSpec, SystemFault, run_episode
-    from ezreal.world_view import write_trajectory_png
+    from ezreal import progress
+    from ezreal.eval.episode_runner import EpisodeSpec, SystemFault, run_episode
+    from ezreal.eval.trajectory_plot import write_trajectory_png
     from services.base_driver.sim.targets import TARGET_KINDS
     from services.perception.encoders import check_name
     from shared.config import load_config
@@ -54,25 +55,17 @@ def _run(args: argparse.Namespace) -> int:
                        encoder=args.encoder, memory_impl=args.memory_impl, max_sim_time_s=args.max_sim_time,
                        config=args.config, overrides=args.overrides,
                        record=None if args.record is None else args.out / args.record)
-    tty = sys.stderr.isatty()
-    last = [0.0]
+    with progress.bar(spec.max_sim_time_s, "demo", "sim s", log_every_s=5.0,
+                      bar_format="{desc}: {n:.1f}/{total:.0f} sim s |{bar}| {elapsed} {postfix}") as sim_time:
+        def show(t: float, line: str) -> None:
+            sim_time.set_postfix_str(line, refresh=False)
+            sim_time.update(min(t, sim_time.total) - sim_time.n)
 
-    def progress(line: str) -> None:
-        import time
-
-        if tty:
-            print("\r" + line[:150].ljust(150), end="", file=sys.stderr, flush=True)
-        elif time.monotonic() - last[0] > 5.0:
-            print(line, file=sys.stderr, flush=True)
-            last[0] = time.monotonic()
-
-    try:
-        result = run_episode(spec, args.out, progress)
-    except SystemFault as exc:
-        print(f"\nezreal demo: system fault: {exc}", file=sys.stderr)
-        return 3
-    if tty:
-        print(file=sys.stderr)
+        try:
+            result = run_episode(spec, args.out, show)
+        except SystemFault as exc:
+            sim_time.write(f"ezreal demo: system fault: {exc}", file=sys.stderr)
+            return 3
     write_trajectory_png(args.out, spec, result)
     summary = {k: result.get(k) for k in ("success", "final_distance_m", "path_length_m", "sim_time_s",
                                           "collisions", "end_reason", "rsr", "rpl_m", "target_kind", "prompt")}

@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from ezreal import progress
 from ezreal.common import add_config_arguments
 
 WEIGHTS_DIR = "services/perception/weights"
@@ -40,7 +41,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     t = ps.add_parser("train", help="train the compact encoder on simulator renderings (one seed = one result)")
     t.add_argument("--arch", choices=("compact", "clip-vit"), default="compact",
                    help="compact: the CNN + bag-of-words encoder (compact.pt); clip-vit: a small transformers "
-                        "CLIPModel saved with save_pretrained, loadable as hf:<out> (train_clip.py) "
+                        "CLIPModel saved with save_pretrained, loadable as hf:<out> (ezreal/training/clip.py) "
                         "(default %(default)s)")
     t.add_argument("--seed", type=int, default=0, help="data + training seed (default %(default)s)")
     t.add_argument("--frames", type=int, default=360, help="training frames to render (default %(default)s)")
@@ -111,7 +112,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from services.perception.train_compact import DataParams, TrainParams, run
+    from ezreal.training.compact import TrainParams, run
+    from ezreal.training.renderer import DataParams
 
     if args.epochs is not None and args.epochs < 1:
         print("ezreal perception train: --epochs must be >= 1", file=sys.stderr)
@@ -142,8 +144,8 @@ def _train(args: argparse.Namespace) -> int:
 def _train_clip(args: argparse.Namespace) -> int:
     """--arch clip-vit: the compact trainer's data options that change its frames apply as well;
     the CNN-only ones (--pool, --exposure-aug, --input-size) do not."""
-    from services.perception.train_clip import ClipTrainParams, run
-    from services.perception.train_compact import DataParams
+    from ezreal.training.clip import ClipTrainParams, run
+    from ezreal.training.renderer import DataParams
 
     if args.scenario_every < 0 or args.distractor_every < 0 or not 0.0 <= args.far_share <= 1.0 \
             or args.target_boost < 1.0:
@@ -169,13 +171,13 @@ def _calibrate(args: argparse.Namespace) -> int:
     import numpy as np
     import torch
 
+    from ezreal.training.renderer import DataParams, frame_plan, min_distances, render
     from services.base_driver.sim import CLASS_NAMES, LABEL, TARGET_KINDS, SimConfig
     from services.perception import calibration
     from services.perception.config import encoder_kind, load
     from services.perception.encoders import make_encoder
     from services.perception.encoders.base import FrameAux
     from services.perception.pipeline import Options, Pipeline
-    from services.perception.train_compact import DataParams, frame_plan, min_distances, render
     from shared.config import load_config
 
     pc = load(load_config(args.config, args.overrides))
@@ -202,7 +204,7 @@ def _calibrate(args: argparse.Namespace) -> int:
         print("ezreal perception calibrate: need --level-f1-slack >= 0 and --max-false-rate in [0, 1]",
               file=sys.stderr)
         return 2
-    for item in plan:
+    for item in progress.each(plan, "calibration frames", "frame"):
         fr = _cached(render, item, args.render_cache)
         # The prompted kind's own pixels: in another kind's world the truth counts that world's target.
         px = int((fr["labels"] == LABEL[item["kind"]]).sum())
@@ -334,13 +336,13 @@ def _calibrate_reid(args: argparse.Namespace) -> int:
     import cv2
     import torch
 
+    from ezreal.training.renderer import min_distances, render
     from services.base_driver.sim import CLASS_NAMES, LABEL, TARGET_KINDS, SimConfig
     from services.perception import reid_calibration as rc
     from services.perception.config import encoder_kind, load
     from services.perception.encoders import make_encoder
     from services.perception.encoders.base import FrameAux
     from services.perception.pipeline import Options, Pipeline
-    from services.perception.train_compact import min_distances, render
     from shared.config import load_config
 
     if args.worlds < 2 or not 0.0 < args.max_far < 1.0:
@@ -373,7 +375,7 @@ def _calibrate_reid(args: argparse.Namespace) -> int:
         coarse = res.coarse_embeddings[res.anchor[0] * cols + res.anchor[1]]
         return {"target": res.descriptor, "coarse": coarse}, on_target
 
-    for i in range(args.worlds):
+    for i in progress.each(range(args.worlds), "re-ID worlds", "world"):
         kind = kinds[i % len(kinds)]
         world = f"w{i}"
         seed = args.seed + REID_SEED_OFFSET + i
@@ -397,7 +399,6 @@ def _calibrate_reid(args: argparse.Namespace) -> int:
             label = "same target" if positive else ("anchor off target" if v["role"] == "query" else v["role"])
             for d in descriptors:
                 queries[d].append(rc.Query(world, desc[d], positive, label, meta))
-        print(f"world {i + 1}/{args.worlds} ({kind}) done, {time.time() - t0:.0f} s", file=sys.stderr, flush=True)
     # Look-alikes: another world's target under this world's prompt, against this world's references.
     for i in range(args.worlds):
         world, kind = f"w{i}", kinds[i % len(kinds)]

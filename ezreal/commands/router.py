@@ -33,7 +33,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from ezreal import acl_audit
+    from ezreal.ops import acl_audit
 
     acl_audit.install()  # zenoh's own log, with access-control refusals as warnings (docs/deployment.md)
     return serve(RouterNode(), robot=args.robot, profile=args.profile, zenoh_overrides=zenoh_overrides(args),

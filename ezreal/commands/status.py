@@ -50,11 +50,11 @@ def collect(session, robot: str, timeout: float, role: str = "*") -> list[dict]:
 
 
 def supervisor_state(session, robot: str, timeout: float) -> dict | None:
-    """The supervisor's own view (ezreal.supervisor: state, restarts, last exit per service), or
+    """The supervisor's own view (ezreal.ops.supervisor: state, restarts, last exit per service), or
     None where no supervisor runs this robot."""
     import zenoh
 
-    from ezreal.supervisor import control_key
+    from ezreal.ops.supervisor import control_key
 
     for reply in session.get(control_key(robot), payload=json.dumps({"cmd": "status"}), timeout=timeout,
                              consolidation=zenoh.ConsolidationMode.NONE):

@@ -16,7 +16,7 @@ from collections import deque
 from pydantic import ValidationError
 
 from ezreal.common import add_bus_arguments, client_session
-from ezreal.introspect import summarised
+from ezreal.ops.introspect import summarised
 from shared import keys
 from shared.codec import DecodeError, decode
 from shared.streams import STREAMS

@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 
 from ezreal.common import UsageError, add_wait_argument
-from ezreal.launch import service_env
+from ezreal.ops.launch import service_env
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -72,7 +72,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _profile(args: argparse.Namespace):
-    from ezreal.supervisor import load_profile
+    from ezreal.ops.supervisor import load_profile
 
     prof = load_profile(args.profile, {"robot": args.robot, "router_endpoint": getattr(args, "router_endpoint", None),
                                        "run_dir": getattr(args, "run_dir", None)})
@@ -118,7 +118,7 @@ def _set_arg(args: list[str], flag: str, value: str) -> list[str]:
 
 
 def _supervisor_pid(prof) -> int | None:
-    from ezreal.supervisor import run_dir
+    from ezreal.ops.supervisor import run_dir
 
     pidfile = run_dir(prof) / "supervisor.pid"
     try:
@@ -130,16 +130,16 @@ def _supervisor_pid(prof) -> int | None:
 
 
 def _supervise(args: argparse.Namespace) -> int:
-    from ezreal.supervisor import supervise
+    from ezreal.ops.supervisor import supervise
     from shared.log import setup_logging
 
-    setup_logging("ezreal.supervisor")
+    setup_logging("ezreal.ops.supervisor")
     return supervise(_profile(args))
 
 
 def _up(args: argparse.Namespace) -> int:
     from ezreal.commands.status import collect
-    from ezreal.supervisor import run_dir
+    from ezreal.ops.supervisor import run_dir
     from shared.testing import session_config
 
     prof = _profile(args)
@@ -159,7 +159,7 @@ def _up(args: argparse.Namespace) -> int:
                                 env=service_env(), start_new_session=True)
     import zenoh
 
-    from ezreal.supervisor import wait_for_port
+    from ezreal.ops.supervisor import wait_for_port
 
     want = {e.role for e in prof.services.values() if e.enabled} | ({"router"} if prof.run_router else set())
     deadline = time.monotonic() + args.timeout
@@ -227,7 +227,7 @@ def _stop_recorder(d: Path, timeout: float) -> None:
 
 
 def _down(args: argparse.Namespace) -> int:
-    from ezreal.supervisor import run_dir
+    from ezreal.ops.supervisor import run_dir
 
     prof = _profile(args)
     _stop_recorder(run_dir(prof), args.timeout)
@@ -267,7 +267,7 @@ def _swap(args: argparse.Namespace) -> int:
     anything. Exit 0 swapped, 1 rolled back or no supervisor, 2 refused."""
     import zenoh
 
-    from ezreal.supervisor import SwapRejected, check_impl, control_key
+    from ezreal.ops.supervisor import SwapRejected, check_impl, control_key
     from shared.bus import open_session
     from shared.testing import session_config
 

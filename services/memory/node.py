@@ -132,7 +132,7 @@ class MemoryNode(Node):
                 self.headings.put(self._on_observation(obs))
 
     def _on_goal(self, goal: Goal) -> None:
-        self.ctx.health.extra["goal"] = goal.episode_id or goal.prompt  # see ezreal.episode_runner
+        self.ctx.health.extra["goal"] = goal.episode_id or goal.prompt  # see ezreal.eval.episode_runner
         core = self.core
         before = (core.prompt, core.episode_id)
         reset = core.set_goal(goal.prompt, goal.episode_id)

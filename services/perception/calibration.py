@@ -151,7 +151,7 @@ def hard_negative_plan(plan: list[dict[str, Any]], roles: Sequence[str], kinds: 
 
     - "turned": kept (the same world, the target 70-180 deg off the axis);
     - "other": another target kind's world at the same distance, under this kind's prompt;
-    - "distractor": 4-40 m from a target-coloured distractor (train_compact.distractor_view);
+    - "distractor": 4-40 m from a target-coloured distractor (ezreal/training/renderer.py distractor_view);
     - "gate": 2-15 m before the first gate of a short/long/mixed scenario world, turned 40-75 deg off
       the approach (the gate's wall and pillars close in view, the target beside the frame; where it
       still shows, the frame is a positive).

@@ -1,8 +1,9 @@
 """Path planning on the inflated grid: weighted A*, 8-connected, with a cost for obstacle proximity.
 
 Why this shape:
-- Planning runs on a window around the robot, max-pooled by `downsample` (default 2: 0.4 m cells over
-  the 50 m window, 125^2 nodes), so a pure-Python A* stays within the cycle budget. Max-pooling the
+- Planning runs on a window around the robot, max-pooled by `downsample` (the config's 1: the map's
+  0.2 m cells over the 50 m window, 250^2 nodes; 2 gives 0.4 m cells and 125^2 nodes, for a slower
+  machine), so a pure-Python A* stays within the cycle budget. Max-pooling the
   lethal mask is conservative: a coarse cell is blocked if any fine cell is.
 - Cell cost = 1 + proximity_weight * (1 - d / margin) within `proximity_margin_m` of the inflated
   obstacles (keeps paths off walls) + `unknown_cost` in never-seen cells. Unknown is traversable:

@@ -14,7 +14,7 @@ against captions) at a size that runs the full pyramid at >= 20 frames/s on one 
   the checkpoint knows (check_prompt), since a bag of the remaining words ("a purple elephant" ->
   "a") scores some random thing as the target.
 
-It is trained by services/perception/train_compact.py on the simulator's own renderings (tiles
+It is trained by ezreal/training/compact.py on the simulator's own renderings (tiles
 labelled from segmentation). Zero-shot in the sense the system needs: any caption built from the
 vocabulary works, but it knows only the simulator's world.
 """

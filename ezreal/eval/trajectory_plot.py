@@ -1,6 +1,6 @@
 """trajectory.png: a top-down picture of one episode.
 
-Obstacles come from the world spec (footprints, ezreal/world_view.py), the path from the
+Obstacles come from the world spec (footprints, ezreal/eval/world_view.py), the path from the
 simulator's ground-truth poses, coloured by the planner's behaviour state; stretches where the
 target was hidden (fewer than scoring.min_visible_px true target pixels) get a wide grey band under
 the path; keyframes are crosses; the target is a star, and the dashed line bounds where the
@@ -26,7 +26,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.patches import Circle, Polygon
 
-from ezreal.episode import EpisodeLog, _state_at
+from ezreal.eval.episode import EpisodeLog, _state_at
 
 STATE_COLOURS = {
     "IDLE": "#999999", "PURSUE": "#1f77b4", "MAINTAIN": "#ff7f0e", "ACTIVE_SEARCH": "#d62728",
@@ -147,3 +147,23 @@ def plot_trajectory(log: EpisodeLog, result: dict, footprints: list[tuple[np.nda
     fig.tight_layout()
     fig.savefig(out)
     plt.close(fig)
+
+
+def write_trajectory_png(out: Path, spec, result: dict) -> Path:
+    """Re-generate the episode's world from its seed and draw the recorded run over it."""
+    import json
+
+    from ezreal.eval.episode import Step
+    from ezreal.eval.episode_runner import episode_world
+    from ezreal.eval.world_view import footprints
+
+    world = episode_world(spec, result.get("target_kind"))
+    log = EpisodeLog()
+    log.steps = [Step(**{**s, "target": tuple(s["target"])}) for s in json.loads((out / "steps.json").read_text())]
+    for tr in result.get("state_transitions", []):
+        log.states[tr["seq"]] = tr["to"]
+    path = out / "trajectory.png"
+    title = (f"seed {spec.seed}, scenario {spec.scenario}, target {result.get('target_kind')}: "
+             f"\"{result.get('prompt')}\"")
+    plot_trajectory(log, result, footprints(world), path, title)
+    return path

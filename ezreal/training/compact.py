@@ -2,7 +2,7 @@
 
 Reproducible from one command and a seed. Steps:
 
-1. Data (generate_frames): `n_frames` snapshot worlds (services.base_driver.sim.snapshot_world),
+1. Data (renderer.py: frame_plan, render): `n_frames` snapshot worlds (the simulator's snapshot_world),
    target kinds cycled, distance drawn log-uniformly in [d_min, d_max] (10-150 m), camera bearing
    uniform across the FOV, with the sim's own distractors (target colours on other shapes). Every
    `negative_every`-th frame turns the target out of view (bearing 70-180 deg) so the model also
@@ -32,14 +32,23 @@ from __future__ import annotations
 import csv
 import json
 import math
-import random
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ezreal import progress
+from ezreal.training.renderer import (
+    DataParams,
+    camera_hfov_deg,
+    class_names,
+    frame_plan,
+    min_distances,
+    render,
+    target_kinds,
+)
 from services.perception.encoders.compact import CompactCLIP, Vocabulary, save_checkpoint
 from services.perception.encoders.preprocessing import Normalizer, TileBatcher
 from services.perception.pyramid import PyramidSpec
@@ -55,34 +64,8 @@ CLASS_CAPTIONS: dict[str, list[str]] = {
     "distractor": ["a small object", "a pole", "a kiosk", "a small red thing"],
     "robot": ["a robot", "the robot"],
 }
-SCENARIO_FRAMES = ("short", "long", "mixed")  # scenario worlds of the training frames (DataParams.scenario_every)
 MEAN = (0.5, 0.5, 0.5)
 STD = (0.25, 0.25, 0.25)
-
-
-@dataclass
-class DataParams:
-    n_frames: int = 360
-    n_holdout: int = 48
-    seed: int = 0
-    holdout_seed_offset: int = 100_000
-    d_min: float = 10.0
-    d_max: float = 150.0
-    bearing_margin_deg: float = 4.0
-    negative_every: int = 6
-    random_boxes: int = 48
-    target_boost: float = 4.0
-    scenario_every: int = 0  # 0: open snapshot worlds only (the shipped weights)
-    scenario_seed_offset: int = 50_000
-    # Share of frames whose distance is redrawn uniformly in [far_min, d_max] (0: the shipped
-    # log-uniform draw only): far targets are the ones the shipped encoder misses.
-    far_share: float = 0.0
-    far_min: float = 100.0
-    # Every N-th frame (0: off) looks at a target-coloured distractor from 4-40 m instead: the close
-    # red ball / striped pole / kiosk a navigating robot passes and the prompt must not fire on.
-    distractor_every: int = 0
-    distractor_range_m: tuple[float, float] = (4.0, 40.0)
-    levels: list[tuple[int, int]] = field(default_factory=lambda: [(8, 12), (4, 6), (2, 3)])
 
 
 @dataclass
@@ -102,140 +85,6 @@ class TrainParams:
 
 
 # --- data ---------------------------------------------------------------------------------------
-
-
-def min_distances(kinds: list[str]) -> dict[str, float]:
-    """The closest a snapshot may stand to each kind (the simulator's rule in snapshot_world:
-    footprint radius + robot length + 1 m); nearer draws are clamped to it."""
-    from services.base_driver.sim import TARGET_KINDS, SimConfig
-
-    length = SimConfig().robot.length_m
-    return {k: math.ceil((TARGET_KINDS[k].radius_m + length + 1.0) * 100) / 100 for k in kinds}
-
-
-def frame_plan(p: DataParams, holdout: bool, kinds: list[str], hfov_deg: float,
-               min_distance: dict[str, float] | None = None) -> list[dict[str, Any]]:
-    """Deterministic list of (seed, kind, distance, bearing) to render."""
-    n = p.n_holdout if holdout else p.n_frames
-    base = p.seed + (p.holdout_seed_offset if holdout else 0)
-    rng = random.Random(f"ezreal-compact-data/{base}/{holdout}")
-    half = hfov_deg / 2.0 - p.bearing_margin_deg
-    plan = []
-    # A separate stream for the far redraws, so far_share = 0 leaves the shipped plan untouched.
-    frng = random.Random(f"ezreal-compact-far/{base}/{holdout}")
-    for i in range(n):
-        kind = kinds[i % len(kinds)]
-        d = math.exp(rng.uniform(math.log(p.d_min), math.log(p.d_max)))
-        if p.far_share > 0 and frng.random() < p.far_share:
-            d = frng.uniform(p.far_min, p.d_max)
-        d = max(d, (min_distance or {}).get(kind, 0.0))
-        negative = p.negative_every > 0 and i % p.negative_every == p.negative_every - 1
-        b = rng.uniform(70.0, 180.0) * rng.choice((-1, 1)) if negative else rng.uniform(-half, half)
-        plan.append({"seed": base + i, "kind": kind, "distance": round(d, 2), "bearing": round(b, 2),
-                     "negative": negative})
-    if p.scenario_every > 0 and not holdout:
-        srng = random.Random(f"ezreal-compact-scenario/{base}")
-        for i in range(p.scenario_every - 1, n, p.scenario_every):
-            plan[i] = {"seed": base + p.scenario_seed_offset + i, "kind": plan[i]["kind"],
-                       "scenario": SCENARIO_FRAMES[(i // p.scenario_every) % len(SCENARIO_FRAMES)],
-                       "along": round(srng.uniform(0.05, 1.0), 3), "bearing": round(srng.uniform(-half, half), 2),
-                       # every other one stands this far before a gate: the close-up walls episodes stop at
-                       "before_gate_m": round(srng.uniform(2.0, 15.0), 2) if (i // p.scenario_every) % 2 else None,
-                       "distance": None, "negative": False}
-    if p.distractor_every > 0 and not holdout:
-        drng = random.Random(f"ezreal-compact-distractor/{base}")
-        lo, hi = p.distractor_range_m
-        for i in range(p.distractor_every // 2, n, p.distractor_every):
-            if plan[i].get("scenario"):
-                continue
-            plan[i] = {**plan[i], "distractor_m": round(drng.uniform(lo, hi), 2),
-                       "bearing": round(drng.uniform(-half, half), 2), "negative": True}
-    return plan
-
-
-def distractor_view(seed: int, kind: str, distance_m: float, bearing_deg: float, cfg: Any,
-                    world_distance_m: float = 60.0) -> Any:
-    """A Simulator standing `distance_m` from one of the snapshot world's distractors (target
-    colours on another shape), the distractor at `bearing_deg` in the camera. The world is
-    snapshot_world(seed, kind, world_distance_m); distractors and approach angles are tried in a
-    seeded order until a pose inside the world and free of geoms is found (RuntimeError if none).
-
-    Why: the prompt must not fire on a red ball on a pole a few metres away; open snapshots show
-    distractors only incidentally, and mostly far."""
-    import dataclasses
-
-    from services.base_driver.sim import Simulator, snapshot_world
-    from shared.geometry import SE2
-
-    spec = snapshot_world(seed, kind, world_distance_m, 0.0, cfg=cfg)  # 60 m is beyond every kind's closest
-    rng = random.Random(f"ezreal-distractor-view/{seed}/{kind}/{distance_m:.3f}")
-    spots = sorted({(round(pr.pos[0], 3), round(pr.pos[1], 3)) for pr in spec.primitives if pr.role == "distractor"})
-    rng.shuffle(spots)
-    hx, hy = spec.size_m[0] / 2 - 2.0, spec.size_m[1] / 2 - 2.0
-    for dx, dy in spots:
-        for _ in range(6):
-            th = rng.uniform(-math.pi, math.pi)
-            x, y = dx - distance_m * math.cos(th), dy - distance_m * math.sin(th)
-            if abs(x) > hx or abs(y) > hy:
-                continue
-            pose = SE2(x, y, th - math.radians(bearing_deg))
-            try:
-                return Simulator(dataclasses.replace(spec, start_pose=pose), cfg)
-            except RuntimeError:
-                continue
-    raise RuntimeError(f"no free pose {distance_m} m from a distractor in world {seed}/{kind}")
-
-
-def scenario_view(item: dict[str, Any], cfg: Any) -> Any:
-    """The scenario world of `item` with the robot placed `along` (a fraction) of its straight
-    approach, or `before_gate_m` before its first gate's face, turned `bearing` degrees off the
-    target's direction. A pose inside a gate's wall or pillar is moved back toward the start in
-    1.5 m steps until it is free."""
-    import dataclasses
-
-    from services.base_driver.sim import Simulator, generate_world
-    from shared.geometry import SE2
-
-    spec = generate_world(item["seed"], item["scenario"], item["kind"], cfg)
-    s = spec.start_pose
-    tx, ty, _ = spec.target_position
-    heading = math.atan2(ty - s.y, tx - s.x)
-    along = item["along"] * spec.approach_length_m
-    if item.get("before_gate_m") is not None and spec.gates:
-        gate = spec.gates[0]
-        along = max(0.0, gate.along_m - gate.depth_m / 2 - item["before_gate_m"])
-    while True:
-        pose = SE2(s.x + along * math.cos(heading), s.y + along * math.sin(heading),
-                   heading + math.radians(item["bearing"]))
-        try:
-            return Simulator(dataclasses.replace(spec, start_pose=pose), cfg)
-        except RuntimeError:
-            if along <= 0.0:
-                raise
-            along = max(0.0, along - 1.5)
-
-
-def render(item: dict[str, Any]) -> dict[str, Any]:
-    """Render one planned snapshot: rgb, labels, depth, truth, intrinsics."""
-    from services.base_driver.sim import SimConfig, Simulator, snapshot_world
-
-    cfg = SimConfig()
-    if item.get("scenario"):
-        sim = scenario_view(item, cfg)
-    elif item.get("distractor_m") is not None:
-        sim = distractor_view(item["seed"], item["kind"], item["distractor_m"], item["bearing"], cfg)
-    elif item.get("shown"):  # another kind's world (the prompt stays item["kind"]'s)
-        dist = max(item["distance"], min_distances([item["shown"]])[item["shown"]])
-        sim = Simulator(snapshot_world(item["seed"], item["shown"], dist, item["bearing"], cfg=cfg), cfg)
-    else:
-        sim = Simulator(snapshot_world(item["seed"], item["kind"], item["distance"], item["bearing"], cfg=cfg), cfg)
-    try:
-        fr = sim.render(segmentation=True)
-        truth = sim.truth(fr.labels)
-        truth = truth if isinstance(truth, dict) else asdict(truth)
-        return {"rgb": fr.rgb.copy(), "labels": fr.labels.copy(), "truth": truth, "K": sim.intrinsics, **item}
-    finally:
-        sim.close()
 
 
 def label_histograms(labels: np.ndarray, boxes: np.ndarray, n_classes: int) -> np.ndarray:
@@ -384,14 +233,12 @@ def run(out_dir: Path, dp: DataParams, tp: TrainParams, cache: Path | None = Non
     """Generate (or load cached) data, train, evaluate on held-out frames, write weights + report."""
     import torch
 
-    from services.base_driver.sim import CLASS_NAMES, TARGET_KINDS, SimConfig
-
     torch.set_num_threads(tp.threads)
     out_dir.mkdir(parents=True, exist_ok=True)
+    CLASS_NAMES, TARGET_KINDS = class_names(), target_kinds()
     kinds = sorted(TARGET_KINDS)
     n_classes = len(CLASS_NAMES)
-    cam = SimConfig().camera
-    hfov = math.degrees(2 * math.atan(math.tan(math.radians(cam.effective_vfov_deg) / 2) * cam.width / cam.height))
+    hfov = camera_hfov_deg()
     t0 = time.time()
     tiles, hists = None, None
     key = json.dumps({"data": asdict(dp), "input": tp.input_size, "min_distance": min_distances(kinds)},
@@ -403,13 +250,11 @@ def run(out_dir: Path, dp: DataParams, tp: TrainParams, cache: Path | None = Non
     if tiles is None:
         rng = np.random.default_rng(dp.seed)
         all_t, all_h = [], []
-        for j, item in enumerate(frame_plan(dp, False, kinds, hfov, min_distances(kinds))):
+        for item in progress.each(frame_plan(dp, False, kinds, hfov, min_distances(kinds)), "training frames", "frame"):
             fr = render(item)
             t, h = tiles_of_frame(fr["rgb"], fr["labels"], dp, tp.input_size, n_classes, rng)
             all_t.append(t)
             all_h.append(h)
-            if (j + 1) % 50 == 0:
-                log(f"rendered {j + 1}/{dp.n_frames} training frames ({time.time() - t0:.0f} s)")
         tiles, hists = np.concatenate(all_t), np.concatenate(all_h)
         if cache is not None:
             cache.mkdir(parents=True, exist_ok=True)
@@ -460,17 +305,17 @@ def train_command(dp: DataParams, tp: TrainParams) -> str:
 
 def evaluate(weights: Path, dp: DataParams, kinds: list[str], hfov: float, log: Any = print) -> dict[str, Any]:
     """Held-out frames (unseen seeds): fine-tile class accuracy and the pipeline's bearing error."""
-    from services.base_driver.sim import CLASS_NAMES
     from services.perception.encoders.compact import CompactEncoder
     from services.perception.pipeline import Options, Pipeline
 
+    CLASS_NAMES = class_names()
     enc = CompactEncoder(weights)
     pipe = Pipeline(enc, Options(levels=tuple(tuple(lv) for lv in dp.levels),
                                  thresholds=((math.inf, math.inf),) * len(dp.levels)))
     tile_deg = hfov / dp.levels[-1][1]
     rows, acc_n, acc_ok, tgt_n, tgt_ok = [], 0, 0, 0, 0
     spec = PyramidSpec(tuple(tuple(lv) for lv in dp.levels))
-    for item in frame_plan(dp, True, kinds, hfov, min_distances(kinds)):
+    for item in progress.each(frame_plan(dp, True, kinds, hfov, min_distances(kinds)), "held-out frames", "frame"):
         fr = render(item)
         boxes, sl = spec.flat_boxes(*fr["rgb"].shape[:2])
         fine = boxes[sl[0]]

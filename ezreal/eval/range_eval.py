@@ -29,7 +29,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from ezreal.stats import mean_ci, wilson
+from ezreal.eval.stats import mean_ci, wilson
 
 DISTANCES_M: tuple[float, ...] = (10.0, 25.0, 50.0, 100.0, 150.0)
 PENALTY_DEG = 180.0

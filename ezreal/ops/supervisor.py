@@ -34,14 +34,14 @@ from pathlib import Path
 import zenoh
 from pydantic import BaseModel, ConfigDict, Field
 
-from ezreal.launch import Launcher
+from ezreal.ops.launch import Launcher
 from shared import keys
 from shared.config import CONFIG_DIR, ConfigError, load_config, load_json5
 from shared.runner import lease_holders
 from shared.testing import session_config
 
 DEPLOY_DIR = CONFIG_DIR / "deploy"
-log = logging.getLogger("ezreal.supervisor")
+log = logging.getLogger("ezreal.ops.supervisor")
 
 
 class ServiceEntry(BaseModel):

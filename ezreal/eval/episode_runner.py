@@ -16,10 +16,10 @@ from pathlib import Path
 import zenoh
 
 from ezreal.commands.status import collect as collect_health
-from ezreal.episode import EpisodeRecorder, ScoringConfig, score, steps_as_dicts
-from ezreal.launch import Launcher
-from ezreal.supervisor import wait_for_port
-from ezreal.world_view import distance_to_polygons, target_polygons
+from ezreal.eval.episode import EpisodeRecorder, ScoringConfig, score, steps_as_dicts
+from ezreal.eval.world_view import distance_to_polygons, target_polygons
+from ezreal.ops.launch import Launcher
+from ezreal.ops.supervisor import wait_for_port
 from shared import keys
 from shared import messages as m
 from shared.bus import Bus
@@ -85,7 +85,7 @@ def resolve_target(spec: EpisodeSpec):
     return world, world.target_kind, spec.prompt or TARGET_KINDS[world.target_kind].prompts[0]
 
 
-def run_episode(spec: EpisodeSpec, out: Path, progress: Callable[[str], None] | None = None,
+def run_episode(spec: EpisodeSpec, out: Path, progress: Callable[[float, str], None] | None = None,
                 scoring: ScoringConfig | None = None) -> dict:
     """Run the episode, write out/result.json, return the result. Raises SystemFault on a crash."""
     out.mkdir(parents=True, exist_ok=True)
@@ -144,7 +144,7 @@ def run_episode(spec: EpisodeSpec, out: Path, progress: Callable[[str], None] | 
                     recorder.log.end_reason = f"wall-clock timeout {spec.wall_timeout_s:.0f} s"
                     break
                 if progress is not None:
-                    progress(_progress_line(recorder))
+                    progress(recorder.newest_t() if recorder.log.steps else 0.0, _progress_line(recorder))
                 ended.wait(0.05 if terminal is not None else 0.5)
             if ended.is_set() and not recorder.log.end_reason:
                 recorder.log.end_reason = f"sim time limit {spec.max_sim_time_s:.0f} s"
@@ -229,5 +229,5 @@ def _progress_line(rec: EpisodeRecorder) -> str:
     newest = max(rec.log.perception, default=None)
     vis = rec.log.perception[newest][0] if newest is not None else "?"
     state = rec.last_state.state if rec.last_state else "?"
-    return (f"t={s.t:6.1f}s  to target centre={s.distance:6.1f} m  state={state:<13} perception={vis:<8} "
-            f"gt_px={s.visible_px:<6} collisions={s.collisions}")
+    return (f"to target {s.distance:5.1f} m, {state}, perception {vis}, gt_px {s.visible_px}, "
+            f"collisions {s.collisions}")

@@ -1,9 +1,10 @@
-"""Top-down footprints of a simulated world, for trajectory plots."""
+"""The world geometry an episode is scored and drawn against: top-down footprints of a simulated
+world, the target's polygons, and a point's distance to them. It owns that geometry; the episode
+runner (its success radius) and the trajectory plot use it, and it imports neither."""
 
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 
@@ -87,23 +88,3 @@ def distance_to_polygons(x: float, y: float, polygons: list[np.ndarray]) -> floa
         inside = (cross >= 0).all() or (cross <= 0).all()  # convex footprints only
         best = min(best, 0.0 if inside else float(d))
     return best
-
-
-def write_trajectory_png(out: Path, spec, result: dict) -> Path:
-    """Re-generate the episode's world from its seed and draw the recorded run over it."""
-    import json
-
-    from ezreal.episode import EpisodeLog, Step
-    from ezreal.episode_runner import episode_world
-    from ezreal.trajectory_plot import plot_trajectory
-
-    world = episode_world(spec, result.get("target_kind"))
-    log = EpisodeLog()
-    log.steps = [Step(**{**s, "target": tuple(s["target"])}) for s in json.loads((out / "steps.json").read_text())]
-    for tr in result.get("state_transitions", []):
-        log.states[tr["seq"]] = tr["to"]
-    path = out / "trajectory.png"
-    title = (f"seed {spec.seed}, scenario {spec.scenario}, target {result.get('target_kind')}: "
-             f"\"{result.get('prompt')}\"")
-    plot_trajectory(log, result, footprints(world), path, title)
-    return path

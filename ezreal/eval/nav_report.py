@@ -9,8 +9,8 @@ import json
 import math
 from pathlib import Path
 
-from ezreal.figures import error_bars
-from ezreal.stats import bootstrap_mean_ci, wilson
+from ezreal.eval.figures import error_bars
+from ezreal.eval.stats import bootstrap_mean_ci, wilson
 
 # The paper's figures (method §10b): RSR %, RPL m, SR %. Per scenario for the two methods the paper
 # reports that way (Fixed-Heading, EZREAL = our "full"); the ablation only pooled over scenarios.
@@ -45,7 +45,7 @@ def outcome(row: dict) -> str:
 
 
 def event_details(result: dict) -> dict:
-    """Per invisibility event of an episode result (ezreal.episode): its ground-truth length,
+    """Per invisibility event of an episode result (ezreal.eval.episode): its ground-truth length,
     whether it was recovered, whether it was still running when the episode ended (its length is
     then the rest of the episode, not an occluder's: a robot that stopped in front of the wrong
     thing leaves the target hidden for good), and how many the planner never noticed (no

@@ -8,7 +8,7 @@ tower) on the same simulator renderings and labels as the compact encoder, and s
 `hf:<folder>` loads it through exactly the code a downloaded openai/clip-vit-base-patch32 takes
 (HFEncoder: CLIPModel.from_pretrained + CLIPTokenizer.from_pretrained, local files only).
 
-- Data: train_compact's frame plan, renderer and tile labelling (frame_plan, render,
+- Data: renderer.py's frame plan and frames, compact.py's tile labelling (frame_plan, render,
   tiles_of_frame, boosted: class histograms, target pixels boosted), tiles cut at the ViT's input
   size by the same TileBatcher the encoder uses at run time, normalised with CLIP's mean/std.
 - Tokenizer: byte-level BPE as CLIP's (hf_local.write_tokenizer), with merges that make every word
@@ -38,21 +38,21 @@ from typing import Any
 
 import numpy as np
 
+from ezreal import progress
+from ezreal.training.compact import boosted, captions_by_class, label_histograms, tiles_of_frame, write_loss_plot
+from ezreal.training.renderer import (
+    DataParams,
+    camera_hfov_deg,
+    class_names,
+    frame_plan,
+    min_distances,
+    render,
+    target_kinds,
+)
 from services.perception.encoders.hf import CLIP_MEAN, CLIP_STD
 from services.perception.encoders.hf_local import write_tokenizer
 from services.perception.encoders.preprocessing import Normalizer
 from services.perception.pyramid import PyramidSpec
-from services.perception.train_compact import (
-    DataParams,
-    boosted,
-    captions_by_class,
-    frame_plan,
-    label_histograms,
-    min_distances,
-    render,
-    tiles_of_frame,
-    write_loss_plot,
-)
 
 
 @dataclass
@@ -204,9 +204,9 @@ def save(folder: Path, model: Any, merges: tuple[str, ...], arch: ClipArch, meta
 
 def training_tiles(dp: DataParams, input_size: int, kinds: list[str], hfov: float, cache: Path | None,
                    log: Any = print) -> tuple[np.ndarray, np.ndarray]:
-    """train_compact's frames and tiles at `input_size` (cached under `cache` with the same key
+    """compact training's frames and tiles at `input_size` (cached under `cache` with the same key
     rule as the compact trainer, so a cache made by either is reused by both)."""
-    from services.base_driver.sim import CLASS_NAMES
+    CLASS_NAMES = class_names()
 
     key = json.dumps({"data": asdict(dp), "input": input_size, "min_distance": min_distances(kinds)}, sort_keys=True)
     if cache is not None and (cache / "train.npz").is_file() and (cache / "key.json").read_text() == key:
@@ -214,15 +214,12 @@ def training_tiles(dp: DataParams, input_size: int, kinds: list[str], hfov: floa
         log(f"loaded {len(z['tiles'])} cached tiles from {cache}")
         return z["tiles"], z["hists"]
     rng = np.random.default_rng(dp.seed)
-    t0 = time.time()
     all_t, all_h = [], []
-    for j, item in enumerate(frame_plan(dp, False, kinds, hfov, min_distances(kinds))):
+    for item in progress.each(frame_plan(dp, False, kinds, hfov, min_distances(kinds)), "training frames", "frame"):
         fr = render(item)
         t, h = tiles_of_frame(fr["rgb"], fr["labels"], dp, input_size, len(CLASS_NAMES), rng)
         all_t.append(t)
         all_h.append(h)
-        if (j + 1) % 50 == 0:
-            log(f"rendered {j + 1}/{dp.n_frames} training frames ({time.time() - t0:.0f} s)")
     tiles, hists = np.concatenate(all_t), np.concatenate(all_h)
     if cache is not None:
         cache.mkdir(parents=True, exist_ok=True)
@@ -237,7 +234,7 @@ def evaluate(folder: Path, dp: DataParams, kinds: list[str], hfov: float, dense_
     dense path at each scale, loaded from `folder` as hf:<folder>: fine-tile class accuracy,
     target-tile recall, and the pipeline's bearing error (anchor centre, no visibility gate) per
     distance band."""
-    from services.base_driver.sim import CLASS_NAMES, TARGET_KINDS
+    CLASS_NAMES, TARGET_KINDS = class_names(), target_kinds()
     from services.perception.encoders.dense import DenseHFEncoder
     from services.perception.encoders.hf import HFEncoder
     from services.perception.pipeline import Options, Pipeline
@@ -251,7 +248,7 @@ def evaluate(folder: Path, dp: DataParams, kinds: list[str], hfov: float, dense_
     spec = PyramidSpec(tuple(tuple(lv) for lv in dp.levels))
     target_ids = [CLASS_NAMES.index(k) for k in kinds]
     stats = {k: {"n": 0, "ok": 0, "tn": 0, "tok": 0, "rows": [], "ms": []} for k in encoders}
-    for item in frame_plan(dp, True, kinds, hfov, min_distances(kinds)):
+    for item in progress.each(frame_plan(dp, True, kinds, hfov, min_distances(kinds)), "held-out frames", "frame"):
         fr = render(item)
         boxes, sl = spec.flat_boxes(*fr["rgb"].shape[:2])
         truth_cls = label_histograms(fr["labels"], boxes[sl[0]], len(CLASS_NAMES)).argmax(1)
@@ -301,13 +298,11 @@ def run(out_dir: Path, dp: DataParams, tp: ClipTrainParams, cache: Path | None =
     import torch
     from transformers import CLIPTokenizer
 
-    from services.base_driver.sim import CLASS_NAMES, TARGET_KINDS, SimConfig
-
     torch.set_num_threads(tp.threads)
     out_dir.mkdir(parents=True, exist_ok=True)
+    CLASS_NAMES, TARGET_KINDS = class_names(), target_kinds()
     kinds = sorted(TARGET_KINDS)
-    cam = SimConfig().camera
-    hfov = math.degrees(2 * math.atan(math.tan(math.radians(cam.effective_vfov_deg) / 2) * cam.width / cam.height))
+    hfov = camera_hfov_deg()
     t0 = time.time()
     tiles, hists = training_tiles(dp, tp.arch.image_size, kinds, hfov, cache, log)
     t_data = time.time() - t0
