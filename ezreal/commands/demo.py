@@ -56,7 +56,7 @@ def _run(args: argparse.Namespace) -> int:
                        config=args.config, overrides=args.overrides,
                        record=None if args.record is None else args.out / args.record)
     with progress.bar(spec.max_sim_time_s, "demo", "sim s", log_every_s=5.0,
-                      bar_format="{desc}: {n:.1f}/{total:.0f} sim s |{bar}| {elapsed} {postfix}") as sim_time:
+                      bar_format="{desc}: {n:.1f}/{total:.0f} sim s |{bar}| {elapsed}{postfix}") as sim_time:
         def show(t: float, line: str) -> None:
             sim_time.set_postfix_str(line, refresh=False)
             sim_time.update(min(t, sim_time.total) - sim_time.n)
