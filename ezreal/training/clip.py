@@ -39,7 +39,16 @@ from typing import Any
 import numpy as np
 
 from ezreal import progress
-from ezreal.training.compact import boosted, captions_by_class, label_histograms, tiles_of_frame, write_loss_plot
+from ezreal.training.compact import (
+    ContrastiveEpoch,
+    boosted,
+    captions_by_class,
+    flipped_batches,
+    label_histograms,
+    one_cycle,
+    training_tiles,
+    write_loss_plot,
+)
 from ezreal.training.renderer import (
     DataParams,
     camera_hfov_deg,
@@ -137,9 +146,7 @@ def train(tiles: np.ndarray, labels: np.ndarray, captions: list[list[str]], toke
     torch.set_num_threads(tp.threads)
     rng = np.random.default_rng(tp.seed)
     model = build_model(tp.arch, vocab_size, tp.seed)
-    opt = torch.optim.AdamW(model.parameters(), lr=tp.lr, weight_decay=tp.weight_decay)
-    steps = tp.epochs * math.ceil(len(tiles) / tp.batch)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=tp.lr, total_steps=steps, pct_start=0.15)
+    opt, sched = one_cycle(model, tp, len(tiles))
     norm = Normalizer(CLIP_MEAN, CLIP_STD)
     tok = [[tokenizer([c], return_tensors="pt")["input_ids"][0] for c in cs] for cs in captions]
     eos = int(tokenizer.eos_token_id)
@@ -148,14 +155,8 @@ def train(tiles: np.ndarray, labels: np.ndarray, captions: list[list[str]], toke
     for epoch in range(tp.epochs):
         model.train()
         order = rng.permutation(len(tiles))
-        tot, n, correct = 0.0, 0, 0
-        t0 = time.time()
-        for i in range(0, len(order), tp.batch):
-            idx = order[i:i + tp.batch]
-            batch = tiles[idx]
-            if rng.random() < 0.5:
-                batch = batch[:, :, ::-1]
-            x = norm(np.ascontiguousarray(batch))
+        stats = ContrastiveEpoch()
+        for idx, x in flipped_batches(tiles, order, tp.batch, rng, norm):
             jitter = torch.from_numpy(rng.normal(0.0, 0.1, (2, len(x), 3, 1, 1)).astype(np.float32))
             x = x * (1.0 + jitter[0]) + jitter[1]
             picks = [cs[rng.integers(len(cs))] for cs in tok]
@@ -166,21 +167,8 @@ def train(tiles: np.ndarray, labels: np.ndarray, captions: list[list[str]], toke
                 ids[j, :len(p)], mask[j, :len(p)] = p, 1
             img = functional.normalize(image_features(model, x), dim=-1)
             txt = functional.normalize(text_features(model, ids, mask), dim=-1)
-            logits = model.logit_scale.exp().clamp(max=100.0) * img @ txt.T
-            y = y_all[idx]
-            loss = -(y * torch.log_softmax(logits, dim=1)).sum(1).mean()
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            sched.step()
-            tot += loss.item() * len(idx)
-            n += len(idx)
-            correct += int((logits.argmax(1) == y.argmax(1)).sum())
-        rec = {"epoch": epoch + 1, "loss": tot / n, "train_acc": correct / n, "seconds": time.time() - t0,
-               "logit_scale": model.logit_scale.exp().item()}
-        history.append(rec)
-        log(f"epoch {epoch + 1}/{tp.epochs}: loss {rec['loss']:.4f} acc {rec['train_acc']:.3f} "
-            f"({rec['seconds']:.1f} s)")
+            stats.step(model.logit_scale.exp().clamp(max=100.0) * img @ txt.T, y_all[idx], opt, sched)
+        history.append(stats.close(epoch, tp.epochs, model.logit_scale.exp().item(), log))
     return model.eval(), history
 
 
@@ -200,32 +188,6 @@ def save(folder: Path, model: Any, merges: tuple[str, ...], arch: ClipArch, meta
 
 
 # --- data + evaluation ----------------------------------------------------------------------------
-
-
-def training_tiles(dp: DataParams, input_size: int, kinds: list[str], hfov: float, cache: Path | None,
-                   log: Any = print) -> tuple[np.ndarray, np.ndarray]:
-    """compact training's frames and tiles at `input_size` (cached under `cache` with the same key
-    rule as the compact trainer, so a cache made by either is reused by both)."""
-    CLASS_NAMES = class_names()
-
-    key = json.dumps({"data": asdict(dp), "input": input_size, "min_distance": min_distances(kinds)}, sort_keys=True)
-    if cache is not None and (cache / "train.npz").is_file() and (cache / "key.json").read_text() == key:
-        z = np.load(cache / "train.npz")
-        log(f"loaded {len(z['tiles'])} cached tiles from {cache}")
-        return z["tiles"], z["hists"]
-    rng = np.random.default_rng(dp.seed)
-    all_t, all_h = [], []
-    for item in progress.each(frame_plan(dp, False, kinds, hfov, min_distances(kinds)), "training frames", "frame"):
-        fr = render(item)
-        t, h = tiles_of_frame(fr["rgb"], fr["labels"], dp, input_size, len(CLASS_NAMES), rng)
-        all_t.append(t)
-        all_h.append(h)
-    tiles, hists = np.concatenate(all_t), np.concatenate(all_h)
-    if cache is not None:
-        cache.mkdir(parents=True, exist_ok=True)
-        np.savez(cache / "train.npz", tiles=tiles, hists=hists)
-        (cache / "key.json").write_text(key)
-    return tiles, hists
 
 
 def evaluate(folder: Path, dp: DataParams, kinds: list[str], hfov: float, dense_scales: tuple[float, ...],

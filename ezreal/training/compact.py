@@ -149,9 +149,7 @@ def train(tiles: np.ndarray, labels: np.ndarray, captions: list[list[str]], tp: 
     rng = np.random.default_rng(tp.seed)
     vocab = Vocabulary.build([c for cs in captions for c in cs])
     model = CompactCLIP(len(vocab.tokens), tp.dim, tuple(tp.channels), tp.word_dim, tp.pool)
-    opt = torch.optim.AdamW(model.parameters(), lr=tp.lr, weight_decay=tp.weight_decay)
-    steps = tp.epochs * math.ceil(len(tiles) / tp.batch)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=tp.lr, total_steps=steps, pct_start=0.15)
+    opt, sched = one_cycle(model, tp, len(tiles))
     norm = Normalizer(MEAN, STD)
     # One tokenised copy of every caption; each step picks one caption per class.
     enc = [[vocab.encode([c])[:2] for c in cs] for cs in captions]
@@ -161,14 +159,8 @@ def train(tiles: np.ndarray, labels: np.ndarray, captions: list[list[str]], tp: 
     for epoch in range(tp.epochs):
         model.train()
         order = rng.permutation(len(tiles))
-        tot, n, correct = 0.0, 0, 0
-        t0 = time.time()
-        for i in range(0, len(order), tp.batch):
-            idx = order[i:i + tp.batch]
-            batch = tiles[idx]
-            if rng.random() < 0.5:
-                batch = batch[:, :, ::-1]
-            x = norm(np.ascontiguousarray(batch))
+        stats = ContrastiveEpoch()
+        for idx, x in flipped_batches(tiles, order, tp.batch, rng, norm):
             x = x * (1.0 + 0.1 * torch.randn(len(x), 3, 1, 1)) + 0.1 * torch.randn(len(x), 3, 1, 1)
             if tp.exposure_aug > 0:
                 x = exposure_haze(x, arng, tp.exposure_aug)
@@ -177,22 +169,57 @@ def train(tiles: np.ndarray, labels: np.ndarray, captions: list[list[str]], tp: 
             offs = torch.tensor(np.cumsum([0] + [len(p[0]) for p in picks[:-1]]), dtype=torch.long)
             img = model.encode_image(x)
             txt = model.encode_text(ids, offs)
-            logits = model.logit_scale.exp().clamp(max=100.0) * img @ txt.T
-            y = y_all[idx]
-            loss = -(y * torch.log_softmax(logits, dim=1)).sum(1).mean()
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            sched.step()
-            tot += loss.item() * len(idx)
-            n += len(idx)
-            correct += int((logits.argmax(1) == y.argmax(1)).sum())
-        rec = {"epoch": epoch + 1, "loss": tot / n, "train_acc": correct / n, "seconds": time.time() - t0,
-               "logit_scale": model.logit_scale.exp().item()}
-        history.append(rec)
-        log(f"epoch {epoch + 1}/{tp.epochs}: loss {rec['loss']:.4f} acc {rec['train_acc']:.3f} "
-            f"({rec['seconds']:.1f} s)")
+            stats.step(model.logit_scale.exp().clamp(max=100.0) * img @ txt.T, y_all[idx], opt, sched)
+        history.append(stats.close(epoch, tp.epochs, model.logit_scale.exp().item(), log))
     return model.eval(), vocab, history
+
+
+def one_cycle(model: Any, tp: Any, n_tiles: int) -> tuple[Any, Any]:
+    """AdamW under a one-cycle schedule over all of training (both trainers)."""
+    import torch
+
+    opt = torch.optim.AdamW(model.parameters(), lr=tp.lr, weight_decay=tp.weight_decay)
+    steps = tp.epochs * math.ceil(n_tiles / tp.batch)
+    return opt, torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=tp.lr, total_steps=steps, pct_start=0.15)
+
+
+def flipped_batches(tiles: np.ndarray, order: np.ndarray, batch: int, rng: np.random.Generator, norm: Any) -> Any:
+    """(indices, normalised tensor) per batch in `order`, each batch mirrored left-right with
+    probability 1/2 (a target seen from either side is the same target). One rng draw per batch,
+    taken when the batch is asked for: the caller's draws between batches keep their order."""
+    for i in range(0, len(order), batch):
+        idx = order[i:i + batch]
+        x = tiles[idx]
+        if rng.random() < 0.5:
+            x = x[:, :, ::-1]
+        yield idx, norm(np.ascontiguousarray(x))
+
+
+class ContrastiveEpoch:
+    """One epoch of the soft contrastive loss both trainers use (compact here, the CLIP of clip.py):
+    logits of tiles against one caption per class, cross-entropy against each tile's label
+    distribution, one optimiser and scheduler step per batch; and the epoch's record."""
+
+    def __init__(self) -> None:
+        self.total, self.n, self.correct, self.t0 = 0.0, 0, 0, time.time()
+
+    def step(self, logits: Any, y: Any, opt: Any, sched: Any) -> None:
+        import torch
+
+        loss = -(y * torch.log_softmax(logits, dim=1)).sum(1).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        sched.step()
+        self.total += loss.item() * len(y)
+        self.n += len(y)
+        self.correct += int((logits.argmax(1) == y.argmax(1)).sum())
+
+    def close(self, epoch: int, epochs: int, logit_scale: float, log: Any) -> dict[str, float]:
+        rec = {"epoch": epoch + 1, "loss": self.total / self.n, "train_acc": self.correct / self.n,
+               "seconds": time.time() - self.t0, "logit_scale": logit_scale}
+        log(f"epoch {epoch + 1}/{epochs}: loss {rec['loss']:.4f} acc {rec['train_acc']:.3f} ({rec['seconds']:.1f} s)")
+        return rec
 
 
 def exposure_haze(x: Any, rng: np.random.Generator, strength: float) -> Any:
@@ -228,6 +255,32 @@ def write_loss_plot(history: list[dict[str, float]], path: Path, title: str = "c
     plt.close(fig)
 
 
+def training_tiles(dp: DataParams, input_size: int, kinds: list[str], hfov: float, cache: Path | None,
+                   log: Any = print) -> tuple[np.ndarray, np.ndarray]:
+    """The training frames' tiles at `input_size` and their label histograms, cached under `cache`
+    keyed by the data parameters: both trainers (compact here, clip.py) reuse one cache."""
+    CLASS_NAMES = class_names()
+
+    key = json.dumps({"data": asdict(dp), "input": input_size, "min_distance": min_distances(kinds)}, sort_keys=True)
+    if cache is not None and (cache / "train.npz").is_file() and (cache / "key.json").read_text() == key:
+        z = np.load(cache / "train.npz")
+        log(f"loaded {len(z['tiles'])} cached tiles from {cache}")
+        return z["tiles"], z["hists"]
+    rng = np.random.default_rng(dp.seed)
+    all_t, all_h = [], []
+    for item in progress.each(frame_plan(dp, False, kinds, hfov, min_distances(kinds)), "training frames", "frame"):
+        fr = render(item)
+        t, h = tiles_of_frame(fr["rgb"], fr["labels"], dp, input_size, len(CLASS_NAMES), rng)
+        all_t.append(t)
+        all_h.append(h)
+    tiles, hists = np.concatenate(all_t), np.concatenate(all_h)
+    if cache is not None:
+        cache.mkdir(parents=True, exist_ok=True)
+        np.savez(cache / "train.npz", tiles=tiles, hists=hists)
+        (cache / "key.json").write_text(key)
+    return tiles, hists
+
+
 def run(out_dir: Path, dp: DataParams, tp: TrainParams, cache: Path | None = None, log: Any = print
         ) -> dict[str, Any]:
     """Generate (or load cached) data, train, evaluate on held-out frames, write weights + report."""
@@ -237,29 +290,9 @@ def run(out_dir: Path, dp: DataParams, tp: TrainParams, cache: Path | None = Non
     out_dir.mkdir(parents=True, exist_ok=True)
     CLASS_NAMES, TARGET_KINDS = class_names(), target_kinds()
     kinds = sorted(TARGET_KINDS)
-    n_classes = len(CLASS_NAMES)
     hfov = camera_hfov_deg()
     t0 = time.time()
-    tiles, hists = None, None
-    key = json.dumps({"data": asdict(dp), "input": tp.input_size, "min_distance": min_distances(kinds)},
-                     sort_keys=True)
-    if cache is not None and (cache / "train.npz").is_file() and (cache / "key.json").read_text() == key:
-        z = np.load(cache / "train.npz")
-        tiles, hists = z["tiles"], z["hists"]
-        log(f"loaded {len(tiles)} cached tiles from {cache}")
-    if tiles is None:
-        rng = np.random.default_rng(dp.seed)
-        all_t, all_h = [], []
-        for item in progress.each(frame_plan(dp, False, kinds, hfov, min_distances(kinds)), "training frames", "frame"):
-            fr = render(item)
-            t, h = tiles_of_frame(fr["rgb"], fr["labels"], dp, tp.input_size, n_classes, rng)
-            all_t.append(t)
-            all_h.append(h)
-        tiles, hists = np.concatenate(all_t), np.concatenate(all_h)
-        if cache is not None:
-            cache.mkdir(parents=True, exist_ok=True)
-            np.savez(cache / "train.npz", tiles=tiles, hists=hists)
-            (cache / "key.json").write_text(key)
+    tiles, hists = training_tiles(dp, tp.input_size, kinds, hfov, cache, log)
     t_data = time.time() - t0
     targets = [CLASS_NAMES.index(k) for k in kinds]
     labels = boosted(hists, targets, dp.target_boost)
