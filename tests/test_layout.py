@@ -117,8 +117,8 @@ def test_no_service_imports_another_service():
 
 def test_the_layers_point_down():
     bad = sorted(f"{a} -> {b}" for a, bs in GRAPH.items() for b in bs
-                 if (a.startswith(("services.", "shared.")) or a in ("services", "shared")) and b.startswith("ezreal")
-                 or a.startswith("shared") and b.startswith("services"))
+                 if ((a.startswith(("services.", "shared.")) or a in ("services", "shared")) and b.startswith("ezreal"))
+                 or (a.startswith("shared") and b.startswith("services")))
     assert not bad, "shared/ < services/ < ezreal/; an import the other way:\n" + "\n".join(bad)
 
 
@@ -144,5 +144,6 @@ def test_the_perception_service_runs_without_the_simulator():
     code = ("import sys; import services.perception.node, services.perception.cli, services.perception.calibration; "
             "import services.perception.encoders.compact; print(sorted(m for m in sys.modules "
             "if m.split('.')[0] == 'mujoco' or m.startswith(('services.base_driver', 'ezreal'))))")
-    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120, check=True)
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120,
+                         check=True)
     assert out.stdout.strip() == "[]", out.stdout

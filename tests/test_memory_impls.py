@@ -231,3 +231,13 @@ def test_keyframe_rays_of_the_wrong_shape_are_rejected():
         PlannerState(seq=0, state="IDLE", frontiers=np.zeros((3, 3), np.float32))
     with pytest.raises(ValidationError, match="frontiers"):
         PlannerState(seq=0, state="IDLE", frontiers=np.zeros((2000, 2), np.float32))
+
+
+def test_a_keyframe_beyond_float32_leaves_the_heading_valid():
+    """Found by the bus fuzz test: a keyframe taken at an odometry of 1e300 m overflowed its
+    float32 ray row (inf), and every later heading then failed validation. The row is left out."""
+    core = FusedMemory(CFG)
+    core.observe(obs(0, 0.0, 0.1, position=(1e300, 0.0, 0.0)))
+    h = core.observe(obs(1, 2.5, 0.1, position=(3.0, 0.0, 0.0))).heading
+    assert len(core.window) == 2 and h.keyframe_rays.shape == (1, 4)
+    assert np.isfinite(h.keyframe_rays).all() and h.keyframe_rays[0, 0] == 3.0

@@ -356,10 +356,14 @@ class MemoryCore(ABC):
         """(x, y, bearing_world, committed) per keyframe, committed ones first (Heading.keyframe_rays)."""
         rows = [(k, 1.0) for k in self.window.keyframes()] + [(k, 0.0) for _, k in self._pending]
         rows = rows[-MAX_KEYFRAME_RAYS:]
-        out = np.zeros((len(rows), 4), np.float32)
+        out = np.zeros((len(rows), 4), np.float64)
         for i, (k, committed) in enumerate(rows):
             out[i] = (k.position[0], k.position[1], _bearing(k.direction), committed)
-        return out
+        # A pose beyond float32's range (an odometry of 1e300 m, tests/test_fuzz_bus.py) cannot be
+        # drawn: its row is left out rather than the heading failing validation.
+        with np.errstate(over="ignore"):
+            out32 = out.astype(np.float32)
+        return out32[np.isfinite(out32).all(axis=1)]
 
     @abstractmethod
     def occluded(self, obs: TargetObservation) -> Estimate | None:
