@@ -45,6 +45,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="comma-separated subset of compact, oracle, hf-vit-b32, hf-vit-b32-dense "
                         "(default %(default)s)")
     p.add_argument("--threads", type=int, default=1, help="torch/OpenCV threads (default %(default)s: one core)")
+    p.add_argument("--device", default=None, metavar="DEV",
+                   help="hf entries: cpu, cuda, cuda:N or auto (default: perception.hf.device, cpu)")
+    p.add_argument("--precision", choices=["float32", "bfloat16", "float16"], default=None,
+                   help="hf entries: autocast precision (default: perception.hf.precision, float32)")
     p.add_argument("--width", type=int, default=640, help="frame width in pixels (default %(default)s)")
     p.add_argument("--height", type=int, default=480, help="frame height in pixels (default %(default)s)")
     p.set_defaults(func=run)
@@ -140,6 +144,7 @@ def run(args: argparse.Namespace) -> int:
                "cpus": os.cpu_count(), "load_avg_1min": os.getloadavg()[0]}
     log(f"machine: fp32 GEMM {machine['gemm_gflops_1024']:.1f} GFLOP/s on {args.threads} thread(s), "
         f"load average {machine['load_avg_1min']:.1f} on {machine['cpus']} CPUs")
+    device, precision = args.device or pc.hf.device, args.precision or pc.hf.precision
     for name in wanted:
         aux, impl = None, None
         if name == "compact":
@@ -154,7 +159,7 @@ def run(args: argparse.Namespace) -> int:
                 continue
             from services.perception.encoders.hf import HFEncoder
 
-            enc = HFEncoder(str(_hf_folder(args, log)))
+            enc = HFEncoder(str(_hf_folder(args, log)), device=device, precision=precision)
             size, frames, warm = enc.image_size, args.hf_frames, 0
         elif name == "hf-vit-b32-dense":
             if args.dense_frames <= 0:
@@ -162,7 +167,8 @@ def run(args: argparse.Namespace) -> int:
             from services.perception.encoders.dense import DenseHFEncoder
 
             impl = "dense"
-            enc = DenseHFEncoder(str(_hf_folder(args, log)), scale=pc.dense.scale, last_block=pc.dense.last_block)
+            enc = DenseHFEncoder(str(_hf_folder(args, log)), scale=pc.dense.scale, last_block=pc.dense.last_block,
+                                 device=device, precision=precision)
             size, frames, warm = None, args.dense_frames, 1
         else:
             raise SystemExit(f"unknown encoder entry {name!r}")
@@ -177,6 +183,8 @@ def run(args: argparse.Namespace) -> int:
             rec["pil_non_model_share"] = 1.0 - rec["forward_ms"] / rec["pil_ms_per_frame"]
         rec["encoder"] = enc.name
         rec["threads"] = args.threads
+        if name.startswith("hf"):
+            rec.update(device=str(enc.device), precision=enc.precision)
         if impl == "dense":
             rec.update(impl="dense", patch_grid=list(enc.grid), last_block=enc.last_block, scale=enc.scale)
         out[name] = rec

@@ -72,6 +72,9 @@ class HFConfig(_Strict):
     background_captions: list[str] = Field(default_factory=list)
     batch_size: int = Field(default=0, ge=0)
     local_files_only: bool = True
+    # encoders/device.py: "cpu", "cuda", "cuda:N" or "auto"; autocast precision of the forward.
+    device: str = Field(default="cpu", min_length=3, max_length=16)
+    precision: Literal["float32", "bfloat16", "float16"] = "float32"
 
 
 class DenseConfig(_Strict):

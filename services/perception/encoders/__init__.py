@@ -75,9 +75,11 @@ def _make(name: str, pc) -> Encoder:
 
             return DenseHFEncoder(name[3:], scale=pc.dense.scale, last_block=pc.dense.last_block,
                                   score_mode=pc.hf.score_mode, background=pc.hf.background_captions,
-                                  local_files_only=pc.hf.local_files_only)
+                                  local_files_only=pc.hf.local_files_only, device=pc.hf.device,
+                                  precision=pc.hf.precision)
         return HFEncoder(name[3:], score_mode=pc.hf.score_mode, background=pc.hf.background_captions,
-                         batch_size=pc.hf.batch_size, local_files_only=pc.hf.local_files_only)
+                         batch_size=pc.hf.batch_size, local_files_only=pc.hf.local_files_only, device=pc.hf.device,
+                         precision=pc.hf.precision)
     raise ConfigError(f"unknown encoder {name!r}: use {KNOWN}")
 
 

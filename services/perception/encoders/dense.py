@@ -31,6 +31,7 @@ crop embeddings do (patch tokens of a stock CLIP are noisier than crops: MaskCLI
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import cv2
 import numpy as np
@@ -38,6 +39,7 @@ import torch
 
 from services.perception.encoders.base import FrameAux, l2_normalize
 from services.perception.encoders.dense_pool import patch_grid, pool_weights
+from services.perception.encoders.device import autocast, synchronize, to_device, to_numpy
 from services.perception.encoders.hf import HFEncoder
 
 LAST_BLOCKS = ("value", "tokens")
@@ -78,6 +80,10 @@ class DenseHFEncoder(HFEncoder):
         """(rows*cols, D) joint-space vector of every patch, row-major, NOT normalised (a tile pools
         them first)."""
         vm = self.model.vision_model
+        with autocast(self.device, self.dtype):
+            return self._patch_embeddings(vm, to_device(pixels, self.device))
+
+    def _patch_embeddings(self, vm: Any, pixels: torch.Tensor) -> torch.Tensor:
         h = vm.pre_layrnorm(vm.embeddings(pixels, interpolate_pos_encoding=True))
         layers = vm.encoder.layers
         for layer in layers[:-1]:
@@ -94,7 +100,7 @@ class DenseHFEncoder(HFEncoder):
     def _weights(self, boxes: np.ndarray, h: int, w: int, grid: tuple[int, int]) -> torch.Tensor:
         key = (h, w, grid, np.asarray(boxes).tobytes())
         if key != self._pool_key:  # the same frame size and pyramid every frame: built once
-            self._pool = torch.from_numpy(pool_weights(boxes, h, w, grid))
+            self._pool = torch.from_numpy(pool_weights(boxes, h, w, grid)).to(self.device)
             self._pool_key = key
         return self._pool
 
@@ -103,9 +109,10 @@ class DenseHFEncoder(HFEncoder):
         pixels, grid = self.preprocess_frame(image)
         t1 = time.perf_counter()
         patches = self.patch_embeddings(pixels)
+        synchronize(self.device)  # forward_ms is the forward's, not its launch's
         t2 = time.perf_counter()
-        tiles = self._weights(boxes, image.shape[0], image.shape[1], grid) @ patches
-        out = l2_normalize(tiles.numpy())
+        tiles = self._weights(boxes, image.shape[0], image.shape[1], grid) @ patches.float()
+        out = l2_normalize(to_numpy(tiles))
         t3 = time.perf_counter()
         self.grid = grid
         self.timing = {"preprocess_ms": (t1 - t0) * 1e3, "forward_ms": (t2 - t1) * 1e3, "pool_ms": (t3 - t2) * 1e3}

@@ -9,6 +9,8 @@ Image path: all tiles of all levels are cut and resized with OpenCV into one uin
 normalised by one fused torch multiply-add (preprocessing.py), then encoded in ONE batched forward
 (vision tower + projection), L2-normalised. Tiles are squashed to the model's square input, as the
 reference does (PIL resize to 224x224), not centre-cropped, so no pixel of a tile is lost.
+`device` / `precision` (config perception.hf.device / precision; device.py): the GPU path, with
+autocast to bfloat16 / float16 and a pinned, asynchronous copy of the batch.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import numpy as np
 import torch
 
 from services.perception.encoders.base import Encoder, FrameAux, l2_normalize
+from services.perception.encoders.device import autocast, check_precision, resolve_device, to_device, to_numpy
 from services.perception.encoders.preprocessing import Normalizer, TileBatcher
 
 # CLIP's published normalisation; used when the checkpoint has no preprocessor_config.json.
@@ -30,16 +33,21 @@ CLIP_STD = (0.26862954, 0.26130258, 0.27577711)
 
 class HFEncoder(Encoder):
     def __init__(self, name_or_path: str, *, score_mode: str = "cosine", background: list[str] | None = None,
-                 batch_size: int = 0, local_files_only: bool = True) -> None:
+                 batch_size: int = 0, local_files_only: bool = True, device: str = "cpu",
+                 precision: str = "float32") -> None:
         super().__init__()
         from transformers import CLIPModel, CLIPTokenizer
 
+        self.device = resolve_device(device)
+        self.dtype = check_precision(precision, self.device)
+        self.precision = precision
         self.name = f"hf:{name_or_path}"
         self.score_mode = score_mode
         self.background = list(background or [])
         self.batch_size = batch_size
         try:
-            self.model = CLIPModel.from_pretrained(name_or_path, local_files_only=local_files_only).eval()
+            self.model = CLIPModel.from_pretrained(name_or_path, local_files_only=local_files_only).eval().to(
+                self.device)
             self.tokenizer = CLIPTokenizer.from_pretrained(name_or_path, local_files_only=local_files_only)
         except OSError as exc:
             raise RuntimeError(
@@ -64,8 +72,9 @@ class HFEncoder(Encoder):
 
     @torch.inference_mode()
     def forward(self, pixels: torch.Tensor) -> torch.Tensor:
-        out = self.model.vision_model(pixel_values=pixels)
-        return self.model.visual_projection(out.pooler_output)
+        with autocast(self.device, self.dtype):
+            out = self.model.vision_model(pixel_values=to_device(pixels, self.device))
+            return self.model.visual_projection(out.pooler_output)
 
     def encode_tiles(self, image: np.ndarray, boxes: np.ndarray, aux: FrameAux | None = None) -> np.ndarray:
         t0 = time.perf_counter()
@@ -75,12 +84,18 @@ class HFEncoder(Encoder):
             feats = torch.cat([self.forward(x[i:i + self.batch_size]) for i in range(0, len(x), self.batch_size)])
         else:
             feats = self.forward(x)
+        emb = to_numpy(feats)  # waits for the device: forward_ms is the whole forward, copy back included
         t2 = time.perf_counter()
         self.timing = {"preprocess_ms": (t1 - t0) * 1e3, "forward_ms": (t2 - t1) * 1e3}
-        return l2_normalize(feats.numpy())
+        return l2_normalize(emb)
 
     @torch.inference_mode()
     def _encode_texts(self, texts: list[str]) -> np.ndarray:
         tok = self.tokenizer(texts, padding=True, truncation=True, return_tensors="pt")
-        out = self.model.text_model(input_ids=tok["input_ids"], attention_mask=tok["attention_mask"])
-        return l2_normalize(self.model.text_projection(out.pooler_output).numpy())
+        with autocast(self.device, self.dtype):
+            out = self.model.text_model(input_ids=tok["input_ids"].to(self.device),
+                                        attention_mask=tok["attention_mask"].to(self.device))
+            return l2_normalize(to_numpy(self.model.text_projection(out.pooler_output)))
+
+    def describe(self) -> dict:
+        return {**super().describe(), "device": str(self.device), "precision": self.precision}
