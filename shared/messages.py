@@ -28,6 +28,13 @@ MAX_KEYFRAME_RAYS = 2048  # above memory's largest window (1000) with its provis
 MAX_FRONTIERS = 1024
 
 
+def check_rows(name: str, a: np.ndarray, cols: int, max_rows: int) -> None:
+    """A table field (one row per item) must have `cols` columns and at most `max_rows` rows: a
+    viewer or a converter indexes columns, and an unbounded table is a memory attack."""
+    if (a.size and a.shape[1] != cols) or a.shape[0] > max_rows:
+        raise ValueError(f"{name} must be (N <= {max_rows}, {cols}), got {a.shape}")
+
+
 class Message(BaseModel):
     """Base of every stream model. SCHEMA_VERSION bumps on any incompatible field change."""
 
@@ -433,9 +440,7 @@ class Heading(Message):
 
     @model_validator(mode="after")
     def _rays(self) -> Heading:
-        k = self.keyframe_rays
-        if (k.size and k.shape[1] != 4) or k.shape[0] > MAX_KEYFRAME_RAYS:
-            raise ValueError(f"keyframe_rays must be (K <= {MAX_KEYFRAME_RAYS}, 4), got {k.shape}")
+        check_rows("keyframe_rays", self.keyframe_rays, 4, MAX_KEYFRAME_RAYS)
         return self
 
 
@@ -524,9 +529,7 @@ class PlannerState(Message):
 
     @model_validator(mode="after")
     def _frontiers(self) -> PlannerState:
-        f = self.frontiers
-        if (f.size and f.shape[1] != 2) or f.shape[0] > MAX_FRONTIERS:
-            raise ValueError(f"frontiers must be (N <= {MAX_FRONTIERS}, 2), got {f.shape}")
+        check_rows("frontiers", self.frontiers, 2, MAX_FRONTIERS)
         return self
 
 
