@@ -1,8 +1,8 @@
 """The renderer: what the encoders are trained and calibrated on, and how it is drawn.
 
-The one module of the offline tools that touches the simulator (services/base_driver/sim, imported
+The one module of training that touches the simulator (services/base_driver/sim, imported
 lazily: MuJoCo loads only when a frame is drawn), so the perception service imports nothing from
-another service and the robot's perception image needs no MuJoCo. Its contract:
+another service and needs no MuJoCo at run time. Its contract:
 
 - `frame_plan(DataParams, ...)` -> plan items (plain dicts: seed, kind, distance, bearing and, for
   the special views, scenario / distractor_m / shown), deterministic in the seed;
