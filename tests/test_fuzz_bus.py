@@ -515,6 +515,16 @@ def test_services_survive_and_count_every_payload(rig: Rig):
         handled += wait_for(lambda b=before_k: rig.frames_handled() > b, 2.0, interval=0.005)
     assert not rig.healthy(), rig.healthy()
     assert handled >= 0.9 * N, f"perception handled only {handled} of {N} frames: {p.counts}"
+    # Memory still answers properly with the fuzzed episode's window in place (the goal below clears
+    # it): a failed observation is answered with a "none" heading and counted, so an answer alone
+    # would not show a memory that fails every frame (a keyframe at an extreme pose once made every
+    # later heading fail validation: tests/test_memory_impls.py).
+    rig.headings.drain()
+    rig.typed["perception/target"].put(target(999, time.time()))
+    got: list[m.Heading] = []
+    assert wait_for(lambda: any(h.seq == 999 for h in got.extend(rig.headings.drain()) or got), 10)
+    probe = next(h for h in got if h.seq == 999)
+    assert probe.source == "live", (probe.source, rig.memory.ctx.health.extra.get("observe_errors"))
 
     # ... and every service still answers a valid frame, observation and heading.
     rig.typed["camera/info"].put(camera_info())
