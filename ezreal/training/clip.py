@@ -28,7 +28,6 @@ the shipped compact data (62,640 tiles) an epoch takes about a minute on one loa
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import time
@@ -41,17 +40,15 @@ import numpy as np
 from ezreal import progress
 from ezreal.training.compact import (
     ContrastiveEpoch,
-    boosted,
     captions_by_class,
     flipped_batches,
     label_histograms,
     one_cycle,
-    training_tiles,
-    write_loss_plot,
+    training_data,
+    write_history,
 )
 from ezreal.training.renderer import (
     DataParams,
-    camera_hfov_deg,
     class_names,
     frame_plan,
     min_distances,
@@ -262,32 +259,22 @@ def run(out_dir: Path, dp: DataParams, tp: ClipTrainParams, cache: Path | None =
 
     torch.set_num_threads(tp.threads)
     out_dir.mkdir(parents=True, exist_ok=True)
-    CLASS_NAMES, TARGET_KINDS = class_names(), target_kinds()
-    kinds = sorted(TARGET_KINDS)
-    hfov = camera_hfov_deg()
-    t0 = time.time()
-    tiles, hists = training_tiles(dp, tp.arch.image_size, kinds, hfov, cache, log)
-    t_data = time.time() - t0
-    labels = boosted(hists, [CLASS_NAMES.index(k) for k in kinds], dp.target_boost)
-    captions = captions_by_class(CLASS_NAMES, TARGET_KINDS)
+    data = training_data(dp, tp.arch.image_size, cache, log)
+    tiles, captions = data.tiles, data.captions
     merges = caption_merges([c for cs in captions for c in cs])
     vocab_size = write_tokenizer(out_dir, merges)  # the tokenizer it trains with is the one it ships with
     tokenizer = CLIPTokenizer.from_pretrained(str(out_dir), local_files_only=True)
     t1 = time.time()
-    model, history = train(tiles, labels, captions, tokenizer, vocab_size, tp, log)
+    model, history = train(tiles, data.labels, captions, tokenizer, vocab_size, tp, log)
     t_train = time.time() - t1
-    meta = {"format": "ezreal-clip-vit-v1", "class_names": list(CLASS_NAMES), "captions": captions,
+    meta = {"format": "ezreal-clip-vit-v1", "class_names": list(data.class_names), "captions": captions,
             "background_captions": [cs[0] for cs in captions], "data": asdict(dp), "train": asdict(tp),
             "tiles": len(tiles), "command": train_command(dp, tp)}
     save(out_dir, model, merges, tp.arch, meta)
-    with open(out_dir / "training.csv", "w", newline="") as f:
-        wr = csv.DictWriter(f, fieldnames=list(history[0]))
-        wr.writeheader()
-        wr.writerows(history)
-    write_loss_plot(history, out_dir / "loss.png", title="clip-vit training")
-    report = evaluate(out_dir, dp, kinds, hfov, tp.dense_scales, log)
+    write_history(history, out_dir, "clip-vit training")
+    report = evaluate(out_dir, dp, data.kinds, data.hfov, tp.dense_scales, log)
     weights = sum(p.stat().st_size for p in out_dir.glob("*.safetensors"))
-    report.update(data_seconds=round(t_data, 1), train_seconds=round(t_train, 1), tiles=len(tiles),
+    report.update(data_seconds=round(data.seconds, 1), train_seconds=round(t_train, 1), tiles=len(tiles),
                   final_loss=history[-1]["loss"], weights_bytes=weights,
                   parameters=int(sum(p.numel() for p in model.parameters())), command=meta["command"])
     (out_dir / "heldout.json").write_text(json.dumps(report, indent=2))

@@ -281,6 +281,41 @@ def training_tiles(dp: DataParams, input_size: int, kinds: list[str], hfov: floa
     return tiles, hists
 
 
+@dataclass
+class TrainingData:
+    """What both trainers train on: the tiles, their boosted label distributions, one caption list
+    per class, and the simulator facts the held-out evaluation needs."""
+
+    tiles: np.ndarray
+    labels: np.ndarray
+    captions: list[list[str]]
+    class_names: list[str]
+    kinds: list[str]
+    hfov: float
+    seconds: float  # rendering (or loading the cache) and tiling
+
+
+def training_data(dp: DataParams, input_size: int, cache: Path | None, log: Any = print) -> TrainingData:
+    """The training frames' tiles at `input_size`, labelled (target pixels boosted) and captioned."""
+    names, kinds_by_name = class_names(), target_kinds()
+    kinds = sorted(kinds_by_name)
+    hfov = camera_hfov_deg()
+    t0 = time.time()
+    tiles, hists = training_tiles(dp, input_size, kinds, hfov, cache, log)
+    seconds = time.time() - t0
+    labels = boosted(hists, [names.index(k) for k in kinds], dp.target_boost)
+    return TrainingData(tiles, labels, captions_by_class(names, kinds_by_name), names, kinds, hfov, seconds)
+
+
+def write_history(history: list[dict[str, float]], out_dir: Path, title: str = "compact encoder training") -> None:
+    """training.csv (one row per epoch) and loss.png beside the weights."""
+    with open(out_dir / "training.csv", "w", newline="") as f:
+        wr = csv.DictWriter(f, fieldnames=list(history[0]))
+        wr.writeheader()
+        wr.writerows(history)
+    write_loss_plot(history, out_dir / "loss.png", title)
+
+
 def run(out_dir: Path, dp: DataParams, tp: TrainParams, cache: Path | None = None, log: Any = print
         ) -> dict[str, Any]:
     """Generate (or load cached) data, train, evaluate on held-out frames, write weights + report."""
@@ -288,34 +323,23 @@ def run(out_dir: Path, dp: DataParams, tp: TrainParams, cache: Path | None = Non
 
     torch.set_num_threads(tp.threads)
     out_dir.mkdir(parents=True, exist_ok=True)
-    CLASS_NAMES, TARGET_KINDS = class_names(), target_kinds()
-    kinds = sorted(TARGET_KINDS)
-    hfov = camera_hfov_deg()
-    t0 = time.time()
-    tiles, hists = training_tiles(dp, tp.input_size, kinds, hfov, cache, log)
-    t_data = time.time() - t0
-    targets = [CLASS_NAMES.index(k) for k in kinds]
-    labels = boosted(hists, targets, dp.target_boost)
-    captions = captions_by_class(CLASS_NAMES, TARGET_KINDS)
+    data = training_data(dp, tp.input_size, cache, log)
+    tiles, captions = data.tiles, data.captions
     t1 = time.time()
-    model, vocab, history = train(tiles, labels, captions, tp, log)
+    model, vocab, history = train(tiles, data.labels, captions, tp, log)
     t_train = time.time() - t1
     meta = {
         "arch": {"input_size": tp.input_size, "dim": tp.dim, "channels": list(tp.channels), "word_dim": tp.word_dim,
                  "pool": tp.pool},
-        "mean": list(MEAN), "std": list(STD), "class_names": list(CLASS_NAMES), "captions": captions,
+        "mean": list(MEAN), "std": list(STD), "class_names": list(data.class_names), "captions": captions,
         "background_captions": [cs[0] for cs in captions if cs],
         "train": {"data": asdict(dp), "train": asdict(tp), "tiles": len(tiles)},
     }
     weights = out_dir / "compact.pt"
     save_checkpoint(weights, model, vocab, meta)
-    with open(out_dir / "training.csv", "w", newline="") as f:
-        wr = csv.DictWriter(f, fieldnames=list(history[0]))
-        wr.writeheader()
-        wr.writerows(history)
-    write_loss_plot(history, out_dir / "loss.png")
-    report = evaluate(weights, dp, kinds, hfov, log)
-    report.update(data_seconds=round(t_data, 1), train_seconds=round(t_train, 1), tiles=len(tiles),
+    write_history(history, out_dir)
+    report = evaluate(weights, dp, data.kinds, data.hfov, log)
+    report.update(data_seconds=round(data.seconds, 1), train_seconds=round(t_train, 1), tiles=len(tiles),
                   data=asdict(dp), train=asdict(tp), final_loss=history[-1]["loss"],
                   weights_bytes=weights.stat().st_size,
                   command=train_command(dp, tp))
