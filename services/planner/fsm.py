@@ -64,7 +64,10 @@ import math
 from dataclasses import dataclass, field
 from typing import Literal
 
+import numpy as np
+
 from services.planner.config import FsmParams
+from services.planner.sighting_rays import candidate_point, ray_agreement
 from shared.geometry import SE2, wrap_angle
 
 State = Literal["IDLE", "PURSUE", "MAINTAIN", "ACTIVE_SEARCH", "FALLBACK", "ARRIVED", "TIMEOUT"]
@@ -97,6 +100,8 @@ class HeadingView:
     target_range_sigma_m: float | None = None  # ... and that range's 1-sigma uncertainty
     track_start: float | None = None  # stamp where memory's current visible track began
     track_provisional: bool = False  # that track still awaits re-ID (memory keeps its keyframes aside)
+    # Committed keyframes' sighting rays (x, y, bearing_world): the parallax-free form of the reference.
+    rays: tuple[tuple[float, float, float], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -255,7 +260,7 @@ class BehaviourFSM:
             return None
         t_now = now if now is not None else self.since
         track = self._next_track(t, t_now, self._odometer_at(pose))
-        check = self._arrival_check(t, heading, track)
+        check = self._arrival_check(t, heading, track, pose)
         if not check.candidate or check.failure is not None:
             return None
         ref = ts if ts is not None else (track[0][0] if track else self.since)
@@ -291,7 +296,7 @@ class BehaviourFSM:
         return near, filling
 
     def _arrival_check(self, t: TargetView, heading: HeadingView | None,
-                       track: list[tuple[float, float, float, float]]) -> ArrivalCheck:
+                       track: list[tuple[float, float, float, float]], pose: SE2 | None = None) -> ArrivalCheck:
         """Rules 1-4 of the module docstring on this frame's observation and depth track."""
         p = self.p
         # 1. "partial" is evidence enough to steer by, not to stop: only "visible" ends an approach
@@ -308,24 +313,9 @@ class BehaviourFSM:
         if not self._approached(track, depth):
             return ArrivalCheck(False)
         notes: list[str] = []
-        # 3. What was seen before this track: the bearing must agree with it, for a sighting memory has
-        # not verified. A verified one (the episode's first, or re-identified) is the target memory
-        # knows; close to a big target (a library 28 m wide at 4 m) its wall spans far more than any
-        # bound around the bearing recorded from afar, so the test would reject real arrivals.
-        ref = heading.reference_bearing if heading is not None else None
-        verified = heading is not None and heading.track_start is not None and not heading.track_provisional
-        if ref is None:
-            notes.append("no reference bearing (bearing test skipped)")
-        elif verified and p.arrival_bearing_test_unverified_only:
-            notes.append("a sighting memory verified (bearing test skipped)")
-        else:
-            off = math.degrees(abs(float(wrap_angle(t.bearing - ref))))
-            if off > p.arrival_reference_bearing_deg:
-                return ArrivalCheck(True, near, filling, depth, (
-                    "bearing", f"arrival rejected (bearing): the reading at {depth:.1f} m lies {off:.0f} deg off "
-                    f"memory's reference bearing (> {p.arrival_reference_bearing_deg:.0f} deg): not the target seen "
-                    "before this track; following the fused heading"))
-            notes.append(f"{off:.0f} deg off the reference bearing")
+        failure = self._bearing_test(t, depth, heading, pose, notes)
+        if failure is not None:
+            return ArrivalCheck(True, near, filling, depth, failure)
         # 4. Where memory triangulated the target, the reading must not be far nearer than that.
         rng = heading.target_range_m if heading is not None else None
         sig = heading.target_range_sigma_m if heading is not None else None
@@ -337,9 +327,49 @@ class BehaviourFSM:
                 return ArrivalCheck(True, near, filling, depth, (
                     "geometry", f"arrival rejected (geometry): the reading at {depth:.1f} m is nearer than the "
                     f"triangulated target at {rng:.1f} +- {sig:.1f} m allows ({floor:.1f} m): something in front; "
-                    "following the fused heading"))
+                    f"{notes[0]}; following the fused heading"))
             notes.append(f"triangulated range {rng:.1f} +- {sig:.1f} m agrees")
         return ArrivalCheck(True, near, filling, depth, None, tuple(notes))
+
+    def _bearing_test(self, t: TargetView, depth: float, heading: HeadingView | None, pose: SE2 | None,
+                      notes: list[str]) -> tuple[str, str] | None:
+        """Rule 3: does the candidate lie where the sightings before this track pointed? Either at
+        the rays' origins (`arrival_bearing_test` "rays", sighting_rays.py: parallax-free, so it
+        holds for verified sightings and big targets too) or, as before, the candidate's bearing
+        from the robot against memory's fused reference bearing ("reference": skipped for a
+        sighting memory verified, since close to a big target its wall spans far more than any
+        bound around a bearing recorded from afar). The rays' figure is noted either way."""
+        p = self.p
+        agreement = None
+        if heading is not None and heading.rays and pose is not None:
+            c_xy = candidate_point((pose.x, pose.y), t.bearing, depth)
+            agreement = ray_agreement(np.asarray(heading.rays), c_xy, noise_deg=p.arrival_ray_noise_deg,
+                                      min_range_m=p.arrival_ray_min_range_m)
+        ray_note = ("no sighting ray far enough (ray test skipped)" if agreement is None else
+                    f"{agreement.excess_m:.1f} m beside the sighting rays ({agreement.rays} rays, "
+                    f"{agreement.behind} behind)")
+        notes.append(ray_note)
+        if p.arrival_bearing_test == "rays":
+            if agreement is not None and agreement.excess_m > p.arrival_ray_extent_m:
+                return ("bearing", f"arrival rejected (bearing): the reading at {depth:.1f} m lies "
+                        f"{agreement.excess_m:.1f} m beside the rays memory saw the target along "
+                        f"(> {p.arrival_ray_extent_m:.1f} m; {agreement.rays} rays, {agreement.behind} behind): "
+                        "not the target seen before; following the fused heading")
+            return None
+        ref = heading.reference_bearing if heading is not None else None
+        verified = heading is not None and heading.track_start is not None and not heading.track_provisional
+        if ref is None:
+            notes.append("no reference bearing (bearing test skipped)")
+        elif verified and p.arrival_bearing_test_unverified_only:
+            notes.append("a sighting memory verified (bearing test skipped)")
+        else:
+            off = math.degrees(abs(float(wrap_angle(t.bearing - ref))))
+            if off > p.arrival_reference_bearing_deg:
+                return ("bearing", f"arrival rejected (bearing): the reading at {depth:.1f} m lies {off:.0f} deg off "
+                        f"memory's reference bearing (> {p.arrival_reference_bearing_deg:.0f} deg): not the target "
+                        f"seen before this track; {ray_note}; following the fused heading")
+            notes.append(f"{off:.0f} deg off the reference bearing")
+        return None
 
     def _approached(self, track: list[tuple[float, float, float, float]], depth: float) -> bool:
         """Rule 2's approach: some reading of the track lies at least arrival_min_approach_m farther
@@ -572,12 +602,12 @@ class BehaviourFSM:
             t = inp.target
             assert t is not None
             self._depth_track = self._next_track(t, now, self._odometer)
-            check = self._arrival_check(t, inp.heading, self._depth_track)
+            check = self._arrival_check(t, inp.heading, self._depth_track, pose)
             failure = check.failure
             if check.candidate and failure is None and inp.reid is False:
                 # Something close in front that memory does not recognise (a gate on the approach).
                 failure = ("reid", f"arrival rejected (re-ID): memory does not recognise what is {check.depth:.1f} m "
-                           "in front as the target; following the fused heading")
+                           f"in front as the target; {check.notes[0]}; following the fused heading")
             waiting = (inp.reid is None and not p.accept_without_reid and p.reid_on_arrival
                        and p.visibility_detection and p.active_search)
             if check.candidate and failure is not None:

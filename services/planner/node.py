@@ -72,7 +72,8 @@ def heading_view(h: m.Heading | None) -> HeadingView | None:
                        keyframe_xy=(kf.position[0], kf.position[1]) if kf is not None else None,
                        reference_bearing=h.reference_bearing_world, target_xy=h.target_xy,
                        target_range_m=h.target_range_m, target_range_sigma_m=h.target_range_sigma_m,
-                       track_start=h.track_start, track_provisional=h.track_provisional)
+                       track_start=h.track_start, track_provisional=h.track_provisional,
+                       rays=tuple((float(x), float(y), float(b)) for x, y, b, c in h.keyframe_rays if c > 0.5))
 
 
 class PlannerNode(Node):
