@@ -45,7 +45,7 @@ def test_partial_never_ends_an_approach():
 
 def test_bearing_off_the_reference_is_rejected():
     """The anchor slid onto something 27 deg off what memory saw before the track: not the target."""
-    f = BehaviourFSM(FsmParams())
+    f = BehaviourFSM(FsmParams(arrival_bearing_test="reference"))
     off = math.radians(-27.1)
     t, x = approach(f, 20.0, 6.0, bearing=off, reference_bearing=0.0)
     step(f, t + 0.5, x + 3.0, 3.0, bearing=off, reference_bearing=0.0)
@@ -55,13 +55,13 @@ def test_bearing_off_the_reference_is_rejected():
 
 
 def test_bearing_near_the_reference_arrives_and_a_missing_reference_is_said():
-    f = BehaviourFSM(FsmParams())
+    f = BehaviourFSM(FsmParams(arrival_bearing_test="reference"))
     b = math.radians(0.1)
     t, x = approach(f, 20.0, 6.0, bearing=b, reference_bearing=math.radians(5.0))
     for i in (1, 2):
         step(f, t + 0.1 * i, x + 3.0, 3.0, bearing=b, reference_bearing=math.radians(5.0))
     assert f.state == "ARRIVED" and "5 deg off the reference bearing" in f.reason, why(f)
-    g = BehaviourFSM(FsmParams())
+    g = BehaviourFSM(FsmParams(arrival_bearing_test="reference"))
     t, x = approach(g, 20.0, 6.0)
     for i in (1, 2):
         step(g, t + 0.1 * i, x + 3.0, 3.0)
@@ -128,7 +128,7 @@ def test_suppression_ends_after_rejected_suppress_s():
 
 
 def test_reid_query_at_arrival_uses_memory_track_start_and_settles():
-    f = BehaviourFSM(FsmParams())
+    f = BehaviourFSM(FsmParams(arrival_bearing_test="reference"))
     t, x = approach(f, 20.0, 6.0)
     close = TargetView("visible", 0.0, 3.0)
     pose = SE2(x + 3.0, 0.0)
@@ -162,7 +162,7 @@ def test_the_bearing_test_guards_unverified_sightings_only():
     """Close to a big target (the library, 28 m wide, at 4 m) a real arrival lies 25-33 deg off the
     bearing recorded from afar; a sighting memory has verified is not held to it."""
     for provisional, arrived in ((True, False), (False, True)):
-        f = BehaviourFSM(FsmParams())
+        f = BehaviourFSM(FsmParams(arrival_bearing_test="reference"))
         t, x = approach(f, 20.0, 6.0)
         h = HeadingView(0.0, reference_bearing=math.radians(30), track_start=1.0, track_provisional=provisional)
         for k in range(4):
@@ -200,3 +200,37 @@ def test_an_approach_of_the_target_itself_still_arrives_with_far_mode_flicker():
         depth = 30.0 - i if i % 5 else 45.0  # every fifth frame reads the background behind
         step(f, 0.5 * i, float(i), depth)
     assert f.state == "ARRIVED", why(f)
+
+
+def _close_in_then_lose(params: FsmParams, *, provisional: bool = False, drive_to: float = 19.0,
+                        wait_s: float = 0.0) -> BehaviourFSM:
+    """A verified approach of a statue 22 m ahead down to 5 m (never below the 4 m arrival depth),
+    then perception calls it occluded while the robot drives on to x = drive_to (the statue at x = 22;
+    issue 12: a statue
+    seen at 4.1 m, "occluded" at 3.6 m, passed at 1.0 m)."""
+    f = BehaviourFSM(params)
+    memory = dict(track_start=0.0, track_provisional=provisional)
+    for i in range(18):  # x 0..17 would be 22..5 m; readings until 5 m at x = 17
+        step(f, 0.5 * i, float(i), 22.0 - i, **memory)
+    assert f.state == "PURSUE", why(f)
+    t, x = 0.5 * 17 + wait_s, 17.0
+    n = 6
+    for k in range(1, n + 1):
+        step(f, t + 0.2 * k, x + (drive_to - x) * k / n, None, vis="occluded", **memory)
+    return f
+
+
+def test_a_target_lost_close_up_is_arrived_at_where_the_last_close_reading_put_it():
+    """Fails on the code before the handover: the robot went to MAINTAIN and drove past."""
+    f = _close_in_then_lose(FsmParams())
+    assert f.state == "ARRIVED", why(f)
+    assert "target lost from view" in f.reason and "after a reading at 5.0 m" in f.reason
+    assert "by odometry" in f.reason
+
+
+def test_the_handover_needs_a_verified_sighting_and_the_robot_closing_in_soon():
+    assert _close_in_then_lose(FsmParams(), provisional=True).state != "ARRIVED"  # unverified: re-ID must speak
+    assert _close_in_then_lose(FsmParams(), wait_s=20.0).state != "ARRIVED"  # too late
+    assert _close_in_then_lose(FsmParams(), drive_to=18.2).state == "ARRIVED"  # 3.8 m from it
+    assert _close_in_then_lose(FsmParams(), drive_to=17.8).state != "ARRIVED"  # still 4.2 m from it
+    assert _close_in_then_lose(FsmParams(arrival_handover_max_m=0.0)).state != "ARRIVED"  # off

@@ -357,9 +357,12 @@ def test_arrival_depth_from_own_frame_and_reid_reference(graph, case):
             depth, obs = depth_frame(float(dist) + 42.0, wall_m=float(dist)), remote_target(k, stamp, float(dist))
         else:
             depth, obs = depth_frame(float(dist)), remote_target(k, stamp)
-        ref = 0.6 if case == "off-bearing" else 0.0  # memory saw the target 34 deg to the left before
-        heading = m.Heading(seq=k, stamp=stamp, source="live", bearing_world=0.0, reference_bearing_world=ref,
-                            track_start=0.5, track_provisional=True)
+        # memory's committed sighting: from 30 m back, along +x (off-bearing: 20 m to the left of the
+        # line the robot drives, so the candidate at x = 20 lies 20 m beside it)
+        ray_y = 20.0 if case == "off-bearing" else 0.0
+        heading = m.Heading(seq=k, stamp=stamp, source="live", bearing_world=0.0, reference_bearing_world=0.0,
+                            track_start=0.5, track_provisional=True,
+                            keyframe_rays=np.array([[-30.0, ray_y, 0.0, 1.0]], np.float32))
         d.frame(k, stamp, pose=SE2(20.0 - float(dist), 0.0), depth=depth, obs=obs, heading=heading)
         d.wait_cmd(k, resend_s=1.0)
         if node.core.fsm.state in ("ARRIVED", "MAINTAIN"):
@@ -368,7 +371,7 @@ def test_arrival_depth_from_own_frame_and_reid_reference(graph, case):
     queryable.undeclare()
     if case == "remote":
         assert fsm.state == "ARRIVED", [(t.src, t.dst, t.reason) for t in fsm.transitions]
-        assert "target depth 3.0" in fsm.reason and "0 deg off the reference bearing" in fsm.reason
+        assert "target depth 3.0" in fsm.reason and "within the sighting rays' cone (1 ray, 0 behind)" in fsm.reason
         assert asked and all(r.reference_before == pytest.approx(0.5) and r.settle for r in asked)
     elif case == "off-bearing":  # rejected by the planner itself: memory is told to drop the sighting
         assert fsm.state == "MAINTAIN" and "arrival rejected (bearing)" in fsm.reason

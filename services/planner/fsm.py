@@ -10,9 +10,11 @@
     FALLBACK ──visible AND re-identified──> PURSUE
     FALLBACK ──look-around done──> MAINTAIN (search counter reset)
     PURSUE ──own estimate within the success radius, "visible", at the end of one approach,
-             bearing and range agree with memory, re-identified──> ARRIVED    (terminal)
-    PURSUE ──own estimate near, but the reference bearing, the triangulated range or re-ID
+             sighting rays and range agree with memory, re-identified──> ARRIVED    (terminal)
+    PURSUE ──own estimate near, but the sighting rays, the triangulated range or re-ID
              disagree──> MAINTAIN (the spot is suppressed for rejected_suppress_s)
+    any ──target lost right after a close verified reading, odometry within the
+             success radius of where it put the target──> ARRIVED                 (terminal)
     any ──time budget spent──> TIMEOUT                                   (terminal)
 
 Pure: inputs are the observation, memory's heading, the pose and the time; the output is a
@@ -47,12 +49,17 @@ ARRIVED 13-63 m short of the target, in front of a gate, a wall or a passage.
    holding a reading at least arrival_min_approach_m farther FROM WHICH the drive can have brought
    the target this close (`_approached`: what one spurious near reading let through, issue 12);
    failing this is no rejection, PURSUE goes on;
-3. bearing: within arrival_reference_bearing_deg of memory's reference_bearing_world (the heading
-   from keyframes committed before this track), skipped (and said so) where there is none;
+3. bearing (`_bearing_test`): the candidate point (robot + depth along its bearing) within
+   arrival_ray_extent_m of the committed sighting rays, measured at their origins (sighting_rays.py:
+   free of parallax, so verified sightings are tested too); or, with arrival_bearing_test "reference",
+   the old form: the bearing within arrival_reference_bearing_deg of memory's reference_bearing_world,
+   unverified sightings only. Skipped (and said so) where there is nothing to compare with;
 4. range: not nearer than target_range_m - arrival_range_sigma_k x sigma - arrival_range_margin_m
    where memory triangulated the target, else skipped (the depth tests above are all there is);
 5. re-ID: memory's verdict on the candidate, asked only when 1-4 pass (the query settles memory's
    provisional track, so it must not be spent on a candidate the planner rejects anyway).
+6. the blind last metres (`_handover_arrival`): a target lost from view right after a close reading
+   that passed 1-4 on a verified sighting is arrived at where that reading put it, by odometry.
 A failure of 3-5 is a rejected arrival: back to MAINTAIN with the reason, and the spot (robot
 position + depth along the bearing) is suppressed for rejected_suppress_s (`_suppressed`): a visible
 observation pointing at it with a depth matching its distance counts as not visible.
@@ -161,6 +168,17 @@ class _Rejected:
     t: float
 
 
+@dataclass(frozen=True)
+class _Handover:
+    """The last close reading that passed rules 1-4 on a verified sighting: where the target was."""
+
+    xy: tuple[float, float]
+    t: float
+    odometer: float
+    depth: float
+    notes: tuple[str, ...]
+
+
 @dataclass
 class _Goal:
     xy: tuple[float, float]
@@ -195,6 +213,7 @@ class BehaviourFSM:
     _spin_yaw: float | None = None
     _phase_since: float = 0.0
     _rejected: list[_Rejected] = field(default_factory=list)
+    _handover: _Handover | None = None
     rejections: dict[str, int] = field(default_factory=lambda: {"reid": 0, "bearing": 0, "geometry": 0})
     suppressed: int = 0  # visible observations counted as not visible (a rejected spot)
 
@@ -296,8 +315,10 @@ class BehaviourFSM:
         return near, filling
 
     def _arrival_check(self, t: TargetView, heading: HeadingView | None,
-                       track: list[tuple[float, float, float, float]], pose: SE2 | None = None) -> ArrivalCheck:
-        """Rules 1-4 of the module docstring on this frame's observation and depth track."""
+                       track: list[tuple[float, float, float, float]], pose: SE2 | None = None,
+                       within: float | None = None) -> ArrivalCheck:
+        """Rules 1-4 of the module docstring on this frame's observation and depth track. With
+        `within`, rule 2's "near" is a depth below `within` instead (the handover's close reading)."""
         p = self.p
         # 1. "partial" is evidence enough to steer by, not to stop: only "visible" ends an approach
         # (with visibility detection ablated every observation counts, as everywhere else).
@@ -308,6 +329,8 @@ class BehaviourFSM:
         # jumps into the anchor tile, or a false detection close by, starts a new track).
         near, filling = self._arrival_candidate(t)
         depth = t.depth
+        if within is not None:
+            near, filling = depth is not None and depth < within, False
         if not (near or filling) or depth is None or not track:
             return ArrivalCheck(False)
         if not self._approached(track, depth):
@@ -331,6 +354,44 @@ class BehaviourFSM:
             notes.append(f"triangulated range {rng:.1f} +- {sig:.1f} m agrees")
         return ArrivalCheck(True, near, filling, depth, None, tuple(notes))
 
+    def _note_handover(self, t: TargetView, inp: FsmInput, track: list[tuple[float, float, float, float]]) -> None:
+        """Remember where the target is while closing in (`_handover_arrival`): a reading within
+        arrival_handover_max_m that passes rules 1-4 on a sighting memory verified (or re-identified
+        on this frame). Only "visible" readings are looked at, so a lost target keeps the last one."""
+        p, h = self.p, inp.heading
+        if p.arrival_handover_max_m <= 0 or t.depth is None:
+            return
+        verified = h is not None and h.track_start is not None and not h.track_provisional
+        if not (verified or inp.reid is True):
+            return
+        check = self._arrival_check(t, h, track, inp.pose, within=p.arrival_handover_max_m)
+        if check.candidate and check.failure is None:
+            self._handover = _Handover(candidate_point((inp.pose.x, inp.pose.y), t.bearing, t.depth), inp.now,
+                                       self._odometer, t.depth, check.notes)
+
+    def _handover_arrival(self, inp: FsmInput) -> bool:
+        """The blind last metres: close up, a target that fills the camera is often not recognised
+        any more (a statue seen at 4.1 m, "occluded" at 3.6 m, passed at 1.0 m: issue 12's time
+        budgets). While the target is not visible, the robot arrives where the last close reading
+        put it: within success_radius_m - arrival_margin_m of that point by odometry, within
+        arrival_handover_window_s of the reading, and without having driven more than its depth +
+        success_radius_m since (a robot that wandered off is not closing in)."""
+        p, hv = self.p, self._handover
+        if hv is None or self.state in TERMINAL:
+            return False
+        driven = self._odometer - hv.odometer
+        if inp.now - hv.t > p.arrival_handover_window_s or driven > hv.depth + p.success_radius_m:
+            self._handover = None
+            return False
+        dist = math.hypot(hv.xy[0] - inp.pose.x, hv.xy[1] - inp.pose.y)
+        if dist > p.success_radius_m - p.arrival_margin_m:
+            return False
+        self._go("ARRIVED", "; ".join([
+            f"target lost from view {inp.now - hv.t:.1f} s after a reading at {hv.depth:.1f} m; "
+            f"{dist:.1f} m from where that reading put it (< {p.success_radius_m - p.arrival_margin_m:.1f} m, "
+            "by odometry)", *hv.notes]), inp.now)
+        return True
+
     def _bearing_test(self, t: TargetView, depth: float, heading: HeadingView | None, pose: SE2 | None,
                       notes: list[str]) -> tuple[str, str] | None:
         """Rule 3: does the candidate lie where the sightings before this track pointed? Either at
@@ -345,15 +406,19 @@ class BehaviourFSM:
             c_xy = candidate_point((pose.x, pose.y), t.bearing, depth)
             agreement = ray_agreement(np.asarray(heading.rays), c_xy, noise_deg=p.arrival_ray_noise_deg,
                                       min_range_m=p.arrival_ray_min_range_m)
-        ray_note = ("no sighting ray far enough (ray test skipped)" if agreement is None else
-                    f"{agreement.excess_m:.1f} m beside the sighting rays ({agreement.rays} rays, "
-                    f"{agreement.behind} behind)")
+        if agreement is None:
+            ray_note = "no sighting ray far enough (ray test skipped)"
+        else:
+            count = f"({agreement.rays} ray{'s' * (agreement.rays != 1)}, {agreement.behind} behind)"
+            ray_note = (f"within the sighting rays' cone {count}" if agreement.excess_m <= 0 else
+                        f"{agreement.excess_m:.1f} m beside the sighting rays {count}")
         notes.append(ray_note)
         if p.arrival_bearing_test == "rays":
             if agreement is not None and agreement.excess_m > p.arrival_ray_extent_m:
                 return ("bearing", f"arrival rejected (bearing): the reading at {depth:.1f} m lies "
                         f"{agreement.excess_m:.1f} m beside the rays memory saw the target along "
-                        f"(> {p.arrival_ray_extent_m:.1f} m; {agreement.rays} rays, {agreement.behind} behind): "
+                        f"(> {p.arrival_ray_extent_m:.1f} m; {agreement.rays} ray{'s' * (agreement.rays != 1)}, "
+                        f"{agreement.behind} behind): "
                         "not the target seen before; following the fused heading")
             return None
         ref = heading.reference_bearing if heading is not None else None
@@ -598,10 +663,13 @@ class BehaviourFSM:
                     self._go("MAINTAIN", "look-around finished without the target: resuming along the fused "
                              "heading", now)
 
+        if not visible and self._handover_arrival(inp):
+            return Directive("stop")
         if self.state == "PURSUE" and visible:
             t = inp.target
             assert t is not None
             self._depth_track = self._next_track(t, now, self._odometer)
+            self._note_handover(t, inp, self._depth_track)
             check = self._arrival_check(t, inp.heading, self._depth_track, pose)
             failure = check.failure
             if check.candidate and failure is None and inp.reid is False:
