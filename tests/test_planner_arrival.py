@@ -202,6 +202,9 @@ def test_an_approach_of_the_target_itself_still_arrives_with_far_mode_flicker():
     assert f.state == "ARRIVED", why(f)
 
 
+HANDOVER = FsmParams(arrival_handover_max_m=8.0)
+
+
 def _close_in_then_lose(params: FsmParams, *, provisional: bool = False, drive_to: float = 19.0,
                         wait_s: float = 0.0) -> BehaviourFSM:
     """A verified approach of a statue 22 m ahead down to 5 m (never below the 4 m arrival depth),
@@ -222,15 +225,27 @@ def _close_in_then_lose(params: FsmParams, *, provisional: bool = False, drive_t
 
 def test_a_target_lost_close_up_is_arrived_at_where_the_last_close_reading_put_it():
     """Fails on the code before the handover: the robot went to MAINTAIN and drove past."""
-    f = _close_in_then_lose(FsmParams())
+    f = _close_in_then_lose(HANDOVER)
     assert f.state == "ARRIVED", why(f)
     assert "target lost from view" in f.reason and "after a reading at 5.0 m" in f.reason
     assert "by odometry" in f.reason
 
 
 def test_the_handover_needs_a_verified_sighting_and_the_robot_closing_in_soon():
-    assert _close_in_then_lose(FsmParams(), provisional=True).state != "ARRIVED"  # unverified: re-ID must speak
-    assert _close_in_then_lose(FsmParams(), wait_s=20.0).state != "ARRIVED"  # too late
-    assert _close_in_then_lose(FsmParams(), drive_to=18.2).state == "ARRIVED"  # 3.8 m from it
-    assert _close_in_then_lose(FsmParams(), drive_to=17.8).state != "ARRIVED"  # still 4.2 m from it
-    assert _close_in_then_lose(FsmParams(arrival_handover_max_m=0.0)).state != "ARRIVED"  # off
+    assert _close_in_then_lose(FsmParams()).state != "ARRIVED"  # off by default (docs/planner.md)
+    assert _close_in_then_lose(HANDOVER, provisional=True).state != "ARRIVED"  # unverified: re-ID must speak
+    assert _close_in_then_lose(HANDOVER, wait_s=20.0).state != "ARRIVED"  # too late
+    assert _close_in_then_lose(HANDOVER, drive_to=18.2).state == "ARRIVED"  # 3.8 m from it
+    assert _close_in_then_lose(HANDOVER, drive_to=17.8).state != "ARRIVED"  # still 4.2 m from it
+
+
+def test_one_close_reading_then_nothing_is_a_flicker_not_a_handover():
+    """A false positive read at 0.9 m for one frame after far readings, then gone: no arrival."""
+    f = BehaviourFSM(HANDOVER)
+    memory = dict(track_start=0.0, track_provisional=False)
+    for i in range(10):  # 22..13 m: beyond the handover's 8 m
+        step(f, 0.5 * i, float(i), 22.0 - i, **memory)
+    step(f, 5.0, 10.0, 7.0, **memory)  # one reading within 8 m ...
+    for k in range(1, 6):  # ... then the target is gone while the robot drives on to 1 m of that point
+        step(f, 5.0 + 0.2 * k, 10.0 + 1.2 * k, None, vis="occluded", **memory)
+    assert f.state != "ARRIVED", why(f)

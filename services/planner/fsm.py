@@ -58,8 +58,10 @@ ARRIVED 13-63 m short of the target, in front of a gate, a wall or a passage.
    where memory triangulated the target, else skipped (the depth tests above are all there is);
 5. re-ID: memory's verdict on the candidate, asked only when 1-4 pass (the query settles memory's
    provisional track, so it must not be spent on a candidate the planner rejects anyway).
-6. the blind last metres (`_handover_arrival`): a target lost from view right after a close reading
-   that passed 1-4 on a verified sighting is arrived at where that reading put it, by odometry.
+6. the blind last metres (`_handover_arrival`, off by default: arrival_handover_max_m 0): a target
+   lost from view right after close readings
+   (arrival_confirm_frames in a row) that passed 1-4 on a verified sighting is arrived at where the
+   last of them put it, by odometry.
 A failure of 3-5 is a rejected arrival: back to MAINTAIN with the reason, and the spot (robot
 position + depth along the bearing) is suppressed for rejected_suppress_s (`_suppressed`): a visible
 observation pointing at it with a depth matching its distance counts as not visible.
@@ -214,6 +216,7 @@ class BehaviourFSM:
     _phase_since: float = 0.0
     _rejected: list[_Rejected] = field(default_factory=list)
     _handover: _Handover | None = None
+    _handover_streak: int = 0
     rejections: dict[str, int] = field(default_factory=lambda: {"reid": 0, "bearing": 0, "geometry": 0})
     suppressed: int = 0  # visible observations counted as not visible (a rejected spot)
 
@@ -355,17 +358,23 @@ class BehaviourFSM:
         return ArrivalCheck(True, near, filling, depth, None, tuple(notes))
 
     def _note_handover(self, t: TargetView, inp: FsmInput, track: list[tuple[float, float, float, float]]) -> None:
-        """Remember where the target is while closing in (`_handover_arrival`): a reading within
-        arrival_handover_max_m that passes rules 1-4 on a sighting memory verified (or re-identified
-        on this frame). Only "visible" readings are looked at, so a lost target keeps the last one."""
+        """Remember where the target is while closing in (`_handover_arrival`): the latest of
+        arrival_confirm_frames readings in a row within arrival_handover_max_m that pass rules 1-4
+        on a sighting memory verified (or re-identified on that frame). One close reading and then
+        nothing is a flicker, not a target lost close up (a false positive at 0.9 m, one frame, then
+        gone, was "arrived at" 23 m short before the streak was asked for). Only "visible" readings
+        are looked at, so a lost target keeps the last point; a failing one ends the streak only."""
         p, h = self.p, inp.heading
-        if p.arrival_handover_max_m <= 0 or t.depth is None:
+        if p.arrival_handover_max_m <= 0:
             return
         verified = h is not None and h.track_start is not None and not h.track_provisional
-        if not (verified or inp.reid is True):
-            return
         check = self._arrival_check(t, h, track, inp.pose, within=p.arrival_handover_max_m)
-        if check.candidate and check.failure is None:
+        if not (verified or inp.reid is True) or not check.candidate or check.failure is not None \
+                or t.depth is None:
+            self._handover_streak = 0
+            return
+        self._handover_streak += 1
+        if self._handover_streak >= p.arrival_confirm_frames:
             self._handover = _Handover(candidate_point((inp.pose.x, inp.pose.y), t.bearing, t.depth), inp.now,
                                        self._odometer, t.depth, check.notes)
 
