@@ -112,6 +112,11 @@ class HeadingView:
     # Committed keyframes' sighting rays (x, y, bearing_world): the parallax-free form of the reference.
     rays: tuple[tuple[float, float, float], ...] = ()
 
+    @property
+    def verified(self) -> bool:
+        """Memory holds the current sighting as the target (the episode's first, or re-identified)."""
+        return self.track_start is not None and not self.track_provisional
+
 
 @dataclass(frozen=True)
 class FsmInput:
@@ -276,7 +281,7 @@ class BehaviourFSM:
             return ReidQuery(reference_before=max(float(ref), 0.0), settle=True, purpose="reacquire")
         if self.state not in ("PURSUE", "MAINTAIN") or not self.p.reid_on_arrival:
             return None
-        if heading is not None and ts is not None and not heading.track_provisional:
+        if heading is not None and heading.verified:
             # Memory already holds this sighting as the target (the episode's first, or verified by
             # re-ID): asking again would only compare it with older, farther views of itself.
             return None
@@ -367,7 +372,7 @@ class BehaviourFSM:
         p, h = self.p, inp.heading
         if p.arrival_handover_max_m <= 0:
             return
-        verified = h is not None and h.track_start is not None and not h.track_provisional
+        verified = h is not None and h.verified
         check = self._arrival_check(t, h, track, inp.pose, within=p.arrival_handover_max_m)
         if not (verified or inp.reid is True) or not check.candidate or check.failure is not None \
                 or t.depth is None:
@@ -386,7 +391,7 @@ class BehaviourFSM:
         arrival_handover_window_s of the reading, and without having driven more than its depth +
         success_radius_m since (a robot that wandered off is not closing in)."""
         p, hv = self.p, self._handover
-        if hv is None or self.state in TERMINAL:
+        if hv is None:
             return False
         driven = self._odometer - hv.odometer
         if inp.now - hv.t > p.arrival_handover_window_s or driven > hv.depth + p.success_radius_m:
@@ -418,20 +423,19 @@ class BehaviourFSM:
         if agreement is None:
             ray_note = "no sighting ray far enough (ray test skipped)"
         else:
-            count = f"({agreement.rays} ray{'s' * (agreement.rays != 1)}, {agreement.behind} behind)"
-            ray_note = (f"within the sighting rays' cone {count}" if agreement.excess_m <= 0 else
-                        f"{agreement.excess_m:.1f} m beside the sighting rays {count}")
+            count = f"{agreement.rays} ray{'s' * (agreement.rays != 1)}, {agreement.behind} behind"
+            ray_note = (f"within the sighting rays' cone ({count})" if agreement.excess_m <= 0 else
+                        f"{agreement.excess_m:.1f} m beside the sighting rays ({count})")
         notes.append(ray_note)
         if p.arrival_bearing_test == "rays":
             if agreement is not None and agreement.excess_m > p.arrival_ray_extent_m:
                 return ("bearing", f"arrival rejected (bearing): the reading at {depth:.1f} m lies "
                         f"{agreement.excess_m:.1f} m beside the rays memory saw the target along "
-                        f"(> {p.arrival_ray_extent_m:.1f} m; {agreement.rays} ray{'s' * (agreement.rays != 1)}, "
-                        f"{agreement.behind} behind): "
-                        "not the target seen before; following the fused heading")
+                        f"(> {p.arrival_ray_extent_m:.1f} m; {count}): not the target seen before; "
+                        "following the fused heading")
             return None
         ref = heading.reference_bearing if heading is not None else None
-        verified = heading is not None and heading.track_start is not None and not heading.track_provisional
+        verified = heading is not None and heading.verified
         if ref is None:
             notes.append("no reference bearing (bearing test skipped)")
         elif verified and p.arrival_bearing_test_unverified_only:
@@ -505,7 +509,7 @@ class BehaviourFSM:
         straight back), end the depth track, and go back to following memory's heading."""
         kind, reason = failure
         d = depth if depth is not None else 0.0
-        self._rejected.append(_Rejected((pose.x + d * math.cos(t.bearing), pose.y + d * math.sin(t.bearing)), now))
+        self._rejected.append(_Rejected(candidate_point((pose.x, pose.y), t.bearing, d), now))
         self.rejections[kind] = self.rejections.get(kind, 0) + 1
         self._depth_track = []
         self._go("MAINTAIN", reason, now, rejected_by=kind)
