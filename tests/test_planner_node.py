@@ -510,3 +510,26 @@ def test_wall_clock_camera_loss_stops_within_its_timeout_and_drives_again(graph)
     assert node.stats["camera_lost_stops"] > 0
     moving.clear()
     assert wait_for(drives, 10.0, interval=0.05)  # frames are back: it drives again
+
+
+@pytest.mark.parametrize("react", [True, False])
+def test_wall_clock_new_heading_is_answered_without_waiting_for_the_tick(graph, react):
+    """Issue 17: the planner hop was the wait for the next control tick (p99 135 ms at 10 Hz). With
+    cycle_on_heading a new heading starts a cycle at once; without it, at a 0.2 Hz control rate, the
+    answer waits for the tick 5 s after the previous cycle."""
+    node = PlannerNode(config(control_rate_hz=0.2, cycle_on_heading=react))
+    graph.start(node, robot="test", clock_kind="wall")
+    d = Driver(graph)
+    assert wait_for(d.connected)
+    d.info()
+    time.sleep(0.2)
+    d.frame(1, time.time())
+    d.wait_cmd(1, timeout=15.0)  # the first cycle (or the tick after the first heading)
+    cycles = node.stats["cycles"]
+    d.cmds.drain()
+    sent = time.monotonic()
+    d.frame(2, time.time())
+    answered = wait_for(lambda: any(c.seq == 2 for c in d.cmds.drain()), 2.0, interval=0.01)
+    assert answered is react, f"answer within 2 s: {answered} (cycle_on_heading={react})"
+    if react:
+        assert time.monotonic() - sent < 2.0 and node.stats["cycles"] == cycles + 1

@@ -211,6 +211,9 @@ class NodeParams(_Strict):
     """The Zenoh node: rates, lockstep and freshness."""
 
     control_rate_hz: float = Field(10.0, gt=0.0, le=200.0)
+    # Wall clock: a new heading starts a cycle at once (the tick restarts from it) instead of
+    # waiting up to a control period; lockstep answers every frame anyway.
+    cycle_on_heading: bool = True
     grid_rate_hz: float = Field(1.0, gt=0.0, le=50.0)
     state_rate_hz: float = Field(2.0, gt=0.0, le=50.0)
     grid_publish_window_m: float = Field(60.0, ge=2.0, le=400.0)

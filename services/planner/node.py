@@ -14,7 +14,10 @@ Two timing modes, the same core:
   republishes while it waits) gets the same command again; an older seq means a restarted driver.
   The cycle's time is the frame's stamp (simulated), so an episode depends on its seed, not on this
   machine's speed.
-- wall clock: it runs at control_rate_hz on the newest inputs; the command carries the seq of the
+- wall clock: it runs at control_rate_hz on the newest inputs, and (cycle_on_heading, the default)
+  at once when a new heading arrives, the periodic tick restarting from there: a frame's answer
+  does not wait up to a control period for the next tick, and with headings at the control rate
+  the cycles stay at that rate (they lock onto the headings). The command carries the seq of the
   newest depth frame. A stale odom (older than odom_timeout_s) gives a zero command, and so does a
   camera loss: depth frames came, and none has for camera_lost_stop_s (wall s; an unplugged or
   stalled camera would otherwise leave the robot driving on a frozen map until the perception
@@ -92,6 +95,7 @@ class PlannerNode(Node):
         self._answered = -1
         self._outage = outage.OutageState()  # the perception outage policy's memory (outage.py)
         self._last_cycle = -math.inf
+        self._cycled_heading_seq: int | None = None  # the heading the last wall-clock cycle used
         self._last_grid = -math.inf
         self._last_state = -math.inf
         self._last_state_key: tuple | None = None
@@ -241,7 +245,11 @@ class PlannerNode(Node):
 
     def _step_wall(self) -> None:
         mono = time.monotonic()
-        if mono - self._last_cycle < self.period_s * 0.95:
+        with self._lock:
+            newest = self._latest["heading"]
+        new_heading = (self.cfg.node.cycle_on_heading and newest is not None
+                       and newest.seq != self._cycled_heading_seq)
+        if not new_heading and mono - self._last_cycle < self.period_s * 0.95:
             return
         self._last_cycle = mono
         now = self.ctx.clock.now()
@@ -251,6 +259,7 @@ class PlannerNode(Node):
             odom = self._latest["odom"]
             odom_for_depth = self._bufs["odom"][depth.seq] if new_depth and depth.seq in self._bufs["odom"] else odom
             target, heading = self._latest["target"], self._latest["heading"]
+            self._cycled_heading_seq = heading.seq if heading is not None else None
             # The depth frame the target's tiles were cut from, while it is buffered; else the newest.
             view = self._bufs["depth"].get(target.seq, depth) if target is not None else depth
         fresh = odom is not None and now - odom.stamp <= self.cfg.node.odom_timeout_s
