@@ -266,7 +266,8 @@ def test_reference_bearing_and_target_estimate_come_from_committed_keyframes_als
     x = 0.1 * seq
     truth = float(np.linalg.norm(TARGET - np.array([x, 0.0])))
     assert np.linalg.norm(np.array(hid.target_xy) - TARGET) < 0.5
-    assert hid.target_range_m == pytest.approx(truth, abs=0.5) and 0 < hid.target_range_sigma_m < 20
+    # 5 m of baseline at 19 m: the rays nearly parallel, so the aim term dominates the sigma
+    assert hid.target_range_m == pytest.approx(truth, abs=0.5) and 0 < hid.target_range_sigma_m < 100
     fake = fake_track(core, seq + 1, 1)[0]
     assert fake.source == "live" and fake.bearing_world < 0  # steering at what is seen...
     assert fake.reference_bearing_world == pytest.approx(hid.reference_bearing_world, abs=math.radians(1))

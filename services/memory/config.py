@@ -121,6 +121,9 @@ class TargetEstimateParams(_Strict):
     min_conditioning: float = Field(1e-3, gt=0.0, le=0.5)
     max_range_m: float = Field(500.0, gt=0.0, allow_inf_nan=False)
     max_residual_deg: float = Field(5.0, gt=0.0, le=90.0)
+    # 1-sigma of where on the target a ray aims, beside the point the rays cross at (m):
+    # triangulate.py's s_a^2 A^-1 term. 0 = a point target, bearing noise only.
+    aim_sigma_m: float = Field(3.0, ge=0.0, le=100.0)
 
     @property
     def bearing_sigma_rad(self) -> float:

@@ -29,6 +29,18 @@ through the normal equations gives the (sandwich) covariance of x:
 and the 1-sigma range uncertainty from the robot at position p is sqrt(v^T C v), v = (x - p) / |x - p|.
 C does not change when the weights are scaled, and it grows with r_i^2 and with 1 / (crossing angle)^2,
 which is what makes a far target seen over a short baseline uncertain.
+
+Bearing noise is not the only error: a ray points at the part of the target that scored best, and on
+a building that part slides along the facade as the view changes (issue 12, short-14: a library
+reached, 3.9 m ahead, "triangulated" at 49.9 +- 14.9 m, and the real arrival rejected). That miss is
+metres at the target, whatever the range (1-sigma s_a), and it does not average out over rays (it
+slides one way during an approach), so it enters with each ray's weight w_i, not w_i^2:
+
+    C = A^-1 ( sum_i w_i^2 r_i^2 sigma_theta^2 P_i ) A^-1  +  s_a^2 A^-1          (aim_sigma_m = s_a)
+
+The second term is small where the rays cross at a wide angle (3 m adds 8 m to the range sigma of
+rays crossing at +-27 deg) and large where they are nearly parallel, which is where a slide moves
+the crossing far along the rays.
 """
 
 from __future__ import annotations
@@ -126,7 +138,7 @@ def estimate(positions: np.ndarray, directions: np.ndarray, weights: np.ndarray,
     s2 = params.bearing_sigma_rad ** 2
     B = ((sol.w ** 2 * r2 * s2)[:, None, None] * sol.P).sum(axis=0)
     A_inv = np.linalg.inv(sol.A)
-    C = A_inv @ B @ A_inv
+    C = A_inv @ B @ A_inv + params.aim_sigma_m ** 2 * A_inv
     return TargetEstimate(sol.x, 0.5 * (C + C.T))
 
 
