@@ -46,11 +46,16 @@ def test_join_times_each_frame_to_the_first_command_after_its_heading():
     assert set(s["hops"]) == set(HOPS)
 
 
-@pytest.mark.timeout(240)
+@pytest.mark.timeout(400)
 def test_tiny_wall_clock_run_reports_hops_that_add_up(tmp_path, capsys):
     assert main(["bench", "latency", "--json", "--frames", "8", "--warmup", "3", "--timeout", "120",
-                 "--out", str(tmp_path)]) == 0
-    r = json.loads(capsys.readouterr().out)["compact"]
+                 "--out", str(tmp_path), "--compare-set", "planner.node.control_rate_hz=20"]) == 0
+    both = json.loads(capsys.readouterr().out)
+    assert set(both) == {"compact", "compact +planner.node.control_rate_hz=20"}
+    other = both["compact +planner.node.control_rate_hz=20"]  # the same stack again, with the override
+    assert other["complete"] and other["planner_control_rate_hz"] == 20.0
+    assert other["overrides"] == ["planner.node.control_rate_hz=20"]
+    r = both["compact"]
     assert r["complete"] and r["frames"] == 8 and r["camera_hz"] == 10.0 and r["goal_p99_ms"] == 120.0
     for stat in (r["total_ms"], *r["hops"].values()):
         assert set(stat) == {"p50", "p99", "max", "mean"}
@@ -69,3 +74,5 @@ def test_bad_arguments_fail_in_one_line(capsys):
     assert "perception.impl" in capsys.readouterr().err
     assert main(["bench", "latency", "--scenario", "moon"]) == 2
     assert "--scenario" in capsys.readouterr().err
+    assert main(["bench", "latency", "--compare-set", "planner.node.no_such_key=1"]) == 2
+    assert "planner.node.no_such_key" in capsys.readouterr().err

@@ -15,6 +15,9 @@ Goal (issue 17): p99 <= one perception period + 20 ms for compact at 10 Hz (1000
 Frames perception skips (latest-only: a frame that arrives while one is being processed replaces
 the waiting one) never get an answer and are counted, not timed.
 
+--compare-set KEY=VALUE runs every encoder a second time with that override added, right after its
+own run (keyed "<encoder> +KEY=VALUE"), so a setting's effect is measured in one run of the benchmark.
+
 --json prints one object keyed by encoder: frames, total_ms and hops.<hop> each as p50/p99/max/mean
 (ms), counts, goal_p99_ms, meets_goal, and the settings.
 """
@@ -53,14 +56,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="config override handed to every service (repeatable), e.g. "
                         "planner.node.control_rate_hz=50")
+    p.add_argument("--compare-set", dest="compare", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="also run every encoder with this override added (repeatable: all of them together), "
+                        "right after its own run, so both figures come from one run of the benchmark; e.g. "
+                        "planner.node.cycle_on_heading=false")
     p.set_defaults(func=run)
 
 
 def _check_args(args: argparse.Namespace) -> None:
     from services.base_driver.sim import SCENARIOS
     from services.perception.encoders import check_impl, check_name
-    from shared.config import ConfigError
+    from shared.config import ConfigError, load_config
 
+    load_config(args.config, list(args.overrides) + list(args.compare))  # a bad key fails here, naming it
     if args.frames < 1:
         raise ConfigError("--frames: must be >= 1")
     if args.warmup < 0:
@@ -84,9 +92,14 @@ def run(args: argparse.Namespace) -> int:
     log = (lambda *a: None) if args.json else print
     out_dir = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="ezreal-latency-"))
     results: dict[str, Any] = {}
+    variants = [("", list(args.overrides))]
+    if args.compare:
+        variants.append((" +" + ",".join(args.compare), list(args.overrides) + list(args.compare)))
     for name in names:
-        log(f"{name}: starting the wall-clock stack (logs in {out_dir}) ...")
-        results[name] = measure(name, args, out_dir / name.replace("/", "_").replace(":", "_"), log)
+        for i, (suffix, overrides) in enumerate(variants):
+            log(f"{name}{suffix}: starting the wall-clock stack (logs in {out_dir}) ...")
+            folder = name.replace("/", "_").replace(":", "_") + (f"-compare{i}" if i else "")
+            results[name + suffix] = measure(name, args, overrides, out_dir / folder, log)
     if args.json:
         print(json.dumps(results))
         return 0
@@ -177,8 +190,9 @@ def _timed(frames: list, warmup: int) -> list:
     return [f for f in frames if f.seq >= first + warmup]
 
 
-def measure(encoder: str, args: argparse.Namespace, log_dir: Path, log: Any) -> dict[str, Any]:
-    """One encoder: start the stack, observe until --frames timed frames joined, stop, summarise."""
+def measure(encoder: str, args: argparse.Namespace, overrides: list[str], log_dir: Path, log: Any) -> dict[str, Any]:
+    """One encoder with these config overrides: start the stack, observe until --frames timed frames
+    joined, stop, summarise."""
     import zenoh
 
     from ezreal.commands.status import collect as collect_health
@@ -191,11 +205,11 @@ def measure(encoder: str, args: argparse.Namespace, log_dir: Path, log: Any) -> 
     from shared.health import HealthCounters
     from shared.testing import free_port, session_config
 
-    spec = EpisodeSpec(seed=args.seed, scenario=args.scenario, config=args.config, overrides=list(args.overrides))
+    spec = EpisodeSpec(seed=args.seed, scenario=args.scenario, config=args.config, overrides=list(overrides))
     _, kind, prompt = resolve_target(spec)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     common = ["--robot", ROBOT, "--profile", "sim", "--connect", endpoint, "--clock", "wall"]
-    cfg_args = (["--config", args.config] if args.config else []) + [a for o in args.overrides for a in ("--set", o)]
+    cfg_args = (["--config", args.config] if args.config else []) + [a for o in overrides for a in ("--set", o)]
     impl = ["--impl", args.impl] if args.impl else []
     timeout = args.timeout or 60.0 + 3.0 * (args.frames + args.warmup) / args.camera_hz
     obs = _Observer()
@@ -247,15 +261,16 @@ def measure(encoder: str, args: argparse.Namespace, log_dir: Path, log: Any) -> 
     goal_ms = 1000.0 / args.camera_hz + 20.0
     res.update(encoder=encoder, impl=args.impl or "config", camera_hz=args.camera_hz, warmup=args.warmup,
                counts=counts, goal_p99_ms=goal_ms, meets_goal=bool(res["frames"]) and res["total_ms"]["p99"] <= goal_ms,
-               complete=len(timed) >= args.frames, overrides=list(args.overrides),
-               planner_control_rate_hz=_control_rate(args), perception_health=_short(health.get("perception")))
+               complete=len(timed) >= args.frames, overrides=list(overrides),
+               planner_control_rate_hz=_control_rate(args.config, overrides),
+               perception_health=_short(health.get("perception")))
     return res
 
 
-def _control_rate(args: argparse.Namespace) -> float:
+def _control_rate(config: str | None, overrides: list[str]) -> float:
     from shared.config import load_config
 
-    cfg = load_config(args.config, args.overrides)
+    cfg = load_config(config, overrides)
     return float(cfg.get("planner", {}).get("node", {}).get("control_rate_hz", 0.0))
 
 
