@@ -39,6 +39,21 @@ def test_far_share_and_distractor_frames_leave_the_rest_of_the_plan_alone():
             assert a == b
 
 
+def test_near_share_redraws_some_frames_into_the_last_metres_of_each_kind():
+    """The statue 4 m away fills three quarters of the view; an encoder trained from 10 m on called
+    it occluded there (issue 12: statues lost close up). near_share draws such frames."""
+    closest = min_distances(KINDS)
+    shipped = frame_plan(DataParams(n_frames=200), False, KINDS, HFOV, closest)
+    near = frame_plan(DataParams(n_frames=200, near_share=0.3), False, KINDS, HFOV, closest)
+    changed = [i for i, (a, b) in enumerate(zip(shipped, near, strict=True)) if a != b]
+    assert 0.15 * 200 < len(changed) < 0.3 * 200  # 30 % drawn; the library (closest 16.6 m > 10 m) never
+    assert all(closest[near[i]["kind"]] <= near[i]["distance"] <= 10.0 for i in changed)
+    assert {near[i]["kind"] for i in changed} == set(KINDS) - {"library"}
+    assert all({k: v for k, v in a.items() if k != "distance"} == {k: v for k, v in b.items() if k != "distance"}
+               for a, b in zip(shipped, near, strict=True))
+    assert frame_plan(DataParams(n_frames=200, near_share=0.0), False, KINDS, HFOV, closest) == shipped
+
+
 @pytest.mark.timeout(120)
 def test_a_distractor_view_looks_at_a_distractor_from_the_asked_distance():
     from ezreal.training.renderer import distractor_view

@@ -54,6 +54,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "(gates, close-up walls) instead of an open snapshot; 0 = off, as the shipped weights")
     t.add_argument("--far-share", type=float, default=0.0,
                    help="share of frames whose distance is redrawn uniformly in 100-150 m (default %(default)s)")
+    t.add_argument("--near-share", type=float, default=0.0,
+                   help="share of frames whose distance is redrawn uniformly between the kind's closest snapshot "
+                        "distance and 10 m: the end of an approach (default %(default)s)")
     t.add_argument("--distractor-every", type=int, default=0, metavar="N",
                    help="every N-th frame looks at a target-coloured distractor from 4-40 m (hard negative); "
                         "0 = off (default)")
@@ -129,8 +132,13 @@ def _train(args: argparse.Namespace) -> int:
         print("ezreal perception train: need --far-share in [0, 1], --target-boost >= 1, --exposure-aug >= 0",
               file=sys.stderr)
         return 2
+    if not 0.0 <= args.near_share <= 1.0 or args.near_share + args.far_share > 1.0:
+        print("ezreal perception train: need --near-share in [0, 1] and --near-share + --far-share <= 1",
+              file=sys.stderr)
+        return 2
     dp = DataParams(n_frames=args.frames, n_holdout=args.holdout, seed=args.seed, scenario_every=args.scenario_every,
-                    far_share=args.far_share, distractor_every=args.distractor_every, target_boost=args.target_boost)
+                    far_share=args.far_share, near_share=args.near_share, distractor_every=args.distractor_every,
+                    target_boost=args.target_boost)
     tp = TrainParams(epochs=args.epochs, input_size=args.input_size, seed=args.seed, threads=args.threads,
                      pool=args.pool, exposure_aug=args.exposure_aug)
     t0 = time.time()
@@ -148,16 +156,17 @@ def _train_clip(args: argparse.Namespace) -> int:
     from ezreal.training.renderer import DataParams
 
     if args.scenario_every < 0 or args.distractor_every < 0 or not 0.0 <= args.far_share <= 1.0 \
-            or args.target_boost < 1.0:
+            or args.target_boost < 1.0 or not 0.0 <= args.near_share <= 1.0 - args.far_share:
         print("ezreal perception train: need --scenario-every, --distractor-every >= 0, --far-share in [0, 1], "
-              "--target-boost >= 1", file=sys.stderr)
+              "--near-share in [0, 1 - far-share], --target-boost >= 1", file=sys.stderr)
         return 2
     if args.pool != "avg" or args.exposure_aug != 0.0 or args.input_size != 32:
         print("ezreal perception train: --pool, --exposure-aug and --input-size are for --arch compact",
               file=sys.stderr)
         return 2
     dp = DataParams(n_frames=args.frames, n_holdout=args.holdout, seed=args.seed, scenario_every=args.scenario_every,
-                    far_share=args.far_share, distractor_every=args.distractor_every, target_boost=args.target_boost)
+                    far_share=args.far_share, near_share=args.near_share, distractor_every=args.distractor_every,
+                    target_boost=args.target_boost)
     tp = ClipTrainParams(epochs=args.epochs or 8, seed=args.seed, threads=args.threads)
     t0 = time.time()
     report = run(Path(args.out), dp, tp, Path(args.cache) if args.cache else None)

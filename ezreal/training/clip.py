@@ -230,7 +230,7 @@ def evaluate(folder: Path, dp: DataParams, kinds: list[str], hfov: float, dense_
                 st["rows"].append({"distance": item["distance"], "kind": item["kind"],
                                    "err_deg": abs(math.degrees(res.bearing_camera) - math.degrees(tb))})
     tile_deg = hfov / dp.levels[-1][1]
-    bins = [(10, 20), (20, 40), (40, 70), (70, 110), (110, 151)]
+    bins = [(0, 10), (10, 20), (20, 40), (40, 70), (70, 110), (110, 151)]
     out: dict[str, Any] = {"heldout_frames": dp.n_holdout, "coarse_tile_deg": tile_deg, "paths": {}}
     for name, st in stats.items():
         by_d = {}
@@ -286,6 +286,7 @@ def train_command(dp: DataParams, tp: ClipTrainParams) -> str:
     that differ from the defaults included)."""
     d0 = DataParams()
     opts = [("--scenario-every", dp.scenario_every, d0.scenario_every), ("--far-share", dp.far_share, d0.far_share),
+            ("--near-share", dp.near_share, d0.near_share),
             ("--distractor-every", dp.distractor_every, d0.distractor_every),
             ("--target-boost", dp.target_boost, d0.target_boost)]
     extra = "".join(f" {flag} {v:g}" if isinstance(v, float) else f" {flag} {v}" for flag, v, dv in opts if v != dv)

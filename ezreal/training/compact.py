@@ -353,6 +353,7 @@ def train_command(dp: DataParams, tp: TrainParams) -> str:
     d0, t0 = DataParams(), TrainParams()
     opts = [("--scenario-every", dp.scenario_every, d0.scenario_every),
             ("--far-share", dp.far_share, d0.far_share),
+            ("--near-share", dp.near_share, d0.near_share),
             ("--distractor-every", dp.distractor_every, d0.distractor_every),
             ("--target-boost", dp.target_boost, d0.target_boost), ("--input-size", tp.input_size, t0.input_size),
             ("--pool", tp.pool, t0.pool), ("--exposure-aug", tp.exposure_aug, t0.exposure_aug)]
@@ -396,7 +397,7 @@ def evaluate(weights: Path, dp: DataParams, kinds: list[str], hfov: float, log: 
         err = abs(math.degrees(res.bearing_camera) - math.degrees(tb))
         rows.append({"distance": item["distance"], "kind": item["kind"], "err_deg": err,
                      "visible_px": int(fr["truth"].get("target_visible_px", 0))})
-    bins = [(10, 20), (20, 40), (40, 70), (70, 110), (110, 151)]
+    bins = [(0, 10), (10, 20), (20, 40), (40, 70), (70, 110), (110, 151)]
     by_d = {}
     for lo, hi in bins:
         e = [r["err_deg"] for r in rows if lo <= r["distance"] < hi]

@@ -71,6 +71,11 @@ class DataParams:
     # log-uniform draw only): far targets are the ones the shipped encoder misses.
     far_share: float = 0.0
     far_min: float = 100.0
+    # Share of frames whose distance is redrawn uniformly in [the kind's closest snapshot distance,
+    # near_max] (0: off, the shipped weights): the last metres of an approach, where a statue fills
+    # three quarters of the view and an encoder trained from 10 m on no longer recognises it.
+    near_share: float = 0.0
+    near_max: float = 10.0
     # Every N-th frame (0: off) looks at a target-coloured distractor from 4-40 m instead: the close
     # red ball / striped pole / kiosk a navigating robot passes and the prompt must not fire on.
     distractor_every: int = 0
@@ -97,14 +102,19 @@ def frame_plan(p: DataParams, holdout: bool, kinds: list[str], hfov_deg: float,
     rng = random.Random(f"ezreal-compact-data/{base}/{holdout}")
     half = hfov_deg / 2.0 - p.bearing_margin_deg
     plan = []
-    # A separate stream for the far redraws, so far_share = 0 leaves the shipped plan untouched.
+    # Separate streams for the far and near redraws, so far_share = near_share = 0 leaves the
+    # shipped plan untouched.
     frng = random.Random(f"ezreal-compact-far/{base}/{holdout}")
+    nrng = random.Random(f"ezreal-compact-near/{base}/{holdout}")
     for i in range(n):
         kind = kinds[i % len(kinds)]
         d = math.exp(rng.uniform(math.log(p.d_min), math.log(p.d_max)))
         if p.far_share > 0 and frng.random() < p.far_share:
             d = frng.uniform(p.far_min, p.d_max)
-        d = max(d, (min_distance or {}).get(kind, 0.0))
+        closest = (min_distance or {}).get(kind, 0.0)
+        if p.near_share > 0 and nrng.random() < p.near_share and closest < p.near_max:
+            d = nrng.uniform(closest, p.near_max)
+        d = max(d, closest)
         negative = p.negative_every > 0 and i % p.negative_every == p.negative_every - 1
         b = rng.uniform(70.0, 180.0) * rng.choice((-1, 1)) if negative else rng.uniform(-half, half)
         plan.append({"seed": base + i, "kind": kind, "distance": round(d, 2), "bearing": round(b, 2),
