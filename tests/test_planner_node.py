@@ -515,21 +515,43 @@ def test_wall_clock_camera_loss_stops_within_its_timeout_and_drives_again(graph)
 @pytest.mark.parametrize("react", [True, False])
 def test_wall_clock_new_heading_is_answered_without_waiting_for_the_tick(graph, react):
     """Issue 17: the planner hop was the wait for the next control tick (p99 135 ms at 10 Hz). With
-    cycle_on_heading a new heading starts a cycle at once; without it, at a 0.2 Hz control rate, the
-    answer waits for the tick 5 s after the previous cycle."""
-    node = PlannerNode(config(control_rate_hz=0.2, cycle_on_heading=react))
+    cycle_on_heading a new heading starts a cycle at once (half a period after the last one, the
+    cap); without it, at a 0.1 Hz control rate, the answer waits for the tick 10 s after the
+    previous cycle."""
+    node = PlannerNode(config(control_rate_hz=0.1, cycle_on_heading=react))
     graph.start(node, robot="test", clock_kind="wall")
     d = Driver(graph)
     assert wait_for(d.connected)
     d.info()
     time.sleep(0.2)
     d.frame(1, time.time())
-    d.wait_cmd(1, timeout=15.0)  # the first cycle (or the tick after the first heading)
+    d.wait_cmd(1, timeout=25.0)  # the first cycle (or the tick after the first heading)
     cycles = node.stats["cycles"]
     d.cmds.drain()
+    time.sleep(5.2)  # past the cap: a heading within half a period of the last cycle waits for the tick
     sent = time.monotonic()
     d.frame(2, time.time())
     answered = wait_for(lambda: any(c.seq == 2 for c in d.cmds.drain()), 2.0, interval=0.01)
     assert answered is react, f"answer within 2 s: {answered} (cycle_on_heading={react})"
     if react:
         assert time.monotonic() - sent < 2.0 and node.stats["cycles"] == cycles + 1
+
+
+def test_wall_clock_headings_faster_than_the_control_rate_cycle_at_most_twice_per_period(graph):
+    """The cap: headings at 20x the control rate (a 30 Hz camera, a 1.5 Hz planner) give at most
+    two cycles per control period, not one per heading."""
+    node = PlannerNode(config(control_rate_hz=1.5))
+    graph.start(node, robot="test", clock_kind="wall")
+    d = Driver(graph)
+    assert wait_for(d.connected)
+    d.info()
+    time.sleep(0.2)
+    d.frame(0, time.time())
+    d.wait_cmd(0, timeout=15.0)
+    before, t0 = node.stats["cycles"], time.monotonic()
+    for k in range(1, 61):  # 60 headings over ~2 s
+        d.frame(k, time.time())
+        time.sleep(1 / 30)
+    elapsed = time.monotonic() - t0
+    cycles = node.stats["cycles"] - before
+    assert 2 <= cycles <= 2 * 1.5 * elapsed + 2, (cycles, elapsed)

@@ -15,13 +15,14 @@ Two timing modes, the same core:
   The cycle's time is the frame's stamp (simulated), so an episode depends on its seed, not on this
   machine's speed.
 - wall clock: it runs at control_rate_hz on the newest inputs, and (cycle_on_heading, the default)
-  at once when a new heading arrives, the periodic tick restarting from there: a frame's answer
-  does not wait up to a control period for the next tick, and with headings at the control rate
-  the cycles stay at that rate (they lock onto the headings). The command carries the seq of the
-  newest depth frame. A stale odom (older than odom_timeout_s) gives a zero command, and so does a
-  camera loss: depth frames came, and none has for camera_lost_stop_s (wall s; an unplugged or
-  stalled camera would otherwise leave the robot driving on a frozen map until the perception
-  outage policy holds it, 2.4 s measured).
+  at once when a new heading arrives (unless a cycle ran less than half a period ago: at most twice
+  the control rate), the periodic tick restarting from there: a frame's answer does not wait up to
+  a control period for the next tick, and with headings at the control rate the cycles stay at that
+  rate (they lock onto the headings). The command carries the seq of the newest depth frame. A
+  stale odom (older than odom_timeout_s) gives a zero command, and so does a camera loss: depth
+  frames came, and none has for camera_lost_stop_s (wall s; an unplugged or stalled camera would
+  otherwise leave the robot driving on a frozen map until the perception outage policy holds it,
+  2.4 s measured).
 Per-seq buffers hold at most `seq_buffer` frames; older ones are dropped.
 
 Arrival depth: the planner reads the target's depth itself, in its own depth frame (frame k in
@@ -247,9 +248,12 @@ class PlannerNode(Node):
         mono = time.monotonic()
         with self._lock:
             newest = self._latest["heading"]
+        since = mono - self._last_cycle
+        # A new heading is answered at once, but at most twice per control period: a 30 Hz camera
+        # must not make the planner cycle at 30 Hz.
         new_heading = (self.cfg.node.cycle_on_heading and newest is not None
-                       and newest.seq != self._cycled_heading_seq)
-        if not new_heading and mono - self._last_cycle < self.period_s * 0.95:
+                       and newest.seq != self._cycled_heading_seq and since >= self.period_s / 2)
+        if not new_heading and since < self.period_s * 0.95:
             return
         self._last_cycle = mono
         now = self.ctx.clock.now()
