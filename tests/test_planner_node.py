@@ -91,6 +91,17 @@ class Driver:
         return got
 
 
+def wall_clock_planner(graph, **node) -> tuple[PlannerNode, Driver]:
+    """A planner on the wall clock with these node settings, and its connected driver (camera info sent)."""
+    planner = PlannerNode(config(**node))
+    graph.start(planner, robot="test", clock_kind="wall")
+    d = Driver(graph)
+    assert wait_for(d.connected)
+    d.info()
+    time.sleep(0.2)
+    return planner, d
+
+
 def test_lockstep_one_command_per_frame(graph):
     node = PlannerNode(config())
     graph.start(node, robot="test", clock_kind="sim")
@@ -188,12 +199,7 @@ def test_lockstep_stale_odom_gives_zero(graph):
 
 
 def test_wall_clock_stale_odom_zero_then_drives(graph):
-    node = PlannerNode(config(control_rate_hz=20.0))
-    graph.start(node, robot="test", clock_kind="wall")
-    d = Driver(graph)
-    assert wait_for(d.connected)
-    d.info()
-    time.sleep(0.2)
+    node, d = wall_clock_planner(graph, control_rate_hz=20.0)
     now = time.time()
     d.frame(1, now, odom_stamp=now - 10.0)
     assert wait_for(lambda: node.stats["stale_odom_stops"] > 0)
@@ -476,12 +482,7 @@ def test_wall_clock_camera_loss_stops_within_its_timeout_and_drives_again(graph)
     """The camera unplugged (issue 14): odometry still fresh, no depth frame any more. Before, the
     planner kept driving on its last frame until the perception outage policy held it (2.4 s to a
     zero command, measured end to end); now no depth frame for camera_lost_stop_s is a zero command."""
-    node = PlannerNode(config(control_rate_hz=50.0, camera_lost_stop_s=0.25))
-    graph.start(node, robot="test", clock_kind="wall")
-    d = Driver(graph)
-    assert wait_for(d.connected)
-    d.info()
-    time.sleep(0.2)
+    node, d = wall_clock_planner(graph, control_rate_hz=50.0, camera_lost_stop_s=0.25)
     moving: list[m.Twist] = []
     k = [1]
 
@@ -518,12 +519,7 @@ def test_wall_clock_new_heading_is_answered_without_waiting_for_the_tick(graph, 
     cycle_on_heading a new heading starts a cycle at once (half a period after the last one, the
     cap); without it, at a 0.1 Hz control rate, the answer waits for the tick 10 s after the
     previous cycle."""
-    node = PlannerNode(config(control_rate_hz=0.1, cycle_on_heading=react))
-    graph.start(node, robot="test", clock_kind="wall")
-    d = Driver(graph)
-    assert wait_for(d.connected)
-    d.info()
-    time.sleep(0.2)
+    node, d = wall_clock_planner(graph, control_rate_hz=0.1, cycle_on_heading=react)
     d.frame(1, time.time())
     d.wait_cmd(1, timeout=25.0)  # the first cycle (or the tick after the first heading)
     cycles = node.stats["cycles"]
@@ -540,12 +536,7 @@ def test_wall_clock_new_heading_is_answered_without_waiting_for_the_tick(graph, 
 def test_wall_clock_headings_faster_than_the_control_rate_cycle_at_most_twice_per_period(graph):
     """The cap: headings at 20x the control rate (a 30 Hz camera, a 1.5 Hz planner) give at most
     two cycles per control period, not one per heading."""
-    node = PlannerNode(config(control_rate_hz=1.5))
-    graph.start(node, robot="test", clock_kind="wall")
-    d = Driver(graph)
-    assert wait_for(d.connected)
-    d.info()
-    time.sleep(0.2)
+    node, d = wall_clock_planner(graph, control_rate_hz=1.5)
     d.frame(0, time.time())
     d.wait_cmd(0, timeout=15.0)
     before, t0 = node.stats["cycles"], time.monotonic()
