@@ -525,8 +525,14 @@ def test_wall_clock_new_heading_is_answered_without_waiting_for_the_tick(graph, 
     cycles = node.stats["cycles"]
     d.cmds.drain()
     time.sleep(5.2)  # past the cap: a heading within half a period of the last cycle waits for the tick
+    now = time.time()
+    # depth 2 first, as on the robot (heading k comes after perception and memory handled frame k);
+    # a heading that overtook its depth frame would be answered with frame 1's seq
+    d.frame(2, now, perception=False)
+    assert wait_for(lambda: node._latest["depth"] is not None and node._latest["depth"].seq == 2)
     sent = time.monotonic()
-    d.frame(2, time.time())
+    d.pubs["perception/target"].put(target(2, now))
+    d.pubs["memory/heading"].put(m.Heading(seq=2, stamp=now, source="live", bearing_world=0.0))
     answered = wait_for(lambda: any(c.seq == 2 for c in d.cmds.drain()), 2.0, interval=0.01)
     assert answered is react, f"answer within 2 s: {answered} (cycle_on_heading={react})"
     if react:
