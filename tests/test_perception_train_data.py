@@ -105,3 +105,13 @@ def test_a_negative_scenario_share_fails_before_rendering(tmp_path, capsys):
 
     assert main(["perception", "train", "--scenario-every", "-1", "--out", str(tmp_path)]) == 2
     assert "--scenario-every" in capsys.readouterr().err and not any(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("arch", ["compact", "clip-vit"])
+@pytest.mark.parametrize("bad", [["--near-share", "1.5"], ["--far-share", "0.7", "--near-share", "0.4"],
+                                 ["--far-share", "-0.1"], ["--target-boost", "0.5"]])
+def test_bad_frame_options_fail_before_rendering_for_both_architectures(tmp_path, capsys, arch, bad):
+    from ezreal.cli import main
+
+    assert main(["perception", "train", "--arch", arch, *bad, "--out", str(tmp_path)]) == 2
+    assert bad[-2] in capsys.readouterr().err and not any(tmp_path.iterdir())

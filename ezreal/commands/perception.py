@@ -20,10 +20,13 @@ import math
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ezreal import progress
 from ezreal.common import add_config_arguments
+
+if TYPE_CHECKING:
+    from ezreal.training.renderer import DataParams
 
 WEIGHTS_DIR = "services/perception/weights"
 # Where results go unless --out says otherwise: never over the shipped weights and reports (a
@@ -116,7 +119,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _train(args: argparse.Namespace) -> int:
     from ezreal.training.compact import TrainParams, run
-    from ezreal.training.renderer import DataParams
 
     if args.epochs is not None and args.epochs < 1:
         print("ezreal perception train: --epochs must be >= 1", file=sys.stderr)
@@ -125,20 +127,12 @@ def _train(args: argparse.Namespace) -> int:
     if args.arch == "clip-vit":
         return _train_clip(args)
     args.epochs = args.epochs or 12
-    if args.scenario_every < 0 or args.distractor_every < 0:
-        print("ezreal perception train: --scenario-every and --distractor-every must be >= 0", file=sys.stderr)
+    if args.exposure_aug < 0:
+        print("ezreal perception train: --exposure-aug must be >= 0", file=sys.stderr)
         return 2
-    if not 0.0 <= args.far_share <= 1.0 or args.target_boost < 1.0 or args.exposure_aug < 0:
-        print("ezreal perception train: need --far-share in [0, 1], --target-boost >= 1, --exposure-aug >= 0",
-              file=sys.stderr)
+    dp = _data_params(args)
+    if dp is None:
         return 2
-    if not 0.0 <= args.near_share <= 1.0 or args.near_share + args.far_share > 1.0:
-        print("ezreal perception train: need --near-share in [0, 1] and --near-share + --far-share <= 1",
-              file=sys.stderr)
-        return 2
-    dp = DataParams(n_frames=args.frames, n_holdout=args.holdout, seed=args.seed, scenario_every=args.scenario_every,
-                    far_share=args.far_share, near_share=args.near_share, distractor_every=args.distractor_every,
-                    target_boost=args.target_boost)
     tp = TrainParams(epochs=args.epochs, input_size=args.input_size, seed=args.seed, threads=args.threads,
                      pool=args.pool, exposure_aug=args.exposure_aug)
     t0 = time.time()
@@ -149,24 +143,32 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
-def _train_clip(args: argparse.Namespace) -> int:
-    """--arch clip-vit: the compact trainer's data options that change its frames apply as well;
-    the CNN-only ones (--pool, --exposure-aug, --input-size) do not."""
-    from ezreal.training.clip import ClipTrainParams, run
+def _data_params(args: argparse.Namespace) -> DataParams | None:
+    """The frame options both architectures share, checked (None after a one-line error on stderr)."""
     from ezreal.training.renderer import DataParams
 
     if args.scenario_every < 0 or args.distractor_every < 0 or not 0.0 <= args.far_share <= 1.0 \
             or args.target_boost < 1.0 or not 0.0 <= args.near_share <= 1.0 - args.far_share:
         print("ezreal perception train: need --scenario-every, --distractor-every >= 0, --far-share in [0, 1], "
               "--near-share in [0, 1 - far-share], --target-boost >= 1", file=sys.stderr)
-        return 2
+        return None
+    return DataParams(n_frames=args.frames, n_holdout=args.holdout, seed=args.seed,
+                      scenario_every=args.scenario_every, far_share=args.far_share, near_share=args.near_share,
+                      distractor_every=args.distractor_every, target_boost=args.target_boost)
+
+
+def _train_clip(args: argparse.Namespace) -> int:
+    """--arch clip-vit: the compact trainer's data options that change its frames apply as well;
+    the CNN-only ones (--pool, --exposure-aug, --input-size) do not."""
+    from ezreal.training.clip import ClipTrainParams, run
+
     if args.pool != "avg" or args.exposure_aug != 0.0 or args.input_size != 32:
         print("ezreal perception train: --pool, --exposure-aug and --input-size are for --arch compact",
               file=sys.stderr)
         return 2
-    dp = DataParams(n_frames=args.frames, n_holdout=args.holdout, seed=args.seed, scenario_every=args.scenario_every,
-                    far_share=args.far_share, near_share=args.near_share, distractor_every=args.distractor_every,
-                    target_boost=args.target_boost)
+    dp = _data_params(args)
+    if dp is None:
+        return 2
     tp = ClipTrainParams(epochs=args.epochs or 8, seed=args.seed, threads=args.threads)
     t0 = time.time()
     report = run(Path(args.out), dp, tp, Path(args.cache) if args.cache else None)
