@@ -232,11 +232,18 @@ def test_a_target_lost_close_up_is_arrived_at_where_the_last_close_reading_put_i
 
 
 def test_the_handover_needs_a_verified_sighting_and_the_robot_closing_in_soon():
-    assert _close_in_then_lose(FsmParams()).state != "ARRIVED"  # off by default (docs/planner.md)
+    assert _close_in_then_lose(FsmParams(arrival_handover_max_m=0.0)).state != "ARRIVED"  # 0: off
     assert _close_in_then_lose(HANDOVER, provisional=True).state != "ARRIVED"  # unverified: re-ID must speak
     assert _close_in_then_lose(HANDOVER, wait_s=20.0).state != "ARRIVED"  # too late
     assert _close_in_then_lose(HANDOVER, drive_to=18.2).state == "ARRIVED"  # 3.8 m from it
     assert _close_in_then_lose(HANDOVER, drive_to=17.8).state != "ARRIVED"  # still 4.2 m from it
+
+
+def test_the_handover_is_on_by_default():
+    """Fails on the code before: off by default, the statue the robot had tracked in to 5 m and
+    then lost was passed by (10 of 13 statue episodes reached with it, 5 without: docs/results.md)."""
+    f = _close_in_then_lose(FsmParams())
+    assert f.state == "ARRIVED" and "target lost from view" in f.reason, why(f)
 
 
 def test_one_close_reading_then_nothing_is_a_flicker_not_a_handover():
