@@ -539,6 +539,27 @@ def test_wall_clock_new_heading_is_answered_without_waiting_for_the_tick(graph, 
         assert time.monotonic() - sent < 2.0 and node.stats["cycles"] == cycles + 1
 
 
+def test_wall_clock_heading_just_after_a_tick_is_answered_at_once(graph):
+    """Fails on the code before: the half-period spacing was counted from ANY cycle, so a heading
+    arriving just after a control tick (a frame a little late) waited half a period for its answer.
+    Counted from the last heading-begun cycle, it is answered at once."""
+    node, d = wall_clock_planner(graph, control_rate_hz=0.5)  # ticks ~1.9 s apart, spacing 1 s
+    d.frame(1, time.time())
+    d.wait_cmd(1, timeout=15.0)
+    answered_at = node._last_cycle
+    assert wait_for(lambda: node._last_cycle > answered_at, 5.0, interval=0.005)  # the next tick
+    now = time.time()
+    d.frame(2, now, perception=False)
+    assert wait_for(lambda: node._latest["depth"] is not None and node._latest["depth"].seq == 2)
+    d.cmds.drain()
+    sent = time.monotonic()
+    d.pubs["perception/target"].put(target(2, now))
+    d.pubs["memory/heading"].put(m.Heading(seq=2, stamp=now, source="live", bearing_world=0.0))
+    assert wait_for(lambda: any(c.seq == 2 for c in d.cmds.drain()), 3.0, interval=0.01)
+    waited = time.monotonic() - sent
+    assert waited < 0.6, f"answered {waited:.2f} s after the heading (the spacing is 1 s)"
+
+
 def test_wall_clock_headings_faster_than_the_control_rate_cycle_at_most_twice_per_period(graph):
     """The cap: headings at 20x the control rate (a 30 Hz camera, a 1.5 Hz planner) give at most
     two cycles per control period, not one per heading."""

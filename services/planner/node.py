@@ -15,14 +15,14 @@ Two timing modes, the same core:
   The cycle's time is the frame's stamp (simulated), so an episode depends on its seed, not on this
   machine's speed.
 - wall clock: it runs at control_rate_hz on the newest inputs, and (cycle_on_heading, the default)
-  at once when a new heading arrives (unless a cycle ran less than half a period ago: at most twice
-  the control rate), the periodic tick restarting from there: a frame's answer does not wait up to
-  a control period for the next tick, and with headings at the control rate the cycles stay at that
-  rate (they lock onto the headings). The command carries the seq of the newest depth frame. A
-  stale odom (older than odom_timeout_s) gives a zero command, and so does a camera loss: depth
-  frames came, and none has for camera_lost_stop_s (wall s; an unplugged or stalled camera would
-  otherwise leave the robot driving on a frozen map until the perception outage policy holds it,
-  2.4 s measured).
+  at once when a new heading arrives (unless the last heading-begun cycle was less than half a
+  period ago: at most twice the control rate), the periodic tick restarting from there: a frame's
+  answer does not wait up to a control period for the next tick, and with headings at the control
+  rate the cycles stay at that rate (they lock onto the headings). The command carries the seq of
+  the newest depth frame. A stale odom (older than odom_timeout_s) gives a zero command, and so does
+  a camera loss: depth frames came, and none has for camera_lost_stop_s (wall s; an unplugged or
+  stalled camera would otherwise leave the robot driving on a frozen map until the perception outage
+  policy holds it, 2.4 s measured).
 Per-seq buffers hold at most `seq_buffer` frames; older ones are dropped.
 
 Arrival depth: the planner reads the target's depth itself, in its own depth frame (frame k in
@@ -97,6 +97,7 @@ class PlannerNode(Node):
         self._outage = outage.OutageState()  # the perception outage policy's memory (outage.py)
         self._last_cycle = -math.inf
         self._cycled_heading_seq: int | None = None  # the heading the last wall-clock cycle used
+        self._last_heading_cycle = -math.inf  # monotonic start of the last cycle a new heading began
         self._last_grid = -math.inf
         self._last_state = -math.inf
         self._last_state_key: tuple | None = None
@@ -249,13 +250,19 @@ class PlannerNode(Node):
         with self._lock:
             newest = self._latest["heading"]
         since = mono - self._last_cycle
-        # A new heading is answered at once, but at most twice per control period: a 30 Hz camera
-        # must not make the planner cycle at 30 Hz.
+        # A new heading is answered at once, but heading-begun cycles come at most every half
+        # period: a 30 Hz camera must not make the planner cycle at 30 Hz. The spacing is counted
+        # from the last HEADING cycle, not from the tick: a heading a little late (perception's
+        # jitter) lands just after a tick, and counting from the tick made it wait up to half a
+        # period (the planner hop's p99 of 76 ms at 10 Hz, `ezreal bench latency`).
         new_heading = (self.cfg.node.cycle_on_heading and newest is not None
-                       and newest.seq != self._cycled_heading_seq and since >= self.period_s / 2)
+                       and newest.seq != self._cycled_heading_seq
+                       and mono - self._last_heading_cycle >= self.period_s / 2)
         if not new_heading and since < self.period_s * 0.95:
             return
         self._last_cycle = mono
+        if new_heading:
+            self._last_heading_cycle = mono
         now = self.ctx.clock.now()
         with self._lock:
             depth = self._latest["depth"]
