@@ -254,7 +254,7 @@ class PlannerNode(Node):
         # period: a 30 Hz camera must not make the planner cycle at 30 Hz. The spacing is counted
         # from the last HEADING cycle, not from the tick: a heading a little late (perception's
         # jitter) lands just after a tick, and counting from the tick made it wait up to half a
-        # period (the planner hop's p99 of 76 ms at 10 Hz, `ezreal bench latency`).
+        # period (the planner hop's p99 of 76-82 ms at 10 Hz, `ezreal bench latency`).
         new_heading = (self.cfg.node.cycle_on_heading and newest is not None
                        and newest.seq != self._cycled_heading_seq
                        and mono - self._last_heading_cycle >= self.period_s / 2)
