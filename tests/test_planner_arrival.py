@@ -44,8 +44,10 @@ def test_partial_never_ends_an_approach():
 
 
 def test_bearing_off_the_reference_is_rejected():
-    """The anchor slid onto something 27 deg off what memory saw before the track: not the target."""
-    f = BehaviourFSM(FsmParams(arrival_bearing_test="reference"))
+    """The anchor slid onto something 27 deg off what memory saw before the track: not the target.
+    (The robot drives along +x while reading the 27 deg bearing: rule 2's position test would stop
+    these readings first, so it is off here to isolate rule 3.)"""
+    f = BehaviourFSM(FsmParams(arrival_bearing_test="reference", arrival_approach_test="odometer"))
     off = math.radians(-27.1)
     t, x = approach(f, 20.0, 6.0, bearing=off, reference_bearing=0.0)
     step(f, t + 0.5, x + 3.0, 3.0, bearing=off, reference_bearing=0.0)
@@ -199,6 +201,48 @@ def test_an_approach_of_the_target_itself_still_arrives_with_far_mode_flicker():
     for i in range(29):
         depth = 30.0 - i if i % 5 else 45.0  # every fifth frame reads the background behind
         step(f, 0.5 * i, float(i), depth)
+    assert f.state == "ARRIVED", why(f)
+
+
+def _drive_past_then_wall(params: FsmParams, *, turn_to_target: bool) -> BehaviourFSM:
+    """A library at (20, 20) read all along while the robot drives along +x from (0, 0) to (20, 0):
+    20 m of driving bring it only 8 m closer (28.3 -> 20 m). Then either a gate wall enters the
+    target's tiles, the reading sliding 16 -> 3.5 m while the robot creeps on (mixed seed 2: ARRIVED
+    24 m short), or the robot turns and drives at the library to 3.5 m of it."""
+    f = BehaviourFSM(params)
+    tx, ty = 20.0, 20.0
+
+    def read(t: float, x: float, y: float, depth: float | None = None) -> None:
+        bearing = math.atan2(ty - y, tx - x)
+        depth = math.hypot(tx - x, ty - y) if depth is None else depth
+        f.update(FsmInput(now=t, pose=SE2(x, y), target=TargetView("visible", bearing, depth),
+                          heading=HeadingView(0.0, "fused", None)))
+
+    t = 0.0
+    for i in range(21):
+        read(t, float(i), 0.0)
+        t += 0.5
+    if turn_to_target:
+        for k in range(1, 19):  # to 3.5 m of it, two readings there
+            read(t, 20.0, min(float(k), 16.5))
+            t += 0.5
+    else:
+        for k, depth in enumerate((16.0, 12.5, 9.5, 7.0, 5.0, 3.5, 3.5, 3.5), 1):
+            read(t, 20.0 + 0.2 * k, 0.0, depth)
+            t += 0.5
+    return f
+
+
+def test_the_position_test_keeps_a_wall_read_after_a_drive_past_the_target_from_ending_the_approach():
+    """Fails on the code before (the odometer rule): 21 m of odometer 'cover' the 28.3 m reading, so
+    the wall's 3.5 m ends a 25 m approach to a library 16.5 m away (mixed seed 2 at ea9cc78)."""
+    assert _drive_past_then_wall(FsmParams(arrival_approach_test="odometer"), turn_to_target=False).state == "ARRIVED"
+    f = _drive_past_then_wall(FsmParams(), turn_to_target=False)
+    assert f.state == "PURSUE", why(f)
+
+
+def test_the_position_test_still_arrives_after_a_roundabout_approach_of_the_target_itself():
+    f = _drive_past_then_wall(FsmParams(), turn_to_target=True)
     assert f.state == "ARRIVED", why(f)
 
 

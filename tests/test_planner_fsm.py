@@ -151,12 +151,12 @@ def _fallback_done(f):
         f.update(inp(100 + i, x=KF[0] + 0.5, y=KF[1], yaw=float(math.remainder(yaw, 2 * math.pi))))
 
 
-def _approach(f, start_m=20.0, end_m=3.0, step_m=1.0, fills_from_m=None, bearing=0.0, t0=0.0):
-    """Drive along +x toward a target straight ahead, one visible reading per step_m."""
+def _approach(f, start_m=20.0, end_m=3.0, step_m=1.0, fills_from_m=None, bearing=0.0, t0=0.0, x0=0.0):
+    """Drive along +x from x0 toward a target straight ahead, one visible reading per step_m."""
     n = round((start_m - end_m) / step_m)
     for i in range(n + 1):
         d = start_m - i * step_m
-        f.update(inp(t0 + 0.5 * i, x=i * step_m, vis="visible", depth=d, bearing=bearing,
+        f.update(inp(t0 + 0.5 * i, x=x0 + i * step_m, vis="visible", depth=d, bearing=bearing,
                      fills=fills_from_m is not None and d <= fills_from_m))
     return t0 + 0.5 * n, n * step_m
 
@@ -194,7 +194,7 @@ def _reacquired_after_occlusion_continues_the_track(f):
     t, x = _approach(f, 26.0, 18.0)
     for i in range(10):
         f.update(inp(t + 0.5 * (i + 1), x=x + i + 1, vis="occluded"))
-    _approach(f, 8.0, 3.0, t0=t + 6.0)
+    _approach(f, 8.0, 3.0, t0=t + 6.0, x0=x + 10.0)
     f.update(inp(t + 9.0, x=x + 15.0, vis="visible", depth=3.0))
 
 

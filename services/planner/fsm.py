@@ -47,7 +47,8 @@ ARRIVED 13-63 m short of the target, in front of a gate, a wall or a passage.
    target's pixels, target_depth.py) below success_radius_m - arrival_margin_m, or the target filling
    the view within fills_view_max_depth_m, at the end of one continuous depth track (`_same_approach`)
    holding a reading at least arrival_min_approach_m farther FROM WHICH the drive can have brought
-   the target this close (`_approached`: what one spurious near reading let through, issue 12);
+   the target this close (`_approached`: what one spurious near reading let through, issue 12) and,
+   with arrival_approach_test "position", that put the target where the close reading puts it;
    failing this is no rejection, PURSUE goes on;
 3. bearing (`_bearing_test`): the candidate point (robot + depth along its bearing) within
    arrival_ray_extent_m of the committed sighting rays, measured at their origins (sighting_rays.py:
@@ -169,6 +170,10 @@ class ArrivalCheck:
     notes: tuple[str, ...] = ()  # what was checked or skipped, for the ARRIVED reason
 
 
+# A depth reading of the arrival track: (t, depth at the target, world bearing, odometer, robot x, y).
+Reading = tuple[float, float, float, float, float, float]
+
+
 @dataclass(frozen=True)
 class _Rejected:
     xy: tuple[float, float]
@@ -208,8 +213,8 @@ class BehaviourFSM:
     _last_visible: float = -math.inf
     _live_bearing: float | None = None
     _arrive_count: int = 0
-    # One continuous approach to what the anchor is on: (t, depth at anchor, bearing, odometer).
-    _depth_track: list[tuple[float, float, float, float]] = field(default_factory=list)
+    # One continuous approach to what the anchor is on: (t, depth at anchor, bearing, odometer, x, y).
+    _depth_track: list[Reading] = field(default_factory=list)
     _odometer: float = 0.0
     _last_pose: SE2 | None = None
     _scan: list[float] = field(default_factory=list)
@@ -286,7 +291,7 @@ class BehaviourFSM:
             # re-ID): asking again would only compare it with older, farther views of itself.
             return None
         t_now = now if now is not None else self.since
-        track = self._next_track(t, t_now, self._odometer_at(pose))
+        track = self._next_track(t, t_now, self._odometer_at(pose), pose)
         check = self._arrival_check(t, heading, track, pose)
         if not check.candidate or check.failure is not None:
             return None
@@ -299,12 +304,13 @@ class BehaviourFSM:
             return self._odometer
         return self._odometer + math.hypot(pose.x - self._last_pose.x, pose.y - self._last_pose.y)
 
-    def _next_track(self, t: TargetView, now: float, odometer: float) -> list[tuple[float, float, float, float]]:
+    def _next_track(self, t: TargetView, now: float, odometer: float, pose: SE2 | None) -> list[Reading]:
         """The depth track with this reading added (a new track if it cannot be the same approach),
         readings older than arrival_history_s dropped. Pure: update() stores it, reid_query peeks."""
         track = list(self._depth_track)
         if t.depth is not None:
-            reading = (now, t.depth, t.bearing, odometer)
+            x, y = (pose.x, pose.y) if pose is not None else (math.nan, math.nan)
+            reading = (now, t.depth, t.bearing, odometer, x, y)
             if track and not self._same_approach(track, reading):
                 track = []
             track.append(reading)
@@ -323,7 +329,7 @@ class BehaviourFSM:
         return near, filling
 
     def _arrival_check(self, t: TargetView, heading: HeadingView | None,
-                       track: list[tuple[float, float, float, float]], pose: SE2 | None = None,
+                       track: list[Reading], pose: SE2 | None = None,
                        within: float | None = None) -> ArrivalCheck:
         """Rules 1-4 of the module docstring on this frame's observation and depth track. With
         `within`, rule 2's "near" is a depth below `within` instead (the handover's close reading)."""
@@ -341,7 +347,7 @@ class BehaviourFSM:
             near, filling = depth is not None and depth < within, False
         if not (near or filling) or depth is None or not track:
             return ArrivalCheck(False)
-        if not self._approached(track, depth):
+        if not self._approached(track, depth, t.bearing, pose):
             return ArrivalCheck(False)
         notes: list[str] = []
         failure = self._bearing_test(t, depth, heading, pose, notes)
@@ -362,7 +368,7 @@ class BehaviourFSM:
             notes.append(f"triangulated range {rng:.1f} +- {sig:.1f} m agrees")
         return ArrivalCheck(True, near, filling, depth, None, tuple(notes))
 
-    def _note_handover(self, t: TargetView, inp: FsmInput, track: list[tuple[float, float, float, float]]) -> None:
+    def _note_handover(self, t: TargetView, inp: FsmInput, track: list[Reading]) -> None:
         """Remember where the target is while closing in (`_handover_arrival`): the latest of
         arrival_confirm_frames readings in a row within arrival_handover_max_m that pass rules 1-4
         on a sighting memory verified (or re-identified on that frame). One close reading and then
@@ -449,29 +455,41 @@ class BehaviourFSM:
             notes.append(f"{off:.0f} deg off the reference bearing")
         return None
 
-    def _approached(self, track: list[tuple[float, float, float, float]], depth: float) -> bool:
+    def _approached(self, track: list[Reading], depth: float, bearing: float | None = None,
+                    pose: SE2 | None = None) -> bool:
         """Rule 2's approach: some reading of the track lies at least arrival_min_approach_m farther
         AND the drive since it can have brought that object to `depth` (driving s m brings it at most
         s m closer, less the same tolerance as `_same_approach`). The track's farthest reading alone is
         not enough: the track admits farther readings (the anchor sliding onto the background) and is
         floored by its nearest, so a single near reading of a wall in front of a far target (3.9 m
         among 49 m ones) let the wall's 2.0 m, two metres of driving later, count as the end of a
-        47 m approach to the target (a false ARRIVED 43 m short, seen in simulation)."""
+        47 m approach to the target (a false ARRIVED 43 m short, seen in simulation).
+
+        With arrival_approach_test "position" the far reading must also have been of the same place:
+        the point it put the object at (robot + depth along its bearing) within the jump tolerance
+        (arrival_jump_m + arrival_jump_fraction x its depth) of the point the close reading puts it
+        at. Why: the odometer bound is loose where the drive was not toward the object; a robot that
+        drove 26 m while a library came only 6 m closer took a gate wall's 4.2 m reading, 24 m short
+        of the library, for the end of its approach (mixed seed 2)."""
         p = self.p
         odo_now = track[-1][3]
-        return any(d - depth >= p.arrival_min_approach_m
-                   and depth >= d * (1.0 - p.arrival_jump_fraction) - max(odo_now - odo, 0.0) - p.arrival_jump_m
-                   for _, d, _, odo in track)
+        near = [(d, b, x, y) for _, d, b, odo, x, y in track
+                if d - depth >= p.arrival_min_approach_m
+                and depth >= d * (1.0 - p.arrival_jump_fraction) - max(odo_now - odo, 0.0) - p.arrival_jump_m]
+        if p.arrival_approach_test != "position" or pose is None or bearing is None:
+            return bool(near)
+        here = candidate_point((pose.x, pose.y), bearing, depth)
+        return any(math.dist(candidate_point((x, y), b, d), here) <= p.arrival_jump_m + p.arrival_jump_fraction * d
+                   for d, b, x, y in near if math.isfinite(x))
 
-    def _same_approach(self, track: list[tuple[float, float, float, float]], new: tuple[float, float, float, float]
-                       ) -> bool:
+    def _same_approach(self, track: list[Reading], new: Reading) -> bool:
         """Can `new` be the thing the track was on? Driving s metres brings an object at most s
         closer, so a reading far nearer than every earlier one allows (less a tolerance: a tile's low
         percentile is noisy far away) is something that jumped in front. Farther readings are fine
         (the anchor tile slid onto the background). The bearing may swing by up to a camera width
         plus the drive's parallax between readings; a detection behind the robot is not the same."""
         p = self.p
-        floor = min(d * (1.0 - p.arrival_jump_fraction) - max(new[3] - odo, 0.0) for _, d, _, odo in track)
+        floor = min(d * (1.0 - p.arrival_jump_fraction) - max(new[3] - odo, 0.0) for _, d, _, odo, _, _ in track)
         if new[1] < floor - p.arrival_jump_m:
             return False
         prev = track[-1]
@@ -681,7 +699,7 @@ class BehaviourFSM:
         if self.state == "PURSUE" and visible:
             t = inp.target
             assert t is not None
-            self._depth_track = self._next_track(t, now, self._odometer)
+            self._depth_track = self._next_track(t, now, self._odometer, pose)
             self._note_handover(t, inp, self._depth_track)
             check = self._arrival_check(t, inp.heading, self._depth_track, pose)
             failure = check.failure
