@@ -234,15 +234,15 @@ def _drive_past_then_wall(params: FsmParams, *, turn_to_target: bool) -> Behavio
 
 
 def test_the_position_test_keeps_a_wall_read_after_a_drive_past_the_target_from_ending_the_approach():
-    """Fails on the code before (the odometer rule): 21 m of odometer 'cover' the 28.3 m reading, so
-    the wall's 3.5 m ends a 25 m approach to a library 16.5 m away (mixed seed 2 at ea9cc78)."""
-    assert _drive_past_then_wall(FsmParams(arrival_approach_test="odometer"), turn_to_target=False).state == "ARRIVED"
-    f = _drive_past_then_wall(FsmParams(), turn_to_target=False)
+    """Fails on the odometer rule (the default): 21 m of odometer 'cover' the 28.3 m reading, so the
+    wall's 3.5 m ends a 25 m approach to a library 16.5 m away (mixed seed 2 with the c960 weights)."""
+    assert _drive_past_then_wall(FsmParams(), turn_to_target=False).state == "ARRIVED"  # the odometer rule
+    f = _drive_past_then_wall(FsmParams(arrival_approach_test="position"), turn_to_target=False)
     assert f.state == "PURSUE", why(f)
 
 
 def test_the_position_test_still_arrives_after_a_roundabout_approach_of_the_target_itself():
-    f = _drive_past_then_wall(FsmParams(), turn_to_target=True)
+    f = _drive_past_then_wall(FsmParams(arrival_approach_test="position"), turn_to_target=True)
     assert f.state == "ARRIVED", why(f)
 
 

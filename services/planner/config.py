@@ -115,7 +115,7 @@ class FsmParams(_Strict):
     arrival_jump_m: float = Field(2.0, ge=0.0)
     arrival_jump_fraction: float = Field(0.25, ge=0.0)
     arrival_bearing_jump_deg: float = Field(90.0, ge=0.0, le=180.0)
-    arrival_approach_test: Literal["odometer", "position"] = "position"
+    arrival_approach_test: Literal["odometer", "position"] = "odometer"
     arrival_reference_bearing_deg: float = Field(20.0, gt=0.0, le=180.0)
     arrival_bearing_test_unverified_only: bool = True
     arrival_bearing_test: Literal["reference", "rays"] = "rays"
