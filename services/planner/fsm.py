@@ -473,14 +473,14 @@ class BehaviourFSM:
         of the library, for the end of its approach (mixed seed 2)."""
         p = self.p
         odo_now = track[-1][3]
-        near = [(d, b, x, y) for _, d, b, odo, x, y in track
-                if d - depth >= p.arrival_min_approach_m
-                and depth >= d * (1.0 - p.arrival_jump_fraction) - max(odo_now - odo, 0.0) - p.arrival_jump_m]
+        far = [(d, b, x, y) for _, d, b, odo, x, y in track
+               if d - depth >= p.arrival_min_approach_m
+               and depth >= d * (1.0 - p.arrival_jump_fraction) - max(odo_now - odo, 0.0) - p.arrival_jump_m]
         if p.arrival_approach_test != "position" or pose is None or bearing is None:
-            return bool(near)
+            return bool(far)
         here = candidate_point((pose.x, pose.y), bearing, depth)
         return any(math.dist(candidate_point((x, y), b, d), here) <= p.arrival_jump_m + p.arrival_jump_fraction * d
-                   for d, b, x, y in near if math.isfinite(x))
+                   for d, b, x, y in far if math.isfinite(x))
 
     def _same_approach(self, track: list[Reading], new: Reading) -> bool:
         """Can `new` be the thing the track was on? Driving s metres brings an object at most s
