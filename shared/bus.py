@@ -169,11 +169,14 @@ _QOS = {
 
 
 class Publisher(Generic[M]):
-    def __init__(self, bus: Bus, stream: Stream, key: str) -> None:
+    def __init__(self, bus: Bus, stream: Stream, key: str, *, lossless: bool = False) -> None:
         self._bus = bus
         self.stream = stream
         self.key = key
-        self._pub = bus.session.declare_publisher(key, **_QOS[stream.qos])
+        qos = dict(_QOS[stream.qos])
+        if lossless:
+            qos["congestion_control"] = zenoh.CongestionControl.BLOCK
+        self._pub = bus.session.declare_publisher(key, **qos)
 
     def put(self, msg: M) -> None:
         if not isinstance(msg, self.stream.model):
@@ -252,8 +255,12 @@ class Bus:
     def key(self, stream: str) -> str:
         return keys.stream(self.robot, stream)
 
-    def publisher(self, stream: str) -> Publisher:
-        pub = Publisher(self, get_stream(stream), self.key(stream))
+    def publisher(self, stream: str, *, lossless: bool = False) -> Publisher:
+        """`lossless`: block on congestion whatever the stream's QoS. For a lockstep source (the
+        simulator, the camera's folder in lockstep): the loop waits for each frame anyway, so
+        dropping one gains no latency and loses it for every other subscriber (a recorder, a live
+        view), which lockstep's re-send does not repair once the loop's own consumer answered."""
+        pub = Publisher(self, get_stream(stream), self.key(stream), lossless=lossless)
         self._declared.append(pub)
         return pub
 

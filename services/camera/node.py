@@ -22,7 +22,8 @@ Out: camera/rgb (rgb8), camera/depth (float32 m, inf = no return; not for RGB-on
   driver's protocol. The node also subscribes cmd_vel; frame k+1 is read only after a cmd_vel with
   seq k arrived; frame k is re-sent unchanged (same seq, stamp and bytes, as the simulator re-sends)
   every lockstep_republish_s meanwhile, and given up on after lockstep_timeout_s
-  (health.extra lockstep_timeouts, lockstep_resends).
+  (health.extra lockstep_timeouts, lockstep_resends). Its publishers block on congestion, as the
+  simulator's do in lockstep: every subscriber (a recorder too) gets every frame.
 """
 
 from __future__ import annotations
@@ -74,7 +75,9 @@ class CameraNode(Node):
 
     def setup(self, ctx: NodeContext) -> None:
         self.ctx = ctx
-        self.pub = {s: ctx.bus.publisher(s) for s in ("camera/rgb", "camera/rgb_jpeg", "camera/depth", "camera/info")}
+        # Lockstep delivers every frame to every subscriber (Bus.publisher's `lossless`).
+        self.pub = {s: ctx.bus.publisher(s, lossless=self.lockstep)
+                    for s in ("camera/rgb", "camera/rgb_jpeg", "camera/depth", "camera/info")}
         ctx.health.extra.update(source=self.cfg.source, state="opening", frames_published=0, frames_skipped=0,
                                 stale_dropped=0, stalls=0, open_failures=0, read_errors=0, reopens=0,
                                 last_error="", frame_age_s=None, fps=0.0)

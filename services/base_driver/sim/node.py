@@ -11,7 +11,9 @@ ignored), applies it for one camera period and renders frame k+1, so an episode 
 only. Waiting is a state of this node, not a blocking call: step() returns at once and the runner's
 bus wake-up brings it back when a command arrives. While waiting, frame k is re-sent every
 lockstep_republish_s (a consumer that joined late still gets it); after lockstep_timeout_s the node
-applies zero velocity, counts health.extra["lockstep_timeouts"] and moves on.
+applies zero velocity, counts health.extra["lockstep_timeouts"] and moves on. Every publisher then
+blocks on congestion instead of dropping: the re-send serves the loop's own consumer, while a
+recorder a frame was dropped for would never see it again.
 Wall clock (default): the base follows the monotonic clock in physics sub-steps (sim/wall.py) and
 frames go out at camera_hz. It keeps the fail-safe contract of every base driver
 (base_driver.failsafe, services/base_driver/failsafe.py): no cmd_vel for cmd_timeout_s (250 ms),
@@ -100,10 +102,12 @@ class SimDriverNode(Node):
     def setup(self, ctx: NodeContext) -> None:
         self.ctx = ctx
         b = ctx.bus
-        self.pub = {s: b.publisher(s) for s in ("camera/rgb", "camera/rgb_jpeg", "camera/depth", "camera/info",
-                                                 "odom", "clock", "episode/events", "base/status")}
+        # Lockstep delivers every frame to every subscriber (Bus.publisher's `lossless`).
+        self.pub = {s: b.publisher(s, lossless=self.lockstep)
+                    for s in ("camera/rgb", "camera/rgb_jpeg", "camera/depth", "camera/info",
+                              "odom", "clock", "episode/events", "base/status")}
         if self.publish_segmentation:
-            self.pub["camera/segmentation"] = b.publisher("camera/segmentation")
+            self.pub["camera/segmentation"] = b.publisher("camera/segmentation", lossless=self.lockstep)
         if self.goal_prompt:
             self.pub["goal"] = b.publisher("goal")
         if self.lockstep:
