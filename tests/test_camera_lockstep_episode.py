@@ -90,6 +90,7 @@ def test_the_camera_service_in_lockstep_on_the_simulators_frames_drives_the_same
 
     # 2. its frames as a folder; everything else the services need (odom, clock, goal) from the file
     folder = tmp_path / "frames"
+    assert sorted(_by_seq(recorded, "camera/rgb")) == list(range(n)), "camera frames missing from the recording"
     assert _write_folder(recorded, folder) == n
     plan = lockstep_plan(select(recorded, only=LOCKSTEP_INPUTS))
     prelude = [x for x in plan.prelude if x.stream not in CAMERA]
