@@ -46,6 +46,8 @@ def test_calibrate_reid_command_writes_the_roc_of_both_descriptors(tmp_path):
     for r in rep["descriptors"].values():
         assert r["n_positive"] > 0 and r["n_negative"] > 0 and 0.0 <= r["chosen"]["far"] <= 1.0
     assert "| target (in use) |" in out.with_suffix(".md").read_text()
+    # the command reproduces the report's other rule too (it used to drop --max-far with youden)
+    assert rep["command"].endswith("--rule youden --max-far 0.05"), rep["command"]
     bad = subprocess.run([sys.executable, "-m", "ezreal.cli", "perception", "calibrate-reid", "--worlds", "1"],
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "--worlds" in bad.stderr

@@ -234,15 +234,15 @@ def _drive_past_then_wall(params: FsmParams, *, turn_to_target: bool) -> Behavio
 
 
 def test_the_position_test_keeps_a_wall_read_after_a_drive_past_the_target_from_ending_the_approach():
-    """Fails on the odometer rule (the default): 21 m of odometer 'cover' the 28.3 m reading, so the
-    wall's 3.5 m ends a 25 m approach to a library 16.5 m away (mixed seed 2 with the c960 weights)."""
-    assert _drive_past_then_wall(FsmParams(), turn_to_target=False).state == "ARRIVED"  # the odometer rule
-    f = _drive_past_then_wall(FsmParams(arrival_approach_test="position"), turn_to_target=False)
+    """Fails on the code before (the odometer rule): 21 m of odometer 'cover' the 28.3 m reading, so
+    the wall's 3.5 m ends a 25 m approach to a library 16.5 m away (mixed seed 2 at ea9cc78)."""
+    assert _drive_past_then_wall(FsmParams(arrival_approach_test="odometer"), turn_to_target=False).state == "ARRIVED"
+    f = _drive_past_then_wall(FsmParams(), turn_to_target=False)
     assert f.state == "PURSUE", why(f)
 
 
 def test_the_position_test_still_arrives_after_a_roundabout_approach_of_the_target_itself():
-    f = _drive_past_then_wall(FsmParams(arrival_approach_test="position"), turn_to_target=True)
+    f = _drive_past_then_wall(FsmParams(), turn_to_target=True)
     assert f.state == "ARRIVED", why(f)
 
 
@@ -250,17 +250,17 @@ HANDOVER = FsmParams(arrival_handover_max_m=8.0)
 
 
 def _close_in_then_lose(params: FsmParams, *, provisional: bool = False, drive_to: float = 19.0,
-                        wait_s: float = 0.0) -> BehaviourFSM:
-    """A verified approach of a statue 22 m ahead down to 5 m (never below the 4 m arrival depth),
-    then perception calls it occluded while the robot drives on to x = drive_to (the statue at x = 22;
-    issue 12: a statue
-    seen at 4.1 m, "occluded" at 3.6 m, passed at 1.0 m)."""
+                        wait_s: float = 0.0, nearest_m: float = 5.0) -> BehaviourFSM:
+    """A verified approach of a statue 22 m ahead down to `nearest_m` (never below the 4 m arrival
+    depth), then perception calls it occluded while the robot drives on to x = drive_to (the statue
+    at x = 22; issue 12: a statue seen at 4.1 m, "occluded" at 3.6 m, passed at 1.0 m)."""
     f = BehaviourFSM(params)
     memory = dict(track_start=0.0, track_provisional=provisional)
-    for i in range(18):  # x 0..17 would be 22..5 m; readings until 5 m at x = 17
-        step(f, 0.5 * i, float(i), 22.0 - i, **memory)
+    last = round(4 * (22 - nearest_m))
+    for i in range(last + 1):  # x 0..22 - nearest_m in 0.25 m steps at 2 m/s: readings 22..nearest_m m
+        step(f, 0.125 * i, 0.25 * i, 22.0 - 0.25 * i, **memory)
     assert f.state == "PURSUE", why(f)
-    t, x = 0.5 * 17 + wait_s, 17.0
+    t, x = 0.125 * last + wait_s, 0.25 * last
     n = 6
     for k in range(1, n + 1):
         step(f, t + 0.2 * k, x + (drive_to - x) * k / n, None, vis="occluded", **memory)
@@ -281,6 +281,15 @@ def test_the_handover_needs_a_verified_sighting_and_the_robot_closing_in_soon():
     assert _close_in_then_lose(HANDOVER, wait_s=20.0).state != "ARRIVED"  # too late
     assert _close_in_then_lose(HANDOVER, drive_to=18.2).state == "ARRIVED"  # 3.8 m from it
     assert _close_in_then_lose(HANDOVER, drive_to=17.8).state != "ARRIVED"  # still 4.2 m from it
+
+
+def test_the_handover_takes_no_reading_beyond_5_5_m_by_default():
+    """Fails on the code before (8 m): every false handover measured read 6.5-7.7 m (a tree or a
+    wall in front of the target, lost 4-5 s later), every true one 1.5-5.0 m (docs/results.md)."""
+    assert _close_in_then_lose(FsmParams(), nearest_m=6.5).state != "ARRIVED"
+    assert _close_in_then_lose(FsmParams(), nearest_m=6.0).state != "ARRIVED"
+    assert _close_in_then_lose(HANDOVER, nearest_m=6.5).state == "ARRIVED"  # the cap is what stops it
+    assert _close_in_then_lose(FsmParams(), nearest_m=5.0).state == "ARRIVED"
 
 
 def test_the_handover_is_on_by_default():

@@ -110,7 +110,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="threshold rule: youden = max TAR - FAR; far = lowest threshold with FAR <= --max-far "
                         "(default %(default)s)")
     r.add_argument("--max-far", type=float, default=0.05,
-                   help="with --rule far: the largest false-accept rate allowed (default %(default)s)")
+                   help="the largest false-accept rate allowed: rule far's bound, or with --rule youden the "
+                        "report's other rule (default %(default)s)")
     r.add_argument("--out", default=None, metavar="FILE.json",
                    help=f"report path (default {OUT_DIR}/reid_<encoder>.json, + .md)")
     add_config_arguments(r)
@@ -427,8 +428,7 @@ def _calibrate_reid(args: argparse.Namespace) -> int:
             "references": {d: sum(len(v) for v in refs[d].values()) for d in descriptors},
             "seconds": round(time.time() - t0, 1), "descriptors": reports,
             "command": f"ezreal perception calibrate-reid --encoder {args.encoder} --worlds {args.worlds} "
-                       f"--seed {args.seed} --rule {args.rule}" + (f" --max-far {args.max_far}" if args.rule == "far"
-                                                                  else ""),
+                       f"--seed {args.seed} --rule {args.rule} --max-far {args.max_far}",  # both rules use it
             "queries": [{**q.meta, "class": q.kind, "positive": q.positive} for q in queries["target"]]}
     _write_report(out, full, _reid_markdown(full))
     return 0

@@ -115,14 +115,14 @@ class FsmParams(_Strict):
     arrival_jump_m: float = Field(2.0, ge=0.0)
     arrival_jump_fraction: float = Field(0.25, ge=0.0)
     arrival_bearing_jump_deg: float = Field(90.0, ge=0.0, le=180.0)
-    arrival_approach_test: Literal["odometer", "position"] = "odometer"
+    arrival_approach_test: Literal["odometer", "position"] = "position"
     arrival_reference_bearing_deg: float = Field(20.0, gt=0.0, le=180.0)
     arrival_bearing_test_unverified_only: bool = True
     arrival_bearing_test: Literal["reference", "rays"] = "rays"
     arrival_ray_noise_deg: float = Field(5.0, ge=0.0, lt=90.0)
     arrival_ray_min_range_m: float = Field(10.0, ge=0.0)
     arrival_ray_extent_m: float = Field(8.0, ge=0.0)
-    arrival_handover_max_m: float = Field(8.0, ge=0.0)
+    arrival_handover_max_m: float = Field(5.5, ge=0.0)
     arrival_handover_window_s: float = Field(10.0, gt=0.0)
     arrival_range_sigma_k: float = Field(2.0, ge=0.0)
     arrival_range_margin_m: float = Field(10.0, ge=0.0)

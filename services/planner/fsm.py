@@ -59,7 +59,7 @@ ARRIVED 13-63 m short of the target, in front of a gate, a wall or a passage.
    where memory triangulated the target, else skipped (the depth tests above are all there is);
 5. re-ID: memory's verdict on the candidate, asked only when 1-4 pass (the query settles memory's
    provisional track, so it must not be spent on a candidate the planner rejects anyway).
-6. the blind last metres (`_handover_arrival`, within arrival_handover_max_m, 8 m; 0 is off): a target
+6. the blind last metres (`_handover_arrival`, within arrival_handover_max_m, 5.5 m; 0 is off): a target
    lost from view right after close readings
    (arrival_confirm_frames in a row) that passed 1-4 on a verified sighting is arrived at where the
    last of them put it, by odometry.
