@@ -309,3 +309,38 @@ def test_one_close_reading_then_nothing_is_a_flicker_not_a_handover():
     for k in range(1, 6):  # ... then the target is gone while the robot drives on to 1 m of that point
         step(f, 5.0 + 0.2 * k, 10.0 + 1.2 * k, None, vis="occluded", **memory)
     assert f.state != "ARRIVED", why(f)
+
+
+def _unverified_close_in_with_reid(params: FsmParams) -> tuple[BehaviourFSM, list[tuple[float, str]]]:
+    """An approach down to 5 m on a track memory never verified (short seed 4's statue: 17
+    provisional keyframes), answering every re-ID query the FSM asks with "the target"; then the
+    target is lost from view while the robot drives on to 3 m of it. The queries asked: (depth, purpose)."""
+    f = BehaviourFSM(params)
+    memory = dict(track_start=0.0, track_provisional=True)
+    asked: list[tuple[float, str]] = []
+    last = 4 * 17
+    for i in range(last + 1):  # readings 22..5 m in 0.25 m steps at 2 m/s
+        t, x, d = 0.125 * i, 0.25 * i, 22.0 - 0.25 * i
+        q = f.reid_query(TargetView("visible", 0.0, d), heading=HeadingView(0.0, "fused", None, **memory),
+                         pose=SE2(x, 0.0), now=t)
+        if q is not None:
+            asked.append((d, q.purpose))
+        step(f, t, x, d, reid=True if q is not None else None, **memory)
+    t, x = 0.125 * last, 0.25 * last
+    for k in range(1, 7):
+        step(f, t + 0.2 * k, x + (19.0 - x) * k / 6, None, vis="occluded", **memory)
+    return f, asked
+
+
+def test_arrival_handover_reid_asks_memory_within_the_handover_range_and_an_accept_arms_it():
+    """Fails on the code before (no such option): an unverified track is never asked about before
+    the 4 m arrival, so a target lost at 4.3-5 m is passed by (short seed 4 at 4fb5028)."""
+    f, asked = _unverified_close_in_with_reid(FsmParams(arrival_handover_reid=True))
+    assert asked and {p for _, p in asked} == {"handover"} and min(d for d, _ in asked) == 5.0
+    assert max(d for d, _ in asked) <= 5.5  # only within arrival_handover_max_m
+    assert f.state == "ARRIVED" and "target lost from view" in f.reason, why(f)
+
+
+def test_without_arrival_handover_reid_an_unverified_close_in_is_not_handed_over():
+    f, asked = _unverified_close_in_with_reid(FsmParams())  # the default: off, as measured
+    assert asked == [] and f.state != "ARRIVED", why(f)

@@ -123,6 +123,7 @@ class FsmParams(_Strict):
     arrival_ray_min_range_m: float = Field(10.0, ge=0.0)
     arrival_ray_extent_m: float = Field(8.0, ge=0.0)
     arrival_handover_max_m: float = Field(5.5, ge=0.0)
+    arrival_handover_reid: bool = False
     arrival_handover_window_s: float = Field(10.0, gt=0.0)
     arrival_range_sigma_k: float = Field(2.0, ge=0.0)
     arrival_range_margin_m: float = Field(10.0, ge=0.0)

@@ -154,7 +154,7 @@ class ReidQuery:
 
     reference_before: float
     settle: bool
-    purpose: str  # "arrival" | "reacquire"
+    purpose: str  # "arrival" | "handover" | "reacquire"
     reject: bool = False  # the planner rejected the track itself: memory drops it whatever it finds
 
 
@@ -293,10 +293,17 @@ class BehaviourFSM:
         t_now = now if now is not None else self.since
         track = self._next_track(t, t_now, self._odometer_at(pose), pose)
         check = self._arrival_check(t, heading, track, pose)
+        purpose = "arrival"
+        if not check.candidate and self.p.arrival_handover_reid and self.p.arrival_handover_max_m > 0:
+            # The handover acts on verified sightings only; a close-in approach memory never
+            # verified (a statue whose far views score below self-verification) is lost from view
+            # at 4-5 m, before the 4 m arrival would have asked: ask at the handover's range.
+            check = self._arrival_check(t, heading, track, pose, within=self.p.arrival_handover_max_m)
+            purpose = "handover"
         if not check.candidate or check.failure is not None:
             return None
         ref = ts if ts is not None else (track[0][0] if track else self.since)
-        return ReidQuery(reference_before=max(float(ref), 0.0), settle=True, purpose="arrival")
+        return ReidQuery(reference_before=max(float(ref), 0.0), settle=True, purpose=purpose)
 
     def _odometer_at(self, pose: SE2 | None) -> float:
         """The odometer as update() will have it for `pose` (it adds the step from the last pose)."""
