@@ -101,6 +101,20 @@ def _child(endpoint: str, robot: str, w: int, h: int, fps: int, total: int, star
     out.put({"injected": injected, "handed": handed})
 
 
+def sdk_latencies_ms(received: dict[int, tuple[float, int | None]], handed: dict[int, float],
+                     injected: list[float], warmup: int) -> list[float]:
+    """The SDK's own share per timed frame: the camera node's hand-off time of the seq the frame
+    was published with, minus its injection. By the message's own seq: counting received frames
+    misnumbers every frame after one lost on the way and paired a later hand-off with an earlier
+    injection (-31 ms in CI)."""
+    out = []
+    for k in sorted(k for k in received if k >= warmup):
+        at = handed.get(received[k][1])
+        if at is not None:
+            out.append(1000 * (at - injected[k]))
+    return out
+
+
 def _pct(values: list[float], q: float) -> float:
     return float(np.percentile(values, q)) if values else float("nan")
 
@@ -118,7 +132,7 @@ def run(args: argparse.Namespace) -> int:
     log = (lambda *a: None) if args.json else print
     robot = "benchcam"
     total = args.warmup + args.frames
-    received: dict[int, float] = {}
+    received: dict[int, tuple[float, int | None]] = {}  # frame number -> (arrival, the message's seq)
     lock = threading.Lock()
     ctx = mp.get_context("spawn")
     with LocalGraph() as graph:
@@ -128,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
             now = time.monotonic()
             if isinstance(msg, m.Image):
                 with lock:
-                    received.setdefault(_frame_number(msg.to_array()), now)
+                    received.setdefault(_frame_number(msg.to_array()), (now, msg.seq))
 
         bus.subscribe("camera/rgb", depth=1, on_message=on_rgb)
         jpeg_n = [0]
@@ -152,15 +166,8 @@ def run(args: argparse.Namespace) -> int:
         bus.close()
     injected, handed = result["injected"], result["handed"]
     timed = range(args.warmup, total)
-    lat = [1000 * (received[k] - injected[k]) for k in timed if k in received]
-    # seq counts published frames; the SDK's own share needs the frame number of each seq
-    sdk = []
-    ordered = sorted(k for k in received if k >= args.warmup)
-    seq_of = {k: i for i, k in enumerate(sorted(received))}
-    for k in ordered:
-        at = handed.get(seq_of[k])
-        if at is not None:
-            sdk.append(1000 * (at - injected[k]))
+    lat = [1000 * (received[k][0] - injected[k]) for k in timed if k in received]
+    sdk = sdk_latencies_ms(received, handed, injected, args.warmup)
     n_timed = sum(1 for k in received if k >= args.warmup)
     cpu_ms = 1000 * (cpu1 - cpu0) / max(1, round((t1 - t0) * args.fps))
     report = {
