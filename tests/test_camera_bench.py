@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import subprocess
 import sys
@@ -21,7 +22,7 @@ def test_sdk_latency_pairs_frames_by_their_own_seq_when_one_was_lost():
     assert sdk_latencies_ms(received, handed, injected, warmup=0) == pytest.approx([2.0, 2.0, 2.0])
 
 
-needs_realsense = pytest.mark.skipif(__import__("importlib").util.find_spec("pyrealsense2") is None,
+needs_realsense = pytest.mark.skipif(importlib.util.find_spec("pyrealsense2") is None,
                                      reason="pyrealsense2 (dev extra) with libusb-1.0-0 (make sysdeps)")
 
 REPO = Path(__file__).resolve().parent.parent

@@ -250,15 +250,25 @@ HANDOVER = FsmParams(arrival_handover_max_m=8.0)
 
 
 def _close_in_then_lose(params: FsmParams, *, provisional: bool = False, drive_to: float = 19.0,
-                        wait_s: float = 0.0, nearest_m: float = 5.0) -> BehaviourFSM:
+                        wait_s: float = 0.0, nearest_m: float = 5.0,
+                        asked: list[tuple[float, str]] | None = None) -> BehaviourFSM:
     """A verified approach of a statue 22 m ahead down to `nearest_m` (never below the 4 m arrival
     depth), then perception calls it occluded while the robot drives on to x = drive_to (the statue
-    at x = 22; issue 12: a statue seen at 4.1 m, "occluded" at 3.6 m, passed at 1.0 m)."""
+    at x = 22; issue 12: a statue seen at 4.1 m, "occluded" at 3.6 m, passed at 1.0 m). With
+    `asked`, every re-ID query the FSM asks on the way is answered "the target" and noted there as
+    (depth, purpose)."""
     f = BehaviourFSM(params)
     memory = dict(track_start=0.0, track_provisional=provisional)
     last = round(4 * (22 - nearest_m))
     for i in range(last + 1):  # x 0..22 - nearest_m in 0.25 m steps at 2 m/s: readings 22..nearest_m m
-        step(f, 0.125 * i, 0.25 * i, 22.0 - 0.25 * i, **memory)
+        t, x, d = 0.125 * i, 0.25 * i, 22.0 - 0.25 * i
+        q = None
+        if asked is not None:
+            q = f.reid_query(TargetView("visible", 0.0, d), heading=HeadingView(0.0, "fused", None, **memory),
+                             pose=SE2(x, 0.0), now=t)
+            if q is not None:
+                asked.append((d, q.purpose))
+        step(f, t, x, d, reid=True if q is not None else None, **memory)
     assert f.state == "PURSUE", why(f)
     t, x = 0.125 * last + wait_s, 0.25 * last
     n = 6
@@ -312,24 +322,10 @@ def test_one_close_reading_then_nothing_is_a_flicker_not_a_handover():
 
 
 def _unverified_close_in_with_reid(params: FsmParams) -> tuple[BehaviourFSM, list[tuple[float, str]]]:
-    """An approach down to 5 m on a track memory never verified (short seed 4's statue: 17
-    provisional keyframes), answering every re-ID query the FSM asks with "the target"; then the
-    target is lost from view while the robot drives on to 3 m of it. The queries asked: (depth, purpose)."""
-    f = BehaviourFSM(params)
-    memory = dict(track_start=0.0, track_provisional=True)
+    """The close-in of `_close_in_then_lose` on a track memory never verified (short seed 4's statue:
+    17 provisional keyframes), every re-ID query answered "the target"; the queries asked."""
     asked: list[tuple[float, str]] = []
-    last = 4 * 17
-    for i in range(last + 1):  # readings 22..5 m in 0.25 m steps at 2 m/s
-        t, x, d = 0.125 * i, 0.25 * i, 22.0 - 0.25 * i
-        q = f.reid_query(TargetView("visible", 0.0, d), heading=HeadingView(0.0, "fused", None, **memory),
-                         pose=SE2(x, 0.0), now=t)
-        if q is not None:
-            asked.append((d, q.purpose))
-        step(f, t, x, d, reid=True if q is not None else None, **memory)
-    t, x = 0.125 * last, 0.25 * last
-    for k in range(1, 7):
-        step(f, t + 0.2 * k, x + (19.0 - x) * k / 6, None, vis="occluded", **memory)
-    return f, asked
+    return _close_in_then_lose(params, provisional=True, asked=asked), asked
 
 
 def test_arrival_handover_reid_asks_memory_within_the_handover_range_and_an_accept_arms_it():
