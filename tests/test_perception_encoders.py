@@ -92,3 +92,69 @@ def test_training_is_reproducible_from_its_seed():
     assert ha[0]["loss"] == hb[0]["loss"]
     for (k, va), vb in zip(a.state_dict().items(), b.state_dict().values(), strict=True):
         assert torch.equal(va, vb), k
+
+
+def test_channels_last_training_computes_the_same_loss():
+    """--channels-last only changes the tensors' layout: one epoch from one seed gives the NCHW run's
+    loss to float rounding (weights are not compared: Adam's first steps move a near-zero gradient by
+    ~lr whatever its rounding), and the reproducing command names the option."""
+    from ezreal.training.compact import TrainParams, boosted, train, train_command
+    from ezreal.training.renderer import DataParams
+
+    rng = np.random.default_rng(1)
+    tiles = rng.integers(0, 255, (64, 32, 32, 3), dtype=np.uint8)
+    labels = boosted(rng.dirichlet(np.ones(3), 64).astype(np.float32), [2], 4.0)
+    caps = [["the sky"], ["grass"], ["a red water tower"]]
+    _, _, plain = train(tiles, labels, caps, TrainParams(epochs=1, batch=32, seed=5), log=lambda *_: None)
+    model, _, nhwc = train(tiles, labels, caps, TrainParams(epochs=1, batch=32, seed=5, channels_last=True),
+                           log=lambda *_: None)
+    assert next(model.image.parameters()).is_contiguous(memory_format=torch.channels_last)
+    assert nhwc[0]["loss"] == pytest.approx(plain[0]["loss"], rel=1e-4)
+    assert train_command(DataParams(), TrainParams(channels_last=True)).endswith(" --channels-last")
+    assert "--channels-last" not in train_command(DataParams(), TrainParams())
+
+
+def test_compact_encoder_runs_channels_last_and_matches_the_plain_nchw_tower():
+    """The encoder converts its tower and input to NHWC for speed; a wrong layout (a transposed
+    input, a tower left NCHW fed NHWC strides) would change the embeddings, not just their speed."""
+    from services.perception.encoders.compact import load_checkpoint
+    from services.perception.encoders.preprocessing import Normalizer, TileBatcher
+
+    weights = "services/perception/weights/compact.pt"
+    enc = CompactEncoder(weights)
+    assert next(enc.model.image.parameters()).is_contiguous(memory_format=torch.channels_last)
+    rng = np.random.default_rng(3)
+    image = rng.integers(0, 256, (480, 640, 3), dtype=np.uint8)
+    image[100:300, 200:260] = (150, 90, 40)  # structure, so embeddings differ between tiles
+    boxes = np.array([[0, 0, 53, 60], [200, 100, 253, 160], [160, 120, 480, 360]])
+    got = enc.encode_tiles(image, boxes)
+    model, _, meta = load_checkpoint(weights)
+    size = int(meta["arch"]["input_size"])
+    x = Normalizer(meta["mean"], meta["std"])(TileBatcher(size).cut(image, boxes))
+    assert x.is_contiguous()  # the default layout stays plain NCHW for the other encoders
+    with torch.inference_mode():
+        want = fold_batchnorm(model.eval()).encode_image(x).numpy()
+    np.testing.assert_allclose(got, want, atol=1e-5)
+    assert np.abs(got[0] - got[1]).max() > 1e-3
+
+
+def test_bench_perception_times_the_nchw_layout_beside_the_shipped_one(capsys):
+    """The speed claim for channels-last is a ratio measured in one run, not a number from a note."""
+    import json
+
+    from ezreal.cli import main
+
+    assert main(["bench", "perception", "--json", "--encoders", "compact,compact-nchw", "--frames", "2",
+                 "--width", "320", "--height", "240"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    nhwc, nchw = out["compact"], out["compact-nchw"]
+    assert nhwc["tiles"] == nchw["tiles"] == 126
+    assert nhwc["nhwc_vs_nchw"] == pytest.approx(nchw["ms_per_frame"] / nhwc["ms_per_frame"])
+
+
+def test_bench_perception_times_a_candidate_named_by_set_and_fails_fast_on_a_missing_one(tmp_path, capsys):
+    from ezreal.cli import main
+
+    assert main(["bench", "perception", "--json", "--encoders", "compact", "--frames", "1", "--width", "320",
+                 "--height", "240", "--set", f"perception.compact.weights={tmp_path / 'none.pt'}"]) == 2
+    assert "none.pt" in capsys.readouterr().err

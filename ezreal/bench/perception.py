@@ -5,12 +5,13 @@ model forward (cutting, resizing, normalising, scoring, fusion, direction, visib
 image encoder, the same frame's tiles through the reference implementation's per-tile path (PIL
 crop + resize + per-tile float normalisation) for comparison with the batched OpenCV path.
 
-Entries: `compact` (the shipped weights), `oracle` (segmentation counting), `hf-vit-b32`: a
-locally built, randomly initialised checkpoint with ViT-B/32's shape (no download; built once into
---hf-dir), and `hf-vit-b32-dense`: the same checkpoint through `--impl dense` (one whole-frame
-pass, tiles pooled from patch tokens; encoders/dense.py), timed in the same run so that
-`dense_vs_tiles` (tile ms / dense ms) compares like with like. Speed does not depend on the
-weights. --hf-dir may name a real checkpoint (e.g. openai/clip-vit-base-patch32 saved locally).
+Entries: `compact` (the shipped weights), `compact-nchw` (the same weights in the plain NCHW layout
+instead of channels-last: `nhwc_vs_nchw` on `compact` is the ratio, one run), `oracle` (segmentation
+counting), `hf-vit-b32`: a locally built, randomly initialised checkpoint with ViT-B/32's shape (no
+download; built once into --hf-dir), and `hf-vit-b32-dense`: the same checkpoint through `--impl
+dense` (one whole-frame pass, tiles pooled from patch tokens; encoders/dense.py), timed in the same
+run so that `dense_vs_tiles` (tile ms / dense ms) compares like with like. Speed does not depend on
+the weights. --hf-dir may name a real checkpoint (e.g. openai/clip-vit-base-patch32 saved locally).
 --json prints one object keyed by entry name, each with at least `frames_per_s` and
 `non_model_share` (0..1), plus `machine`: a one-thread fp32 GEMM rate measured at the start
 (GFLOP/s), so a run on a loaded machine shows as one.
@@ -41,8 +42,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="where the random ViT-B/32-shaped checkpoint is built once (default %(default)s)")
     p.add_argument("--dense-frames", type=int, default=5,
                    help="timed frames for the hf-vit-b32-dense entry (default %(default)s)")
-    p.add_argument("--encoders", default="compact,oracle,hf-vit-b32,hf-vit-b32-dense",
-                   help="comma-separated subset of compact, oracle, hf-vit-b32, hf-vit-b32-dense "
+    p.add_argument("--encoders", default="compact,compact-nchw,oracle,hf-vit-b32,hf-vit-b32-dense",
+                   help="comma-separated subset of compact, compact-nchw, oracle, hf-vit-b32, hf-vit-b32-dense "
                         "(default %(default)s)")
     p.add_argument("--threads", type=int, default=1, help="torch/OpenCV threads (default %(default)s: one core)")
     p.add_argument("--device", default=None, metavar="DEV",
@@ -51,6 +52,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="hf entries: autocast precision (default: perception.hf.precision, float32)")
     p.add_argument("--width", type=int, default=640, help="frame width in pixels (default %(default)s)")
     p.add_argument("--height", type=int, default=480, help="frame height in pixels (default %(default)s)")
+    from ezreal.common import add_config_arguments
+
+    add_config_arguments(p)  # e.g. --set perception.compact.weights=<candidate> to time a candidate's architecture
     p.set_defaults(func=run)
 
 
@@ -135,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(args.threads)
     cv2.setNumThreads(args.threads)
-    pc = load(load_config())
+    pc = load(load_config(args.config, args.overrides))
     img, labels = _frame(args.height, args.width)
     wanted = [e.strip() for e in args.encoders.split(",") if e.strip()]
     out: dict[str, Any] = {}
@@ -149,6 +153,10 @@ def run(args: argparse.Namespace) -> int:
         aux, impl = None, None
         if name == "compact":
             enc = make_encoder("compact", pc)
+            size, frames, warm = enc.input_size, args.frames, 3
+        elif name == "compact-nchw":  # the same weights in the plain layout the encoder used before
+            enc = make_encoder("compact", pc)
+            enc.set_channels_last(False)
             size, frames, warm = enc.input_size, args.frames, 3
         elif name == "oracle":
             enc = make_encoder("oracle", pc)
@@ -172,7 +180,7 @@ def run(args: argparse.Namespace) -> int:
             size, frames, warm = None, args.dense_frames, 1
         else:
             raise SystemExit(f"unknown encoder entry {name!r}")
-        kind = f"hf:{args.hf_dir}" if name.startswith("hf") else name
+        kind = f"hf:{args.hf_dir}" if name.startswith("hf") else "compact" if name == "compact-nchw" else name
         pipe = Pipeline(enc, Options.from_config(pc, kind, impl=impl))
         log(f"{name}: timing {frames} frame(s) at {args.width}x{args.height}, {pipe.spec.n_tiles} tiles ...")
         rec = _time_encoder(pipe, img, aux, frames, warm)
@@ -188,6 +196,8 @@ def run(args: argparse.Namespace) -> int:
         if impl == "dense":
             rec.update(impl="dense", patch_grid=list(enc.grid), last_block=enc.last_block, scale=enc.scale)
         out[name] = rec
+    if "compact" in out and "compact-nchw" in out:
+        out["compact"]["nhwc_vs_nchw"] = out["compact-nchw"]["ms_per_frame"] / out["compact"]["ms_per_frame"]
     if "hf-vit-b32" in out and "hf-vit-b32-dense" in out:
         out["hf-vit-b32-dense"]["dense_vs_tiles"] = (out["hf-vit-b32"]["ms_per_frame"]
                                                      / out["hf-vit-b32-dense"]["ms_per_frame"])
@@ -207,6 +217,9 @@ def run(args: argparse.Namespace) -> int:
               f" {r['forward_ms']:11.1f} {100 * r['non_model_share']:9.1f}% {r['preprocess_ms']:8.1f} {pil}")
     print(f"(threads={args.threads}; 'non-model' = share of the frame outside the model forward; "
           "PIL = the same tiles through per-tile PIL resize + normalise)")
+    if "nhwc_vs_nchw" in out.get("compact", {}):
+        print(f"compact, channels-last (shipped) vs plain NCHW layout, same run: "
+              f"{out['compact']['nhwc_vs_nchw']:.2f}x faster per frame")
     if "dense_vs_tiles" in out.get("hf-vit-b32-dense", {}):
         d = out["hf-vit-b32-dense"]
         print(f"dense vs tiles (ViT-B/32 shape, same run): {d['dense_vs_tiles']:.1f}x faster; "

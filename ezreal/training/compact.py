@@ -82,6 +82,9 @@ class TrainParams:
     exposure_aug: float = 0.0  # > 0: per-tile exposure gain exp(U(-0.7, 0.3) * this) and haze (0 = shipped)
     seed: int = 0
     threads: int = 1
+    # NHWC tensors for the image tower: ~1.3x faster steps on this CPU (oneDNN's NHWC convolutions),
+    # but not bit-identical to NCHW, so off by default: the shipped weights' commands reproduce them.
+    channels_last: bool = False
 
 
 # --- data ---------------------------------------------------------------------------------------
@@ -149,6 +152,8 @@ def train(tiles: np.ndarray, labels: np.ndarray, captions: list[list[str]], tp: 
     rng = np.random.default_rng(tp.seed)
     vocab = Vocabulary.build([c for cs in captions for c in cs])
     model = CompactCLIP(len(vocab.tokens), tp.dim, tuple(tp.channels), tp.word_dim, tp.pool)
+    fmt = torch.channels_last if tp.channels_last else torch.contiguous_format
+    model = model.to(memory_format=fmt)
     opt, sched = one_cycle(model, tp, len(tiles))
     norm = Normalizer(MEAN, STD)
     # One tokenised copy of every caption; each step picks one caption per class.
@@ -164,6 +169,7 @@ def train(tiles: np.ndarray, labels: np.ndarray, captions: list[list[str]], tp: 
             x = x * (1.0 + 0.1 * torch.randn(len(x), 3, 1, 1)) + 0.1 * torch.randn(len(x), 3, 1, 1)
             if tp.exposure_aug > 0:
                 x = exposure_haze(x, arng, tp.exposure_aug)
+            x = x.contiguous(memory_format=fmt)
             picks = [cs[rng.integers(len(cs))] for cs in enc]
             ids = torch.cat([p[0] for p in picks])
             offs = torch.tensor(np.cumsum([0] + [len(p[0]) for p in picks[:-1]]), dtype=torch.long)
@@ -358,6 +364,8 @@ def train_command(dp: DataParams, tp: TrainParams) -> str:
             ("--target-boost", dp.target_boost, d0.target_boost), ("--input-size", tp.input_size, t0.input_size),
             ("--pool", tp.pool, t0.pool), ("--exposure-aug", tp.exposure_aug, t0.exposure_aug)]
     parts += [f"{flag} {v:g}" if isinstance(v, float) else f"{flag} {v}" for flag, v, dv in opts if v != dv]
+    if tp.channels_last:
+        parts.append("--channels-last")
     return " ".join(parts)
 
 

@@ -156,10 +156,14 @@ def load_checkpoint(path: str | Path) -> tuple[CompactCLIP, Vocabulary, dict[str
 
 
 class CompactEncoder(Encoder):
-    def __init__(self, weights: str | Path, *, score_mode: str = "softmax") -> None:
+    def __init__(self, weights: str | Path, *, score_mode: str = "softmax", channels_last: bool = True) -> None:
         super().__init__()
         self.model, self.vocab, meta = load_checkpoint(weights)
+        # NHWC: oneDNN's channels-last convolutions run this small CNN faster on one core
+        # (`ezreal bench perception`: `compact` against `compact-nchw`, the plain layout, in one run);
+        # outputs equal NCHW's to float rounding (~1e-7).
         self.model = fold_batchnorm(self.model)
+        self.set_channels_last(channels_last)
         self.meta = {k: v for k, v in meta.items() if k not in ("state_dict", "vocab")}
         self.name = "compact"
         self.score_mode = score_mode
@@ -170,9 +174,14 @@ class CompactEncoder(Encoder):
         self.normalize = Normalizer(meta["mean"], meta["std"])
         self.dim = int(meta["arch"]["dim"])
 
+    def set_channels_last(self, on: bool) -> None:
+        """The image tower's and its input's layout: NHWC (on) or plain NCHW."""
+        self.memory_format = torch.channels_last if on else torch.contiguous_format
+        self.model = self.model.to(memory_format=self.memory_format)
+
     def encode_tiles(self, image: np.ndarray, boxes: np.ndarray, aux: FrameAux | None = None) -> np.ndarray:
         t0 = time.perf_counter()
-        x = self.normalize(self.batcher.cut(image, boxes))
+        x = self.normalize(self.batcher.cut(image, boxes), self.memory_format)
         t1 = time.perf_counter()
         with torch.inference_mode():
             e = self.model.encode_image(x)

@@ -48,9 +48,12 @@ class Normalizer:
         self.scale = 1.0 / (255.0 * std_t)
         self.shift = -mean_t / std_t
 
-    def __call__(self, nhwc_uint8: np.ndarray) -> torch.Tensor:
+    def __call__(self, nhwc_uint8: np.ndarray, memory_format: torch.memory_format = torch.contiguous_format
+                 ) -> torch.Tensor:
+        """NCHW-shaped float32; `torch.channels_last` keeps the buffer's own NHWC layout (no copy)
+        for a model converted to it, the default packs it as plain NCHW."""
         x = torch.from_numpy(nhwc_uint8).permute(0, 3, 1, 2).to(torch.float32)
-        return x.mul_(self.scale).add_(self.shift).contiguous()
+        return x.mul_(self.scale).add_(self.shift).contiguous(memory_format=memory_format)
 
 
 def pil_reference(image: np.ndarray, boxes: np.ndarray, size: int, mean: Sequence[float],
