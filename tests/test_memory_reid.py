@@ -101,4 +101,4 @@ def test_the_keyframes_encoder_picks_its_calibrated_threshold():
     assert not verdicts(idx, cand[None], [0.3], strict)[0].is_target
     assert ReidParams(min_consistency=0.5, min_consistency_by_encoder={"hf": 0.9}).threshold("hf:openai/clip") == 0.9
     assert ReidParams(min_consistency=0.5).threshold("hf:clip") == 0.5  # not calibrated: the plain one
-    assert ReidParams().threshold("compact") == pytest.approx(0.757)
+    assert ReidParams().threshold("compact") == pytest.approx(0.819)

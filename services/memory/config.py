@@ -79,7 +79,7 @@ class ReidParams(_Strict):
     # Per encoder kind ("compact", "oracle", "hf": the name before ':'), from `ezreal perception
     # calibrate-reid`; an encoder not listed uses min_consistency.
     min_consistency_by_encoder: dict[str, Annotated[float, Field(ge=-1.0, le=1.0)]] = Field(
-        default_factory=lambda: {"compact": 0.757})
+        default_factory=lambda: {"compact": 0.819})
     consistency: Literal["max", "weighted_mean"] = "max"
 
     def threshold(self, encoder: str) -> float:
@@ -102,7 +102,7 @@ class TrackParams(_Strict):
     # contaminates the reference every later decision rests on: a stricter consistency threshold
     # than the planner's settle queries (per encoder kind; one not listed uses reid's own).
     self_verify_min_consistency: dict[str, Annotated[float, Field(ge=-1.0, le=1.0)]] = Field(
-        default_factory=lambda: {"compact": 0.8227})
+        default_factory=lambda: {"compact": 0.8527})
     drop_unverified_on_new_track: bool = True
     settle_tolerance_s: float = Field(1e-3, ge=0.0, le=1.0)
 
