@@ -3,11 +3,12 @@
 Why it exists: no CLIP weights can be downloaded here, and even ViT-B/32 costs ~16 s per 126-tile
 frame on this CPU. This model keeps CLIP's shape (an image tower and a text tower mapping into one
 unit-sphere embedding space, compared by cosine with a learned logit scale, trained contrastively
-against captions) at a size that runs the full pyramid at >= 20 frames/s on one core:
+against captions) at a size that runs the full pyramid at ~20 frames/s on one core (48 px tiles; ~40 at 32 px):
 
 - image tower: a 6-layer CNN (three stride-2 stages, BatchNorm + ReLU, global average pool, or
   average + max pool ("avgmax", keeps a small far target's evidence), linear projection) on
-  32x32 px tiles (input size and pool stored in the checkpoint);
+  48x48 px tiles in the shipped weights (32x32 before; input size and pool stored in the
+  checkpoint), run channels-last;
 - text tower: a bag of words (mean of word embeddings over a vocabulary built from the training
   captions) + linear projection. A closed vocabulary: a prompt is grounded only when every word
   that names something (FUNCTION_WORDS aside) is in it; otherwise it is rejected with the prompts
