@@ -151,12 +151,9 @@ def run(args: argparse.Namespace) -> int:
     device, precision = args.device or pc.hf.device, args.precision or pc.hf.precision
     for name in wanted:
         aux, impl = None, None
-        if name == "compact":
+        if name in ("compact", "compact-nchw"):  # -nchw: the same weights in the layout used before
             enc = make_encoder("compact", pc)
-            size, frames, warm = enc.input_size, args.frames, 3
-        elif name == "compact-nchw":  # the same weights in the plain layout the encoder used before
-            enc = make_encoder("compact", pc)
-            enc.set_channels_last(False)
+            enc.set_channels_last(name == "compact")
             size, frames, warm = enc.input_size, args.frames, 3
         elif name == "oracle":
             enc = make_encoder("oracle", pc)
@@ -180,7 +177,7 @@ def run(args: argparse.Namespace) -> int:
             size, frames, warm = None, args.dense_frames, 1
         else:
             raise SystemExit(f"unknown encoder entry {name!r}")
-        kind = f"hf:{args.hf_dir}" if name.startswith("hf") else "compact" if name == "compact-nchw" else name
+        kind = f"hf:{args.hf_dir}" if name.startswith("hf") else name.removesuffix("-nchw")
         pipe = Pipeline(enc, Options.from_config(pc, kind, impl=impl))
         log(f"{name}: timing {frames} frame(s) at {args.width}x{args.height}, {pipe.spec.n_tiles} tiles ...")
         rec = _time_encoder(pipe, img, aux, frames, warm)

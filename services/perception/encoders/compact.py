@@ -157,14 +157,14 @@ def load_checkpoint(path: str | Path) -> tuple[CompactCLIP, Vocabulary, dict[str
 
 
 class CompactEncoder(Encoder):
-    def __init__(self, weights: str | Path, *, score_mode: str = "softmax", channels_last: bool = True) -> None:
+    def __init__(self, weights: str | Path, *, score_mode: str = "softmax") -> None:
         super().__init__()
         self.model, self.vocab, meta = load_checkpoint(weights)
         # NHWC: oneDNN's channels-last convolutions run this small CNN faster on one core
         # (`ezreal bench perception`: `compact` against `compact-nchw`, the plain layout, in one run);
         # outputs equal NCHW's to float rounding (~1e-7).
         self.model = fold_batchnorm(self.model)
-        self.set_channels_last(channels_last)
+        self.set_channels_last(True)
         self.meta = {k: v for k, v in meta.items() if k not in ("state_dict", "vocab")}
         self.name = "compact"
         self.score_mode = score_mode
