@@ -103,6 +103,25 @@ def _pil_path(enc: Any, img: np.ndarray, boxes: np.ndarray, size: int, repeats: 
     return {"pil_preprocess_ms": statistics.median(pil)}
 
 
+def _resize_modes(img: np.ndarray, boxes: np.ndarray, size: int, repeats: int = 30) -> dict[str, float]:
+    """Tile cutting alone in each resize mode on the same tiles (the median of `repeats`): what a
+    checkpoint trained with --resize octave saves per frame over area, before any such weights exist."""
+    from services.perception.encoders.preprocessing import RESIZES, TileBatcher
+
+    out: dict[str, float] = {}
+    for mode in RESIZES:
+        tb = TileBatcher(size, mode)
+        tb.cut(img, boxes)
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            tb.cut(img, boxes)
+            times.append((time.perf_counter() - t0) * 1e3)
+        out[f"cut_{mode}_ms"] = statistics.median(times)
+    out["octave_vs_area_cut"] = out["cut_area_ms"] / out["cut_octave_ms"]
+    return out
+
+
 def _gemm_gflops(threads: int, n: int = 1024, repeats: int = 5) -> float:
     """Best-of-`repeats` fp32 n x n matmul rate (GFLOP/s): the machine's state during this run."""
     import torch
@@ -186,6 +205,8 @@ def run(args: argparse.Namespace) -> int:
             rec.update(_pil_path(enc, img, boxes, size, repeats=3 if name == "hf-vit-b32" else 10))
             rec["pil_ms_per_frame"] = rec["ms_per_frame"] - rec["preprocess_ms"] + rec["pil_preprocess_ms"]
             rec["pil_non_model_share"] = 1.0 - rec["forward_ms"] / rec["pil_ms_per_frame"]
+        if name == "compact":
+            rec.update(_resize_modes(img, pipe.spec.flat_boxes(args.height, args.width)[0], size), resize=enc.resize)
         rec["encoder"] = enc.name
         rec["threads"] = args.threads
         if name.startswith("hf"):
@@ -217,6 +238,11 @@ def run(args: argparse.Namespace) -> int:
     if "nhwc_vs_nchw" in out.get("compact", {}):
         print(f"compact, channels-last (shipped) vs plain NCHW layout, same run: "
               f"{out['compact']['nhwc_vs_nchw']:.2f}x faster per frame")
+    if "octave_vs_area_cut" in out.get("compact", {}):
+        c = out["compact"]
+        print(f"compact tile cutting alone, same tiles: area {c['cut_area_ms']:.2f} ms, "
+              f"octave {c['cut_octave_ms']:.2f} ms ({c['octave_vs_area_cut']:.1f}x less); "
+              f"these weights use {c['resize']!r}")
     if "dense_vs_tiles" in out.get("hf-vit-b32-dense", {}):
         d = out["hf-vit-b32-dense"]
         print(f"dense vs tiles (ViT-B/32 shape, same run): {d['dense_vs_tiles']:.1f}x faster; "

@@ -73,6 +73,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--channels-last", action="store_true",
                    help="train the image tower on NHWC tensors: ~1.3x faster steps, not bit-identical to the "
                         "default NCHW (off: the shipped weights' commands reproduce them)")
+    t.add_argument("--resize", choices=("area", "octave"), default="area",
+                   help="how tiles are resized to the input size: area (per tile, as the shipped weights) or "
+                        "octave (the frame halved by box filtering, then bilinear per tile: ~4x less "
+                        "preprocessing); stored in the checkpoint (default %(default)s)")
     t.add_argument("--out", default=f"{OUT_DIR}/<arch>",
                    help=f"output folder (default %(default)s; the shipped weights live in {WEIGHTS_DIR})")
     t.add_argument("--cache", default=None, metavar="DIR",
@@ -138,7 +142,8 @@ def _train(args: argparse.Namespace) -> int:
     if dp is None:
         return 2
     tp = TrainParams(epochs=args.epochs, input_size=args.input_size, seed=args.seed, threads=args.threads,
-                     pool=args.pool, exposure_aug=args.exposure_aug, channels_last=args.channels_last)
+                     pool=args.pool, exposure_aug=args.exposure_aug, channels_last=args.channels_last,
+                     resize=args.resize)
     t0 = time.time()
     report = run(Path(args.out), dp, tp, Path(args.cache) if args.cache else None)
     print(json.dumps({k: report[k] for k in ("fine_tile_accuracy", "target_tile_recall", "mean_err_deg",
@@ -163,11 +168,12 @@ def _data_params(args: argparse.Namespace) -> DataParams | None:
 
 def _train_clip(args: argparse.Namespace) -> int:
     """--arch clip-vit: the compact trainer's data options that change its frames apply as well;
-    the CNN-only ones (--pool, --exposure-aug, --input-size, --channels-last) do not."""
+    the CNN-only ones (--pool, --exposure-aug, --input-size, --channels-last, --resize) do not."""
     from ezreal.training.clip import ClipTrainParams, run
 
-    if args.pool != "avg" or args.exposure_aug != 0.0 or args.input_size != 32 or args.channels_last:
-        print("ezreal perception train: --pool, --exposure-aug, --input-size and --channels-last are for "
+    if args.pool != "avg" or args.exposure_aug != 0.0 or args.input_size != 32 or args.channels_last \
+            or args.resize != "area":
+        print("ezreal perception train: --pool, --exposure-aug, --input-size, --channels-last and --resize are for "
               "--arch compact",
               file=sys.stderr)
         return 2

@@ -85,6 +85,10 @@ class TrainParams:
     # NHWC tensors for the image tower: ~1.3x faster steps on this CPU (oneDNN's NHWC convolutions),
     # but not bit-identical to NCHW, so off by default: the shipped weights' commands reproduce them.
     channels_last: bool = False
+    # how tiles are resized to input_size (preprocessing.RESIZES); stored in the checkpoint as
+    # arch.resize so that run time feeds the model the pixels it was trained on. "octave": ~4x less
+    # preprocessing than the default "area" (the shipped weights' mode).
+    resize: str = "area"
 
 
 # --- data ---------------------------------------------------------------------------------------
@@ -116,7 +120,7 @@ def boosted(hist: np.ndarray, target_classes: list[int], boost: float) -> np.nda
 
 
 def tiles_of_frame(rgb: np.ndarray, labels: np.ndarray, p: DataParams, input_size: int, n_classes: int,
-                   rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+                   rng: np.random.Generator, resize: str = "area") -> tuple[np.ndarray, np.ndarray]:
     h, w = rgb.shape[:2]
     boxes, _ = PyramidSpec(tuple(tuple(lv) for lv in p.levels)).flat_boxes(h, w)
     (rf, cf), (rc, cc) = p.levels[0], p.levels[-1]
@@ -126,7 +130,7 @@ def tiles_of_frame(rgb: np.ndarray, labels: np.ndarray, p: DataParams, input_siz
         x0 = (rng.random(p.random_boxes) * (w - bw)).astype(np.int64)
         y0 = (rng.random(p.random_boxes) * (h - bh)).astype(np.int64)
         boxes = np.concatenate([boxes, np.stack([x0, y0, x0 + bw, y0 + bh], 1)])
-    tiles = TileBatcher(input_size).cut(rgb, boxes).copy()
+    tiles = TileBatcher(input_size, resize).cut(rgb, boxes).copy()
     return tiles, label_histograms(labels, boxes, n_classes)
 
 
@@ -262,12 +266,15 @@ def write_loss_plot(history: list[dict[str, float]], path: Path, title: str = "c
 
 
 def training_tiles(dp: DataParams, input_size: int, kinds: list[str], hfov: float, cache: Path | None,
-                   log: Any = print) -> tuple[np.ndarray, np.ndarray]:
+                   log: Any = print, resize: str = "area") -> tuple[np.ndarray, np.ndarray]:
     """The training frames' tiles at `input_size` and their label histograms, cached under `cache`
     keyed by the data parameters: both trainers (compact here, clip.py) reuse one cache."""
     CLASS_NAMES = class_names()
 
-    key = json.dumps({"data": asdict(dp), "input": input_size, "min_distance": min_distances(kinds)}, sort_keys=True)
+    key_fields = {"data": asdict(dp), "input": input_size, "min_distance": min_distances(kinds)}
+    if resize != "area":  # the default stays out of the key: caches written before the option still match
+        key_fields["resize"] = resize
+    key = json.dumps(key_fields, sort_keys=True)
     if cache is not None and (cache / "train.npz").is_file() and (cache / "key.json").read_text() == key:
         z = np.load(cache / "train.npz")
         log(f"loaded {len(z['tiles'])} cached tiles from {cache}")
@@ -276,7 +283,7 @@ def training_tiles(dp: DataParams, input_size: int, kinds: list[str], hfov: floa
     all_t, all_h = [], []
     for item in progress.each(frame_plan(dp, False, kinds, hfov, min_distances(kinds)), "training frames", "frame"):
         fr = render(item)
-        t, h = tiles_of_frame(fr["rgb"], fr["labels"], dp, input_size, len(CLASS_NAMES), rng)
+        t, h = tiles_of_frame(fr["rgb"], fr["labels"], dp, input_size, len(CLASS_NAMES), rng, resize)
         all_t.append(t)
         all_h.append(h)
     tiles, hists = np.concatenate(all_t), np.concatenate(all_h)
@@ -301,13 +308,14 @@ class TrainingData:
     seconds: float  # rendering (or loading the cache) and tiling
 
 
-def training_data(dp: DataParams, input_size: int, cache: Path | None, log: Any = print) -> TrainingData:
+def training_data(dp: DataParams, input_size: int, cache: Path | None, log: Any = print,
+                  resize: str = "area") -> TrainingData:
     """The training frames' tiles at `input_size`, labelled (target pixels boosted) and captioned."""
     names, kinds_by_name = class_names(), target_kinds()
     kinds = sorted(kinds_by_name)
     hfov = camera_hfov_deg()
     t0 = time.time()
-    tiles, hists = training_tiles(dp, input_size, kinds, hfov, cache, log)
+    tiles, hists = training_tiles(dp, input_size, kinds, hfov, cache, log, resize)
     seconds = time.time() - t0
     labels = boosted(hists, [names.index(k) for k in kinds], dp.target_boost)
     return TrainingData(tiles, labels, captions_by_class(names, kinds_by_name), names, kinds, hfov, seconds)
@@ -329,14 +337,14 @@ def run(out_dir: Path, dp: DataParams, tp: TrainParams, cache: Path | None = Non
 
     torch.set_num_threads(tp.threads)
     out_dir.mkdir(parents=True, exist_ok=True)
-    data = training_data(dp, tp.input_size, cache, log)
+    data = training_data(dp, tp.input_size, cache, log, tp.resize)
     tiles, captions = data.tiles, data.captions
     t1 = time.time()
     model, vocab, history = train(tiles, data.labels, captions, tp, log)
     t_train = time.time() - t1
     meta = {
         "arch": {"input_size": tp.input_size, "dim": tp.dim, "channels": list(tp.channels), "word_dim": tp.word_dim,
-                 "pool": tp.pool},
+                 "pool": tp.pool, "resize": tp.resize},
         "mean": list(MEAN), "std": list(STD), "class_names": list(data.class_names), "captions": captions,
         "background_captions": [cs[0] for cs in captions if cs],
         "train": {"data": asdict(dp), "train": asdict(tp), "tiles": len(tiles)},
@@ -362,7 +370,8 @@ def train_command(dp: DataParams, tp: TrainParams) -> str:
             ("--near-share", dp.near_share, d0.near_share),
             ("--distractor-every", dp.distractor_every, d0.distractor_every),
             ("--target-boost", dp.target_boost, d0.target_boost), ("--input-size", tp.input_size, t0.input_size),
-            ("--pool", tp.pool, t0.pool), ("--exposure-aug", tp.exposure_aug, t0.exposure_aug)]
+            ("--pool", tp.pool, t0.pool), ("--exposure-aug", tp.exposure_aug, t0.exposure_aug),
+            ("--resize", tp.resize, t0.resize)]
     parts += [f"{flag} {v:g}" if isinstance(v, float) else f"{flag} {v}" for flag, v, dv in opts if v != dv]
     if tp.channels_last:
         parts.append("--channels-last")

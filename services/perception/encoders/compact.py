@@ -171,7 +171,9 @@ class CompactEncoder(Encoder):
         self.input_size = int(meta["arch"]["input_size"])
         self.background = list(meta["background_captions"])
         self.logit_scale = float(self.model.logit_scale.exp().item())
-        self.batcher = TileBatcher(self.input_size)
+        # the resize its tiles were trained with (pre-option checkpoints: area)
+        self.resize = str(meta["arch"].get("resize", "area"))
+        self.batcher = TileBatcher(self.input_size, self.resize)
         self.normalize = Normalizer(meta["mean"], meta["std"])
         self.dim = int(meta["arch"]["dim"])
 
@@ -222,4 +224,4 @@ class CompactEncoder(Encoder):
 
     def describe(self) -> dict[str, Any]:
         return {"name": self.name, "score_mode": self.score_mode, "input_size": self.input_size,
-                "vocab": len(self.vocab.tokens), "train": self.meta.get("train", {})}
+                "resize": self.resize, "vocab": len(self.vocab.tokens), "train": self.meta.get("train", {})}

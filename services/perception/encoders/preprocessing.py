@@ -7,6 +7,18 @@ normalisation (x / 255 - mean) / std folded into a single per-channel scale and 
 (x * scale + shift, scale = 1 / (255 std), shift = -mean / std). About 53 ms for 126 tiles at
 224 px on this CPU against ~16 s for the ViT-B/32 forward; the per-tile PIL path is the slow
 reference the benchmark compares against.
+
+Two resize modes (`TileBatcher(resize=...)`, stored in a compact checkpoint as arch.resize, since
+the pixels a model was trained on are the pixels it must be fed):
+- "area": each tile resized from the full frame, INTER_AREA where it shrinks. At 48 px OpenCV takes
+  its slow non-integer area path for every tile (53x60 -> 48 and 213x240 -> 48): ~9 ms of the
+  ~50 ms 126-tile frame.
+- "octave": the frame is halved by box filtering (INTER_AREA at exactly 1/2, OpenCV's fast path)
+  as often as the largest tile needs; each tile is cut from the smallest octave in which it still
+  covers the output size and resized bilinearly, so the last step shrinks by less than 2x and the
+  box filters before it did the anti-aliasing. ~4x less preprocessing (`ezreal bench perception`:
+  area vs octave on the same tiles). A tile's corners are rounded to the octave's pixel grid
+  (at most half an octave pixel off).
 """
 
 from __future__ import annotations
@@ -17,12 +29,17 @@ import cv2
 import numpy as np
 import torch
 
+RESIZES = ("area", "octave")
+
 
 class TileBatcher:
     """Cuts tiles into a reused (N, size, size, 3) uint8 buffer; reallocated only when N changes."""
 
-    def __init__(self, size: int | tuple[int, int]) -> None:
+    def __init__(self, size: int | tuple[int, int], resize: str = "area") -> None:
+        if resize not in RESIZES:
+            raise ValueError(f"tile resize {resize!r} is not one of {', '.join(RESIZES)}")
         self.size = (size, size) if isinstance(size, int) else (int(size[0]), int(size[1]))
+        self.resize = resize
         self._buf: np.ndarray | None = None
 
     def cut(self, image: np.ndarray, boxes: np.ndarray) -> np.ndarray:
@@ -30,12 +47,39 @@ class TileBatcher:
         n = len(boxes)
         if self._buf is None or self._buf.shape[0] != n:
             self._buf = np.empty((n, h, w, 3), np.uint8)
-        buf = self._buf
         img = np.ascontiguousarray(image)
-        for i, (x0, y0, x1, y1) in enumerate(np.asarray(boxes, dtype=np.int64)):
-            tile = img[y0:y1, x0:x1]
+        if self.resize == "octave":
+            return self._cut_octaves(img, np.asarray(boxes, dtype=np.int64), self._buf)
+        buf = self._buf
+        for i, (x0, y0, x1, y1) in enumerate(np.asarray(boxes, dtype=np.int64).tolist()):  # ints, not numpy scalars
             shrink = (x1 - x0) >= w and (y1 - y0) >= h
-            cv2.resize(tile, (w, h), dst=buf[i], interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+            cv2.resize(img[y0:y1, x0:x1], (w, h), dst=buf[i],
+                       interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+        return buf
+
+    def _cut_octaves(self, img: np.ndarray, boxes: np.ndarray, buf: np.ndarray) -> np.ndarray:
+        h, w = self.size
+        # octave k of a tile: the largest k with tile / 2^k still >= the output on both axes
+        fit = np.minimum((boxes[:, 2] - boxes[:, 0]) / w, (boxes[:, 3] - boxes[:, 1]) / h)
+        ks = np.where(fit >= 1.0, np.floor(np.log2(np.maximum(fit, 1.0))), 0).astype(np.int64)
+        octaves = [img]
+        for _ in range(int(ks.max(initial=0))):
+            prev = octaves[-1]
+            if prev.shape[0] < 2 or prev.shape[1] < 2:
+                break
+            octaves.append(cv2.resize(prev, (prev.shape[1] // 2, prev.shape[0] // 2), interpolation=cv2.INTER_AREA))
+        ks = np.minimum(ks, len(octaves) - 1)
+        # each tile's corners on its octave's pixel grid, computed for all tiles at once (a Python
+        # loop over numpy scalars would cost more than the resizes)
+        full_h, full_w = img.shape[:2]
+        sx = np.array([o.shape[1] / full_w for o in octaves])[ks]
+        sy = np.array([o.shape[0] / full_h for o in octaves])[ks]
+        ox0, oy0 = np.rint(boxes[:, 0] * sx).astype(np.int64), np.rint(boxes[:, 1] * sy).astype(np.int64)
+        ox1 = np.maximum(ox0 + 1, np.rint(boxes[:, 2] * sx).astype(np.int64))
+        oy1 = np.maximum(oy0 + 1, np.rint(boxes[:, 3] * sy).astype(np.int64))
+        for i, (k, a, b, c, d) in enumerate(zip(ks.tolist(), ox0.tolist(), oy0.tolist(), ox1.tolist(), oy1.tolist(),
+                                                strict=True)):
+            cv2.resize(octaves[k][b:d, a:c], (w, h), dst=buf[i], interpolation=cv2.INTER_LINEAR)
         return buf
 
 
