@@ -517,6 +517,20 @@ def _pct(share: float) -> str:
     return f"{p:.1f}" if 0.0 < p < 1.0 else f"{p:.0f}"
 
 
+def _variant_rows(cells: Sequence[dict[str, Any]], encoders: Sequence[str], variants: Sequence[str],
+                  distances: Sequence[float], fmt: Any) -> list[str]:
+    """One table row per encoder and variant: `fmt(cell)` per distance, "–" where there is no cell."""
+    rows = []
+    for enc in encoders:
+        for var in variants:
+            txt = []
+            for d in distances:
+                c = _cell(cells, enc, var, d)
+                txt.append("–" if not c else fmt(c))
+            rows.append(f"| {enc} | {var} | {' | '.join(txt)} |")
+    return rows
+
+
 def markdown(cells: Sequence[dict[str, Any]], rows: Sequence[dict[str, Any]], encoders: Sequence[str],
              variants: Sequence[str], distances: Sequence[float], meta: dict[str, Any]) -> str:
     """The tables of range.md: ours beside the paper's, detection rates, per-target full-method e_avg."""
@@ -548,35 +562,20 @@ def markdown(cells: Sequence[dict[str, Any]], rows: Sequence[dict[str, Any]], en
     out += ["", "95 % intervals of e_avg (normal approximation over views, clipped to [0, 180]; "
             "rough below ~10 views):", "",
             f"| encoder | variant | {dh} |", "|---" * (len(distances) + 2) + "|"]
-    for enc in encoders:
-        for var in variants:
-            txt = []
-            for d in distances:
-                c = _cell(cells, enc, var, d)
-                txt.append("–" if not c or c["e_avg_ci"][0] is None
-                           else f"[{c['e_avg_ci'][1]:.1f}, {c['e_avg_ci'][2]:.1f}]")
-            out.append(f"| {enc} | {var} | {' | '.join(txt)} |")
+    out += _variant_rows(cells, encoders, variants, distances,
+                         lambda c: "–" if c["e_avg_ci"][0] is None
+                         else f"[{c['e_avg_ci'][1]:.1f}, {c['e_avg_ci'][2]:.1f}]")
     out += ["", "Detection rate % (visible or partial) / mean error over detected views (deg):", "",
             f"| encoder | variant | {dh} |", "|---" * (len(distances) + 2) + "|"]
-    for enc in encoders:
-        for var in variants:
-            txt = []
-            for d in distances:
-                c = _cell(cells, enc, var, d)
-                txt.append("–" if not c else f"{_pct(c['detection_rate'][0])} / {_f(c['error_detected_deg'])}")
-            out.append(f"| {enc} | {var} | {' | '.join(txt)} |")
+    out += _variant_rows(cells, encoders, variants, distances,
+                         lambda c: f"{_pct(c['detection_rate'][0])} / {_f(c['error_detected_deg'])}")
     if any(c.get("n_negative") for c in cells):
         out += ["", "False detections % on target-absent views (the same prompt; detected = visible or partial), "
                 "and the number of such views per cell; by kind of view for the full method below:", "",
                 f"| encoder | variant | {dh} |", "|---" * (len(distances) + 2) + "|"]
-        for enc in encoders:
-            for var in variants:
-                txt = []
-                for d in distances:
-                    c = _cell(cells, enc, var, d)
-                    fd = c["false_detection_rate"][0] if c else None
-                    txt.append("–" if fd is None else f"{_pct(fd)} (n {c['n_negative']})")
-                out.append(f"| {enc} | {var} | {' | '.join(txt)} |")
+        out += _variant_rows(cells, encoders, variants, distances,
+                             lambda c: "–" if c["false_detection_rate"][0] is None
+                             else f"{_pct(c['false_detection_rate'][0])} (n {c['n_negative']})")
         roles = [ro for ro in rev.NEGATIVE_ROLES if any(r.get("role") == ro for r in rows)]
         out += ["", f"| encoder | view kind | {dh} |", "|---" * (len(distances) + 2) + "|"]
         for enc in encoders:
