@@ -109,9 +109,65 @@ def test_a_negative_scenario_share_fails_before_rendering(tmp_path, capsys):
 
 @pytest.mark.parametrize("arch", ["compact", "clip-vit"])
 @pytest.mark.parametrize("bad", [["--near-share", "1.5"], ["--far-share", "0.7", "--near-share", "0.4"],
-                                 ["--far-share", "-0.1"], ["--target-boost", "0.5"]])
+                                 ["--far-share", "-0.1"], ["--target-boost", "0.5"], ["--target-crops", "-2"]])
 def test_bad_frame_options_fail_before_rendering_for_both_architectures(tmp_path, capsys, arch, bad):
     from ezreal.cli import main
 
     assert main(["perception", "train", "--arch", arch, *bad, "--out", str(tmp_path)]) == 2
     assert bad[-2] in capsys.readouterr().err and not any(tmp_path.iterdir())
+
+
+def _scene_with_a_small_target():
+    import numpy as np
+
+    labels = np.zeros((480, 640), np.int64)
+    labels[200:230, 401:407] = 5  # a 6x30 px statue-sized target of class 5
+    rgb = np.zeros((480, 640, 3), np.uint8)
+    rgb[labels == 5] = (160, 110, 60)
+    return rgb, labels
+
+
+def test_target_crops_are_fine_tiles_around_the_target_and_leave_the_other_boxes_alone():
+    """Every crop contains target pixels and is about a fine tile; the pyramid and random boxes (and
+    so every tile of a run without crops) are those of the run without them: the random boxes'
+    stream is not consumed by the crops."""
+    import numpy as np
+
+    from ezreal.training.compact import target_crop_boxes, tiles_of_frame
+
+    rgb, labels = _scene_with_a_small_target()
+    boxes = target_crop_boxes(labels, [5], 64, (53, 60), np.random.default_rng(0))
+    assert boxes.shape == (64, 4)
+    w, h = boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1]
+    assert (w >= 45).all() and (w <= 61).all() and (h >= 51).all() and (h <= 69).all()
+    assert (boxes[:, :2] >= 0).all() and (boxes[:, 2] <= 640).all() and (boxes[:, 3] <= 480).all()
+    assert all((labels[y0:y1, x0:x1] == 5).any() for x0, y0, x1, y1 in boxes)
+    # the target lands at many places inside the crops, not always the same one
+    assert len(set((401 - boxes[:, 0]).tolist())) > 20
+    assert target_crop_boxes(labels * 0, [5], 8, (53, 60), np.random.default_rng(0)).shape == (0, 4)
+
+    plain_t, plain_h = tiles_of_frame(rgb, labels, DataParams(), 32, 8, np.random.default_rng(3))
+    crop_t, crop_h = tiles_of_frame(rgb, labels, DataParams(target_crops=8), 32, 8, np.random.default_rng(3),
+                                    target_classes=[5], crop_rng=np.random.default_rng(4))
+    n = len(plain_t)
+    assert len(crop_t) == n + 8
+    np.testing.assert_array_equal(crop_t[:n], plain_t)
+    np.testing.assert_array_equal(crop_h[:n], plain_h)
+    assert (crop_h[n:, 5] > 0).all()  # every crop's label holds target mass
+    with pytest.raises(ValueError, match="crop_rng"):
+        tiles_of_frame(rgb, labels, DataParams(target_crops=8), 32, 8, np.random.default_rng(3), target_classes=[5])
+
+
+def test_cache_key_and_command_name_new_data_options_only_when_set():
+    """Caches written before target_crops / resize existed still match at the defaults; set, the
+    options change the key and appear in the reproducing command."""
+    import json
+
+    from ezreal.training.compact import TrainParams, cache_key, train_command
+
+    plain = json.loads(cache_key(DataParams(), 48, KINDS))
+    assert "target_crops" not in plain["data"] and "resize" not in plain
+    crops = json.loads(cache_key(DataParams(target_crops=6), 48, KINDS, "octave"))
+    assert crops["data"]["target_crops"] == 6 and crops["resize"] == "octave"
+    assert " --target-crops 6" in train_command(DataParams(target_crops=6), TrainParams())
+    assert "--target-crops" not in train_command(DataParams(), TrainParams())

@@ -63,6 +63,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--distractor-every", type=int, default=0, metavar="N",
                    help="every N-th frame looks at a target-coloured distractor from 4-40 m (hard negative); "
                         "0 = off (default)")
+    t.add_argument("--target-crops", type=int, default=0, metavar="N",
+                   help="per frame with the target in view, N extra fine-tile-sized boxes around random target "
+                        "pixels (more positives of small far targets at every alignment); 0 = off (default)")
     t.add_argument("--target-boost", type=float, default=4.0,
                    help="target-kind pixels count x this in a tile's label (default %(default)s)")
     t.add_argument("--pool", choices=("avg", "avgmax"), default="avg",
@@ -156,14 +159,17 @@ def _data_params(args: argparse.Namespace) -> DataParams | None:
     """The frame options both architectures share, checked (None after a one-line error on stderr)."""
     from ezreal.training.renderer import DataParams
 
-    if args.scenario_every < 0 or args.distractor_every < 0 or not 0.0 <= args.far_share <= 1.0 \
+    if args.scenario_every < 0 or args.distractor_every < 0 or args.target_crops < 0 \
+            or not 0.0 <= args.far_share <= 1.0 \
             or args.target_boost < 1.0 or not 0.0 <= args.near_share <= 1.0 - args.far_share:
-        print("ezreal perception train: need --scenario-every, --distractor-every >= 0, --far-share in [0, 1], "
+        print("ezreal perception train: need --scenario-every, --distractor-every, --target-crops >= 0, "
+              "--far-share in [0, 1], "
               "--near-share in [0, 1 - far-share], --target-boost >= 1", file=sys.stderr)
         return None
     return DataParams(n_frames=args.frames, n_holdout=args.holdout, seed=args.seed,
                       scenario_every=args.scenario_every, far_share=args.far_share, near_share=args.near_share,
-                      distractor_every=args.distractor_every, target_boost=args.target_boost)
+                      distractor_every=args.distractor_every, target_boost=args.target_boost,
+                      target_crops=args.target_crops)
 
 
 def _train_clip(args: argparse.Namespace) -> int:

@@ -41,6 +41,7 @@ from ezreal import progress
 from ezreal.training.compact import (
     ContrastiveEpoch,
     captions_by_class,
+    data_flags,
     flipped_batches,
     label_histograms,
     one_cycle,
@@ -284,11 +285,6 @@ def run(out_dir: Path, dp: DataParams, tp: ClipTrainParams, cache: Path | None =
 def train_command(dp: DataParams, tp: ClipTrainParams) -> str:
     """The `ezreal perception train --arch clip-vit` line that reproduces this run (data options
     that differ from the defaults included)."""
-    d0 = DataParams()
-    opts = [("--scenario-every", dp.scenario_every, d0.scenario_every), ("--far-share", dp.far_share, d0.far_share),
-            ("--near-share", dp.near_share, d0.near_share),
-            ("--distractor-every", dp.distractor_every, d0.distractor_every),
-            ("--target-boost", dp.target_boost, d0.target_boost)]
-    extra = "".join(f" {flag} {v:g}" if isinstance(v, float) else f" {flag} {v}" for flag, v, dv in opts if v != dv)
+    extra = "".join(f" {flag}" for flag in data_flags(dp))
     return (f"ezreal perception train --arch clip-vit --seed {dp.seed} --frames {dp.n_frames} "
             f"--holdout {dp.n_holdout} --epochs {tp.epochs} --threads {tp.threads}{extra}")

@@ -14,8 +14,10 @@ Reproducible from one command and a seed. Steps:
    random point along the approach, looking toward the target +- half the FOV; scenario seeds are
    offset by `scenario_seed_offset`, away from the benchmark's (1..) and held-out ones.
 2. Tiles (tiles_of_frame): every tile of the 8x12 / 4x6 / 2x3 pyramid, plus `random_boxes` random
-   boxes per frame (sizes between a fine and a coarse tile) for robustness to alignment, each
-   resized to the model's input exactly as the encoder does at run time (TileBatcher). A tile's
+   boxes per frame (sizes between a fine and a coarse tile) for robustness to alignment (with
+   `target_crops` > 0 also that many fine-tile-sized boxes around random target pixels), each
+   resized to the model's input exactly as the encoder does at run time (TileBatcher, in the
+   run's resize mode, which the checkpoint records). A tile's
    label is its pixel class histogram from segmentation, with target-kind pixels boosted x
    `target_boost` (a tile a quarter covered by the target counts as the target): small far targets
    still dominate their fine tiles' labels.
@@ -119,8 +121,27 @@ def boosted(hist: np.ndarray, target_classes: list[int], boost: float) -> np.nda
     return h / np.maximum(z, 1e-9)
 
 
+def target_crop_boxes(labels: np.ndarray, target_classes: list[int], n: int, fine_size: tuple[int, int],
+                      rng: np.random.Generator, min_px: int = 20) -> np.ndarray:
+    """`n` boxes of about a fine tile (w, h) +- 15 %, each around a random target pixel placed at a
+    uniformly random spot inside the box, clipped to the frame; none when the target shows fewer
+    than `min_px` pixels (DataParams.target_crops says why)."""
+    ys, xs = np.nonzero(np.isin(labels, target_classes))
+    if n <= 0 or len(xs) < min_px:
+        return np.zeros((0, 4), np.int64)
+    h, w = labels.shape
+    pick = rng.integers(0, len(xs), n)
+    scale = rng.uniform(0.85, 1.15, n)
+    bw = np.clip(np.rint(fine_size[0] * scale), 2, w).astype(np.int64)
+    bh = np.clip(np.rint(fine_size[1] * scale), 2, h).astype(np.int64)
+    x0 = np.clip(xs[pick] - np.floor(rng.random(n) * bw).astype(np.int64), 0, w - bw)
+    y0 = np.clip(ys[pick] - np.floor(rng.random(n) * bh).astype(np.int64), 0, h - bh)
+    return np.stack([x0, y0, x0 + bw, y0 + bh], 1)
+
+
 def tiles_of_frame(rgb: np.ndarray, labels: np.ndarray, p: DataParams, input_size: int, n_classes: int,
-                   rng: np.random.Generator, resize: str = "area") -> tuple[np.ndarray, np.ndarray]:
+                   rng: np.random.Generator, resize: str = "area", target_classes: list[int] | None = None,
+                   crop_rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:
     h, w = rgb.shape[:2]
     boxes, _ = PyramidSpec(tuple(tuple(lv) for lv in p.levels)).flat_boxes(h, w)
     (rf, cf), (rc, cc) = p.levels[0], p.levels[-1]
@@ -130,6 +151,11 @@ def tiles_of_frame(rgb: np.ndarray, labels: np.ndarray, p: DataParams, input_siz
         x0 = (rng.random(p.random_boxes) * (w - bw)).astype(np.int64)
         y0 = (rng.random(p.random_boxes) * (h - bh)).astype(np.int64)
         boxes = np.concatenate([boxes, np.stack([x0, y0, x0 + bw, y0 + bh], 1)])
+    if p.target_crops and target_classes:
+        if crop_rng is None:
+            raise ValueError("target_crops needs its own crop_rng (the random boxes' stream stays as it was)")
+        boxes = np.concatenate([boxes, target_crop_boxes(labels, target_classes, p.target_crops,
+                                                         (w // cf, h // rf), crop_rng)])
     tiles = TileBatcher(input_size, resize).cut(rgb, boxes).copy()
     return tiles, label_histograms(labels, boxes, n_classes)
 
@@ -265,25 +291,36 @@ def write_loss_plot(history: list[dict[str, float]], path: Path, title: str = "c
     plt.close(fig)
 
 
+def cache_key(dp: DataParams, input_size: int, kinds: list[str], resize: str = "area") -> str:
+    """What the cached tiles depend on. Options added after caches existed (target_crops, resize)
+    stay out of the key at their defaults, so a cache written before them still matches."""
+    data_key = asdict(dp)
+    if not dp.target_crops:
+        data_key.pop("target_crops")
+    key_fields = {"data": data_key, "input": input_size, "min_distance": min_distances(kinds)}
+    if resize != "area":
+        key_fields["resize"] = resize
+    return json.dumps(key_fields, sort_keys=True)
+
+
 def training_tiles(dp: DataParams, input_size: int, kinds: list[str], hfov: float, cache: Path | None,
                    log: Any = print, resize: str = "area") -> tuple[np.ndarray, np.ndarray]:
     """The training frames' tiles at `input_size` and their label histograms, cached under `cache`
     keyed by the data parameters: both trainers (compact here, clip.py) reuse one cache."""
     CLASS_NAMES = class_names()
-
-    key_fields = {"data": asdict(dp), "input": input_size, "min_distance": min_distances(kinds)}
-    if resize != "area":  # the default stays out of the key: caches written before the option still match
-        key_fields["resize"] = resize
-    key = json.dumps(key_fields, sort_keys=True)
+    key = cache_key(dp, input_size, kinds, resize)
     if cache is not None and (cache / "train.npz").is_file() and (cache / "key.json").read_text() == key:
         z = np.load(cache / "train.npz")
         log(f"loaded {len(z['tiles'])} cached tiles from {cache}")
         return z["tiles"], z["hists"]
     rng = np.random.default_rng(dp.seed)
+    crop_rng = np.random.default_rng([dp.seed, 1])  # its own stream: target_crops leaves the random boxes alone
+    target_classes = [CLASS_NAMES.index(k) for k in kinds]
     all_t, all_h = [], []
     for item in progress.each(frame_plan(dp, False, kinds, hfov, min_distances(kinds)), "training frames", "frame"):
         fr = render(item)
-        t, h = tiles_of_frame(fr["rgb"], fr["labels"], dp, input_size, len(CLASS_NAMES), rng, resize)
+        t, h = tiles_of_frame(fr["rgb"], fr["labels"], dp, input_size, len(CLASS_NAMES), rng, resize,
+                              target_classes, crop_rng)
         all_t.append(t)
         all_h.append(h)
     tiles, hists = np.concatenate(all_t), np.concatenate(all_h)
@@ -361,18 +398,29 @@ def run(out_dir: Path, dp: DataParams, tp: TrainParams, cache: Path | None = Non
     return report
 
 
+def _flags(opts: list[tuple[str, Any, Any]]) -> list[str]:
+    """`--flag value` for every (flag, value, default) whose value is not the default."""
+    return [f"{flag} {v:g}" if isinstance(v, float) else f"{flag} {v}" for flag, v, dv in opts if v != dv]
+
+
+def data_flags(dp: DataParams) -> list[str]:
+    """The frame options of `ezreal perception train` that differ from the defaults (both trainers)."""
+    d0 = DataParams()
+    return _flags([("--scenario-every", dp.scenario_every, d0.scenario_every),
+                   ("--far-share", dp.far_share, d0.far_share),
+                   ("--near-share", dp.near_share, d0.near_share),
+                   ("--distractor-every", dp.distractor_every, d0.distractor_every),
+                   ("--target-crops", dp.target_crops, d0.target_crops),
+                   ("--target-boost", dp.target_boost, d0.target_boost)])
+
+
 def train_command(dp: DataParams, tp: TrainParams) -> str:
     """The `ezreal perception train` line that reproduces these parameters (non-defaults only)."""
     parts = [f"ezreal perception train --seed {dp.seed} --frames {dp.n_frames} --epochs {tp.epochs}"]
-    d0, t0 = DataParams(), TrainParams()
-    opts = [("--scenario-every", dp.scenario_every, d0.scenario_every),
-            ("--far-share", dp.far_share, d0.far_share),
-            ("--near-share", dp.near_share, d0.near_share),
-            ("--distractor-every", dp.distractor_every, d0.distractor_every),
-            ("--target-boost", dp.target_boost, d0.target_boost), ("--input-size", tp.input_size, t0.input_size),
-            ("--pool", tp.pool, t0.pool), ("--exposure-aug", tp.exposure_aug, t0.exposure_aug),
-            ("--resize", tp.resize, t0.resize)]
-    parts += [f"{flag} {v:g}" if isinstance(v, float) else f"{flag} {v}" for flag, v, dv in opts if v != dv]
+    t0 = TrainParams()
+    parts += data_flags(dp)
+    parts += _flags([("--input-size", tp.input_size, t0.input_size), ("--pool", tp.pool, t0.pool),
+                     ("--exposure-aug", tp.exposure_aug, t0.exposure_aug), ("--resize", tp.resize, t0.resize)])
     if tp.channels_last:
         parts.append("--channels-last")
     return " ".join(parts)

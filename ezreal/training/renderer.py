@@ -80,6 +80,11 @@ class DataParams:
     # red ball / striped pole / kiosk a navigating robot passes and the prompt must not fire on.
     distractor_every: int = 0
     distractor_range_m: tuple[float, float] = (4.0, 40.0)
+    # Per frame with the target in view, this many extra fine-tile-sized boxes (size +-15 %) placed
+    # so that a random target pixel falls anywhere inside them (0: off, the shipped weights). Why: a
+    # 150 m statue sits in one or two fixed fine tiles per frame, always in whatever position the
+    # grid gave it; these are more positives of the rarest kind of tile, at every alignment.
+    target_crops: int = 0
     levels: list[tuple[int, int]] = field(default_factory=lambda: [(8, 12), (4, 6), (2, 3)])
 
 
