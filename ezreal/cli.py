@@ -76,6 +76,9 @@ def main(argv: list[str] | None = None) -> int:
     if argv == ["--version"]:  # without importing every command first
         print(version())
         return 0
+    from shared.allocator import keep_freed_memory
+
+    keep_freed_memory()  # before any large allocation: a fifth of a perception frame was page faults
     from shared.bus import BusUnavailable
     from shared.config import ConfigError
 

@@ -6,7 +6,10 @@ image encoder, the same frame's tiles through the reference implementation's per
 crop + resize + per-tile float normalisation) for comparison with the batched OpenCV path.
 
 Entries: `compact` (the shipped weights), `compact-nchw` (the same weights in the plain NCHW layout
-instead of channels-last: `nhwc_vs_nchw` on `compact` is the ratio, one run), `oracle` (segmentation
+instead of channels-last: `nhwc_vs_nchw` on `compact` is the ratio, one run), `compact-glibc-default`
+(the compact entry in a child process with glibc's malloc defaults, EZREAL_MALLOC_TUNING=0:
+`tuned_vs_glibc_default` on `compact`, and each entry's `minor_faults_per_frame`; shared/allocator.py
+says why), `oracle` (segmentation
 counting), `hf-vit-b32`: a locally built, randomly initialised checkpoint with ViT-B/32's shape (no
 download; built once into --hf-dir), and `hf-vit-b32-dense`: the same checkpoint through `--impl
 dense` (one whole-frame pass, tiles pooled from patch tokens; encoders/dense.py), timed in the same
@@ -22,13 +25,21 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from shared import allocator
+
+# the compact entry once more, in a child process that keeps glibc's malloc defaults
+GLIBC_DEFAULT = "compact-glibc-default"
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -42,9 +53,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="where the random ViT-B/32-shaped checkpoint is built once (default %(default)s)")
     p.add_argument("--dense-frames", type=int, default=5,
                    help="timed frames for the hf-vit-b32-dense entry (default %(default)s)")
-    p.add_argument("--encoders", default="compact,compact-nchw,oracle,hf-vit-b32,hf-vit-b32-dense",
-                   help="comma-separated subset of compact, compact-nchw, oracle, hf-vit-b32, hf-vit-b32-dense "
-                        "(default %(default)s)")
+    p.add_argument("--encoders", default=f"compact,compact-nchw,{GLIBC_DEFAULT},oracle,hf-vit-b32,hf-vit-b32-dense",
+                   help=f"comma-separated subset of compact, compact-nchw, {GLIBC_DEFAULT} (compact in a child "
+                        "process with glibc's malloc defaults, shared/allocator.py), oracle, hf-vit-b32, "
+                        "hf-vit-b32-dense (default %(default)s)")
     p.add_argument("--threads", type=int, default=1, help="torch/OpenCV threads (default %(default)s: one core)")
     p.add_argument("--device", default=None, metavar="DEV",
                    help="hf entries: cpu, cuda, cuda:N or auto (default: perception.hf.device, cpu)")
@@ -76,18 +88,40 @@ def _time_encoder(pipe: Any, img: np.ndarray, aux: Any, frames: int, warmup: int
     for _ in range(warmup):
         pipe.run(img, prompt, K, aux)
     tot, fwd, pre = [], [], []
+    faults0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
     for _ in range(frames):
         t0 = time.perf_counter()
         res = pipe.run(img, prompt, K, aux)
         tot.append((time.perf_counter() - t0) * 1e3)
         fwd.append(res.timing.get("forward_ms", 0.0))
         pre.append(res.timing.get("preprocess_ms", 0.0))
+    faults = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults0) / max(frames, 1)
     ms = statistics.median(tot)
     n_tiles = pipe.spec.n_tiles
     share = statistics.median([(t - f) / t for t, f in zip(tot, fwd, strict=True)])
     return {"ms_per_frame": ms, "frames_per_s": 1e3 / ms, "tiles_per_s": n_tiles * 1e3 / ms,
             "forward_ms": statistics.median(fwd), "preprocess_ms": statistics.median(pre),
-            "non_model_share": share, "frames": frames, "tiles": n_tiles}
+            "non_model_share": share, "frames": frames, "tiles": n_tiles,
+            "minor_faults_per_frame": faults}
+
+
+def _glibc_default_child(args: argparse.Namespace) -> dict[str, Any]:
+    """The compact entry in a child process with glibc's malloc defaults (EZREAL_MALLOC_TUNING=0): the
+    allocator is chosen at process start, so the untuned figure needs a process of its own."""
+    cmd = [sys.executable, "-m", "ezreal.cli", "bench", "perception", "--json", "--encoders", "compact",
+           "--frames", str(args.frames), "--threads", str(args.threads),
+           "--width", str(args.width), "--height", str(args.height)]
+    if args.config:
+        cmd += ["--config", args.config]
+    for o in args.overrides:
+        cmd += ["--set", o]
+    env = {**os.environ, allocator.ENV: "0"}
+    done = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False)
+    if done.returncode != 0:
+        raise SystemExit(f"{GLIBC_DEFAULT}: the child run failed ({done.returncode}): {done.stderr.strip()[-400:]}")
+    rec = json.loads(done.stdout.strip().splitlines()[-1])["compact"]
+    rec["malloc"] = json.loads(done.stdout.strip().splitlines()[-1])["machine"]["malloc"]
+    return rec
 
 
 def _pil_path(enc: Any, img: np.ndarray, boxes: np.ndarray, size: int, repeats: int) -> dict[str, float]:
@@ -164,12 +198,16 @@ def run(args: argparse.Namespace) -> int:
     out: dict[str, Any] = {}
     log = (lambda *a: None) if args.json else print
     machine = {"gemm_gflops_1024": _gemm_gflops(args.threads), "threads": args.threads,
-               "cpus": os.cpu_count(), "load_avg_1min": os.getloadavg()[0]}
+               "cpus": os.cpu_count(), "load_avg_1min": os.getloadavg()[0], "malloc": allocator.state}
     log(f"machine: fp32 GEMM {machine['gemm_gflops_1024']:.1f} GFLOP/s on {args.threads} thread(s), "
         f"load average {machine['load_avg_1min']:.1f} on {machine['cpus']} CPUs")
     device, precision = args.device or pc.hf.device, args.precision or pc.hf.precision
     for name in wanted:
         aux, impl = None, None
+        if name == GLIBC_DEFAULT:
+            log(f"{name}: the compact entry in a child process with glibc's malloc defaults ...")
+            out[name] = _glibc_default_child(args)
+            continue
         if name in ("compact", "compact-nchw"):  # -nchw: the same weights in the layout used before
             enc = make_encoder("compact", pc)
             enc.set_channels_last(name == "compact")
@@ -216,6 +254,8 @@ def run(args: argparse.Namespace) -> int:
         out[name] = rec
     if "compact" in out and "compact-nchw" in out:
         out["compact"]["nhwc_vs_nchw"] = out["compact-nchw"]["ms_per_frame"] / out["compact"]["ms_per_frame"]
+    if "compact" in out and GLIBC_DEFAULT in out:
+        out["compact"]["tuned_vs_glibc_default"] = out[GLIBC_DEFAULT]["ms_per_frame"] / out["compact"]["ms_per_frame"]
     if "hf-vit-b32" in out and "hf-vit-b32-dense" in out:
         out["hf-vit-b32-dense"]["dense_vs_tiles"] = (out["hf-vit-b32"]["ms_per_frame"]
                                                      / out["hf-vit-b32-dense"]["ms_per_frame"])
@@ -238,6 +278,11 @@ def run(args: argparse.Namespace) -> int:
     if "nhwc_vs_nchw" in out.get("compact", {}):
         print(f"compact, channels-last (shipped) vs plain NCHW layout, same run: "
               f"{out['compact']['nhwc_vs_nchw']:.2f}x faster per frame")
+    if "tuned_vs_glibc_default" in out.get("compact", {}):
+        c, d = out["compact"], out[GLIBC_DEFAULT]
+        print(f"compact, malloc {machine['malloc']} vs glibc's defaults (child process, same frames): "
+              f"{c['tuned_vs_glibc_default']:.2f}x faster per frame; minor page faults per frame "
+              f"{c['minor_faults_per_frame']:.0f} against {d['minor_faults_per_frame']:.0f}")
     if "octave_vs_area_cut" in out.get("compact", {}):
         c = out["compact"]
         print(f"compact tile cutting alone, same tiles: area {c['cut_area_ms']:.2f} ms, "

@@ -440,6 +440,9 @@ def _configs(settings: dict[str, Any]) -> tuple[Any, Any]:
 def _init_worker(settings: dict[str, Any]) -> None:
     import os
 
+    from shared.allocator import keep_freed_memory
+
+    keep_freed_memory()  # a spawned worker does not pass through ezreal.cli's main
     os.environ.setdefault("MUJOCO_GL", "egl")
     pc, sim_cfg = _configs(settings)
     _WORKER.update(settings=settings, sim_cfg=sim_cfg,
