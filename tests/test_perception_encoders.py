@@ -158,3 +158,21 @@ def test_bench_perception_times_a_candidate_named_by_set_and_fails_fast_on_a_mis
     assert main(["bench", "perception", "--json", "--encoders", "compact", "--frames", "1", "--width", "320",
                  "--height", "240", "--set", f"perception.compact.weights={tmp_path / 'none.pt'}"]) == 2
     assert "none.pt" in capsys.readouterr().err
+
+
+def test_bench_perception_times_glibc_default_malloc_in_a_child_and_both_resize_modes(capsys):
+    """The allocator's effect is measured in one run: the untuned entry is a child process (malloc is
+    chosen per process) timing the same weights; the resize modes' cutting is timed on the same tiles."""
+    import json
+
+    from ezreal.cli import main
+
+    assert main(["bench", "perception", "--json", "--encoders", "compact,compact-glibc-default", "--frames", "2",
+                 "--width", "320", "--height", "240"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    tuned, default = out["compact"], out["compact-glibc-default"]
+    assert default["malloc"] == "off (EZREAL_MALLOC_TUNING=0)" and default["tiles"] == tuned["tiles"] == 126
+    assert out["machine"]["malloc"] in ("tuned", "not glibc: left as it is")
+    assert tuned["tuned_vs_glibc_default"] == pytest.approx(default["ms_per_frame"] / tuned["ms_per_frame"])
+    assert tuned["minor_faults_per_frame"] >= 0 and tuned["resize"] == "area"
+    assert tuned["octave_vs_area_cut"] == pytest.approx(tuned["cut_area_ms"] / tuned["cut_octave_ms"])
