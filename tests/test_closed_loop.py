@@ -38,3 +38,32 @@ def test_arrives_when_perception_sends_no_depth(tmp_path):
     assert result["success"] is True and result["final_state"] == "ARRIVED", result["end_reason"]
     health = result["services_health"]
     assert health["planner/default"]["extra"]["target_depth_own"] > 100
+
+
+def test_a_rerun_in_the_same_folder_starts_without_the_stopped_runs_memory(tmp_path, monkeypatch):
+    """A bench run stopped mid-episode left memory_state/ behind; memory restores a window on start
+    for the same robot and goal, so the resumed episode began with the stopped run's keyframes (two
+    ablation records of 2026-12-24 had 20 and 12). The episode's folder is emptied before anything
+    starts."""
+    import ezreal.eval.episode_runner as er
+
+    state = tmp_path / "memory_state"
+    state.mkdir()
+    (state / "window-sim.msgpack").write_bytes(b"the stopped run's window")
+    (tmp_path / "logs").mkdir()
+    (tmp_path / "logs" / "memory.log").write_text("restored 20 keyframe(s)\n")
+    (tmp_path / "result.json").write_text("{}")
+    seen = {}
+
+    class Stop(Exception):
+        pass
+
+    class NoLaunch:
+        def __init__(self, log_dir):
+            seen["state"] = sorted(p.name for p in tmp_path.rglob("*"))
+            raise Stop
+
+    monkeypatch.setattr(er, "Launcher", NoLaunch)
+    with pytest.raises(Stop):
+        er.run_episode(EpisodeSpec(seed=1, scenario="open"), tmp_path)
+    assert seen["state"] == []

@@ -7,6 +7,7 @@ configuration only. This module is what `ezreal demo` and `ezreal bench nav` sha
 from __future__ import annotations
 
 import json
+import shutil
 import threading
 import time
 from collections.abc import Callable
@@ -85,10 +86,29 @@ def resolve_target(spec: EpisodeSpec):
     return world, world.target_kind, spec.prompt or TARGET_KINDS[world.target_kind].prompts[0]
 
 
+# What an episode writes into its folder. All of it goes before a run: see fresh_episode_dir.
+EPISODE_FILES = ("memory_state", "logs", "result.json", "steps.json")
+
+
+def fresh_episode_dir(out: Path) -> None:
+    """Empty an episode's folder of what an earlier attempt left there. Why: a run that was stopped
+    part-way (a killed `bench nav`, a session that ended, a second `ezreal demo`) leaves memory's
+    persisted window in memory_state/, and memory restores it on start for the same robot and goal:
+    the rerun would begin with the stopped run's keyframes and not reproduce. Old logs would also
+    be appended to."""
+    out.mkdir(parents=True, exist_ok=True)
+    for name in EPISODE_FILES:
+        path = out / name
+        if path.is_dir():
+            shutil.rmtree(path)
+        else:
+            path.unlink(missing_ok=True)
+
+
 def run_episode(spec: EpisodeSpec, out: Path, progress: Callable[[float, str], None] | None = None,
                 scoring: ScoringConfig | None = None) -> dict:
     """Run the episode, write out/result.json, return the result. Raises SystemFault on a crash."""
-    out.mkdir(parents=True, exist_ok=True)
+    fresh_episode_dir(out)
     world, kind, prompt = resolve_target(spec)
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
