@@ -204,3 +204,58 @@ def test_bad_override_fails_before_any_episode(tmp_path):
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and "planner.no_such_field" in proc.stderr
     assert not (tmp_path / "episodes.jsonl").exists()
+
+
+# A bench whose episodes are stand-ins: each prints START, then waits ~20 s, polling the stop event
+# as the real episode's loops do (run_episode's `stop`).
+_FAKE_BENCH = """
+import os, sys, time
+import ezreal.eval.episode_runner as er
+
+def fake(spec, out, progress=None, scoring=None, stop=None):
+    os.write(1, f"START {spec.seed}\\n".encode())  # one write: the two jobs' lines do not interleave
+    for _ in range(400):
+        if stop is not None and stop.is_set():
+            raise er.EpisodeInterrupted("stopped on request")
+        time.sleep(0.05)
+    return {"success": True}
+
+er.run_episode = fake
+from ezreal.cli import main
+sys.exit(main(["bench", "nav", "--methods", "full", "--scenarios", "short", "--seeds", "6", "--jobs", "2",
+               "--out", sys.argv[1]]))
+"""
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_an_interrupted_bench_stops_its_episodes_and_starts_no_more(tmp_path, sig):
+    """Ctrl-C used to stop only the loop that records results: the pool went on running every queued
+    episode (hours of work, none of it recorded); SIGTERM killed the bench and orphaned the running
+    episodes' services. Now both stop within seconds, start nothing new, and exit 130."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from shared.config import REPO_ROOT
+
+    proc = subprocess.Popen([sys.executable, "-c", _FAKE_BENCH, str(tmp_path / "out")], cwd=REPO_ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        started = [proc.stdout.readline(), proc.stdout.readline()]  # the two jobs' first episodes
+        assert all(line.startswith("START") for line in started), started
+        time.sleep(0.5)
+        t0 = time.monotonic()
+        proc.send_signal(getattr(signal, sig))
+        out, err = proc.communicate(timeout=15)
+        assert time.monotonic() - t0 < 10
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 130, err[-2000:]
+    assert "START" not in out  # no third episode began
+    assert "interrupted" in err and "the same command resumes" in err
+    jsonl = tmp_path / "out" / "episodes.jsonl"
+    assert not jsonl.exists() or jsonl.read_text() == ""  # the stopped episodes are not recorded

@@ -9,12 +9,17 @@ collisions, each with a 95 % CI. The numbers come first; a plotting error only w
 --repeat N runs every planned episode N times in all (the extra runs in the episode's folder as
 repeat-2, ..., with their own OUT/repeats.jsonl, out of the table) and reports per episode whether
 the runs agree: same steps, poses bit for bit, same behaviour transitions (ezreal.eval.determinism).
+
+Ctrl-C or SIGTERM stops it cleanly: no further episode starts, the running ones stop their services
+within about a second and are left out (an episode's folder is emptied before its next run), what
+finished is in OUT/episodes.jsonl, and it exits with 130; the same command resumes.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 import threading
 import time
@@ -112,8 +117,10 @@ def plan_episodes(stored: dict[str, dict], methods: list[str], scenarios: list[s
     return done, todo
 
 
-def _one(method: str, scenario: str, seed: int, args: argparse.Namespace, commit: str, repeat: int = 1) -> dict:
-    from ezreal.eval.episode_runner import EpisodeSpec, SystemFault, run_episode
+def _one(method: str, scenario: str, seed: int, args: argparse.Namespace, commit: str, repeat: int = 1,
+         stop: threading.Event | None = None) -> dict | None:
+    """One episode's row, or None when `stop` interrupted it (nothing to record)."""
+    from ezreal.eval.episode_runner import EpisodeInterrupted, EpisodeSpec, SystemFault, run_episode
 
     m = METHODS[method]
     spec = EpisodeSpec(seed=seed, scenario=scenario, encoder=args.encoder, memory_impl=m["memory_impl"],
@@ -122,8 +129,10 @@ def _one(method: str, scenario: str, seed: int, args: argparse.Namespace, commit
     out = _episode_dir(args.out, method, scenario, seed, repeat)
     t0 = time.monotonic()
     try:
-        r = run_episode(spec, out)
+        r = run_episode(spec, out, stop=stop)
         fault = None
+    except EpisodeInterrupted:
+        return None
     except SystemFault as exc:
         r, fault = {}, str(exc)[:500]
     events = r.get("invisibility_events", [])
@@ -182,6 +191,25 @@ def _with_event_details(row: dict, out: Path) -> dict:
         return row
 
 
+class SigtermAsInterrupt:
+    """While active, SIGTERM in the main thread raises KeyboardInterrupt, so `kill` stops the bench
+    as Ctrl-C does (services stopped, finished episodes kept) instead of killing it where it stands
+    and orphaning the running episodes' services, which live in their own process groups."""
+
+    def __enter__(self) -> None:
+        self.previous = None
+        if threading.current_thread() is threading.main_thread():
+            self.previous = signal.signal(signal.SIGTERM, self._raise)
+
+    @staticmethod
+    def _raise(_signum: int, _frame: object) -> None:
+        raise KeyboardInterrupt
+
+    def __exit__(self, *exc: object) -> None:
+        if self.previous is not None:
+            signal.signal(signal.SIGTERM, self.previous)
+
+
 def _run(args: argparse.Namespace) -> int:
     if args.tiny:
         args.seeds, args.scenarios, args.methods = 1, "short", "full,fixed-heading"
@@ -219,19 +247,41 @@ def _run(args: argparse.Namespace) -> int:
     print(f"bench nav: {len(done)} episodes already done, {len(todo)} to run"
           + (f" and {len(repeat_todo)} repeated run(s)" if repeat_todo else "") + f" with {args.jobs} job(s)",
           file=sys.stderr)
-    with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool, \
+    stop = threading.Event()
+
+    def record(row: dict | None) -> None:
+        if row is None:  # interrupted: nothing to keep
+            return
+        with lock:
+            with open(path if row["repeat"] == 1 else repeats_path, "a") as f:
+                f.write(json.dumps(row) + "\n")
+            if row["repeat"] == 1:
+                done[_key(row["method"], row["scenario"], row["seed"])] = row
+            verdict = "FAULT" if row["fault"] else ("success" if row["success"] else "fail")
+            episodes.set_postfix_str(f"{row['method']}/{row['scenario']}/{row['seed']}: {verdict}", refresh=False)
+            episodes.update(1)
+
+    with SigtermAsInterrupt(), ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool, \
             progress.bar(total, "bench nav", "episode", disable=total == 0) as episodes:
-        futures = [pool.submit(_one, m, s, k, args, commit, r) for m, s, k, r in runs]
-        for fut in as_completed(futures):
-            row = fut.result()
-            with lock:
-                with open(path if row["repeat"] == 1 else repeats_path, "a") as f:
-                    f.write(json.dumps(row) + "\n")
-                if row["repeat"] == 1:
-                    done[_key(row["method"], row["scenario"], row["seed"])] = row
-                verdict = "FAULT" if row["fault"] else ("success" if row["success"] else "fail")
-                episodes.set_postfix_str(f"{row['method']}/{row['scenario']}/{row['seed']}: {verdict}", refresh=False)
-                episodes.update(1)
+        futures = [pool.submit(_one, m, s, k, args, commit, r, stop) for m, s, k, r in runs]
+        consumed: set = set()
+        try:
+            for fut in as_completed(futures):
+                consumed.add(fut)
+                record(fut.result())
+        except KeyboardInterrupt:
+            stop.set()
+            for fut in futures:
+                fut.cancel()  # the queued ones never start
+            late = 0
+            for fut in futures:  # the running ones return None within about a second; one that ended first counts
+                if not fut.cancelled() and fut not in consumed:
+                    row = fut.result()
+                    record(row)
+                    late += row is not None
+            print(f"\nezreal bench nav: interrupted; {len(done)} episode(s) stored in {path} ({late} finished while "
+                  "stopping), the running ones stopped and left out; the same command resumes", file=sys.stderr)
+            return 130
     rows = [_with_event_details(r, args.out)
             for r in done.values() if r["method"] in methods and r["scenario"] in scenarios and r["seed"] in seeds]
     cells = aggregate(rows, methods, scenarios, pooled=True)

@@ -34,6 +34,10 @@ class SystemFault(RuntimeError):
     """A service died or never came up: the system, not the navigation, failed."""
 
 
+class EpisodeInterrupted(RuntimeError):
+    """The caller asked the episode to stop (its `stop` event): no result, services stopped."""
+
+
 @dataclass
 class EpisodeSpec:
     seed: int = 1
@@ -106,9 +110,12 @@ def fresh_episode_dir(out: Path) -> None:
 
 
 def run_episode(spec: EpisodeSpec, out: Path, progress: Callable[[float, str], None] | None = None,
-                scoring: ScoringConfig | None = None) -> dict:
-    """Run the episode, write out/result.json, return the result. Raises SystemFault on a crash."""
+                scoring: ScoringConfig | None = None, stop: threading.Event | None = None) -> dict:
+    """Run the episode, write out/result.json, return the result. Raises SystemFault on a crash, and
+    EpisodeInterrupted within about half a second of `stop` being set (the services are stopped on
+    the way out, as after any exception: the launcher's context)."""
     fresh_episode_dir(out)
+    check = _checker(stop)
     world, kind, prompt = resolve_target(spec)
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
@@ -121,7 +128,7 @@ def run_episode(spec: EpisodeSpec, out: Path, progress: Callable[[float, str], N
         if not wait_for_port(endpoint, 30.0):
             raise SystemFault(f"router did not open port {port} within 30 s")
         if spec.record is not None:
-            _start_recorder(launcher, spec.record, endpoint)
+            _start_recorder(launcher, spec.record, endpoint, check=check)
         launcher.start("perception", ["run", "perception", *common, *cfg_args, "--encoder", spec.encoder,
                                       *spec.perception_args])
         launcher.start("memory", ["run", "memory", *common, *cfg_args, "--impl", spec.memory_impl,
@@ -137,12 +144,12 @@ def run_episode(spec: EpisodeSpec, out: Path, progress: Callable[[float, str], N
             goal_pub = bus.publisher("goal")
             deadline = time.monotonic() + 120.0
             while _alive(session) < {"perception", "memory", "planner"}:
-                _check(launcher)
+                check(launcher)
                 if time.monotonic() > deadline:
                     raise SystemFault(f"services not alive after 120 s: {sorted(_alive(session))}")
                 time.sleep(0.2)
             goal = m.Goal(prompt=prompt, episode_id=f"{spec.scenario}-{spec.seed}", target_kind=kind)
-            _hand_out_goal(session, goal_pub, goal, launcher)
+            _hand_out_goal(session, goal_pub, goal, launcher, check=check)
             seg = ["--publish-segmentation"] if spec.encoder == "oracle" else []
             launcher.start("base_driver", ["run", "base_driver", *common, *cfg_args, "--driver", "sim", "--lockstep",
                                            "--seed", str(spec.seed), "--scenario", spec.scenario, *seg,
@@ -151,7 +158,7 @@ def run_episode(spec: EpisodeSpec, out: Path, progress: Callable[[float, str], N
             last_goal = 0.0
             terminal: dict | None = None  # the transition into ARRIVED/TIMEOUT
             while not ended.is_set():
-                _check(launcher)
+                check(launcher)
                 now = time.monotonic()
                 if now - last_goal > 1.0:  # late joiners (a restarted service) get the goal again
                     goal_pub.put(goal)
@@ -190,7 +197,8 @@ def run_episode(spec: EpisodeSpec, out: Path, progress: Callable[[float, str], N
     return result
 
 
-def _start_recorder(launcher: Launcher, path: Path, endpoint: str, timeout_s: float = 60.0) -> None:
+def _start_recorder(launcher: Launcher, path: Path, endpoint: str, timeout_s: float = 60.0,
+                    check: Callable[[Launcher], None] | None = None) -> None:
     """`ezreal record` on the episode's router, up (its file begun, its subscriber declared) before
     any service starts; the launcher stops it after them (SIGTERM: it finishes the file)."""
     path = Path(path).resolve()
@@ -199,15 +207,15 @@ def _start_recorder(launcher: Launcher, path: Path, endpoint: str, timeout_s: fl
                                 "--out", str(path), "--wait", "30"])
     deadline = time.monotonic() + timeout_s
     while not (path.exists() and path.stat().st_size > 0):
-        _check(launcher)
+        (check or _check)(launcher)
         if time.monotonic() > deadline:
             raise SystemFault(f"the recorder did not start within {timeout_s:.0f} s")
         time.sleep(0.1)
     time.sleep(0.3)  # its subscription reaches the router
 
 
-def _hand_out_goal(session: zenoh.Session, goal_pub, goal: m.Goal, launcher: Launcher, timeout_s: float = 60.0
-                   ) -> None:
+def _hand_out_goal(session: zenoh.Session, goal_pub, goal: m.Goal, launcher: Launcher, timeout_s: float = 60.0,
+                   check: Callable[[Launcher], None] | None = None) -> None:
     """Publish the goal until every service reports holding it (health extra 'goal'), and only then
     let the simulator start: a first frame that reaches perception before the goal would be dropped
     and re-sent a wall-clock second later, and the episode would depend on timing."""
@@ -219,7 +227,7 @@ def _hand_out_goal(session: zenoh.Session, goal_pub, goal: m.Goal, launcher: Lau
                    if (e["health"] or {}).get("extra", {}).get("goal") == goal.episode_id}
         if want <= holding:
             return
-        _check(launcher)
+        (check or _check)(launcher)
         if time.monotonic() > deadline:
             raise SystemFault(f"services {sorted(want - holding)} did not take the goal within {timeout_s:.0f} s")
         time.sleep(0.1)
@@ -232,6 +240,17 @@ def _guard(on_event: Callable[[m.EpisodeEvent], None], ended: threading.Event) -
             ended.set()
 
     return handler
+
+
+def _checker(stop: threading.Event | None) -> Callable[[Launcher], None]:
+    """The check every wait loop of an episode runs: a dead service is a SystemFault, a set `stop`
+    an EpisodeInterrupted."""
+    def check(launcher: Launcher) -> None:
+        if stop is not None and stop.is_set():
+            raise EpisodeInterrupted("stopped on request")
+        _check(launcher)
+
+    return check
 
 
 def _check(launcher: Launcher) -> None:
