@@ -119,22 +119,27 @@ def _glibc_default_child(args: argparse.Namespace) -> dict[str, Any]:
     done = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False)
     if done.returncode != 0:
         raise SystemExit(f"{GLIBC_DEFAULT}: the child run failed ({done.returncode}): {done.stderr.strip()[-400:]}")
-    rec = json.loads(done.stdout.strip().splitlines()[-1])["compact"]
-    rec["malloc"] = json.loads(done.stdout.strip().splitlines()[-1])["machine"]["malloc"]
-    return rec
+    child = json.loads(done.stdout.strip().splitlines()[-1])
+    return {**child["compact"], "malloc": child["machine"]["malloc"]}
+
+
+def _median_ms(work: Any, repeats: int) -> float:
+    """Median wall time of `repeats` calls of work(), in ms."""
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        work()
+        times.append((time.perf_counter() - t0) * 1e3)
+    return statistics.median(times)
 
 
 def _pil_path(enc: Any, img: np.ndarray, boxes: np.ndarray, size: int, repeats: int) -> dict[str, float]:
     """Per-tile PIL preprocessing of the same tiles (the reference approach) vs the batched path."""
     from services.perception.encoders.preprocessing import pil_reference
 
-    pil = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        pil_reference(img, boxes, size, enc.mean if hasattr(enc, "mean") else (0.5,) * 3,
-                      enc.std if hasattr(enc, "std") else (0.25,) * 3)
-        pil.append((time.perf_counter() - t0) * 1e3)
-    return {"pil_preprocess_ms": statistics.median(pil)}
+    mean = enc.mean if hasattr(enc, "mean") else (0.5,) * 3
+    std = enc.std if hasattr(enc, "std") else (0.25,) * 3
+    return {"pil_preprocess_ms": _median_ms(lambda: pil_reference(img, boxes, size, mean, std), repeats)}
 
 
 def _resize_modes(img: np.ndarray, boxes: np.ndarray, size: int, repeats: int = 30) -> dict[str, float]:
@@ -145,13 +150,8 @@ def _resize_modes(img: np.ndarray, boxes: np.ndarray, size: int, repeats: int = 
     out: dict[str, float] = {}
     for mode in RESIZES:
         tb = TileBatcher(size, mode)
-        tb.cut(img, boxes)
-        times = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            tb.cut(img, boxes)
-            times.append((time.perf_counter() - t0) * 1e3)
-        out[f"cut_{mode}_ms"] = statistics.median(times)
+        tb.cut(img, boxes)  # the buffer is allocated once, outside the timing
+        out[f"cut_{mode}_ms"] = _median_ms(lambda tb=tb: tb.cut(img, boxes), repeats)
     out["octave_vs_area_cut"] = out["cut_area_ms"] / out["cut_octave_ms"]
     return out
 
@@ -243,8 +243,8 @@ def run(args: argparse.Namespace) -> int:
             rec.update(_pil_path(enc, img, boxes, size, repeats=3 if name == "hf-vit-b32" else 10))
             rec["pil_ms_per_frame"] = rec["ms_per_frame"] - rec["preprocess_ms"] + rec["pil_preprocess_ms"]
             rec["pil_non_model_share"] = 1.0 - rec["forward_ms"] / rec["pil_ms_per_frame"]
-        if name == "compact":
-            rec.update(_resize_modes(img, pipe.spec.flat_boxes(args.height, args.width)[0], size), resize=enc.resize)
+            if name == "compact":
+                rec.update(_resize_modes(img, boxes, size), resize=enc.resize)
         rec["encoder"] = enc.name
         rec["threads"] = args.threads
         if name.startswith("hf"):

@@ -61,7 +61,7 @@ class TileBatcher:
         h, w = self.size
         # octave k of a tile: the largest k with tile / 2^k still >= the output on both axes
         fit = np.minimum((boxes[:, 2] - boxes[:, 0]) / w, (boxes[:, 3] - boxes[:, 1]) / h)
-        ks = np.where(fit >= 1.0, np.floor(np.log2(np.maximum(fit, 1.0))), 0).astype(np.int64)
+        ks = np.floor(np.log2(np.maximum(fit, 1.0))).astype(np.int64)  # 0 for a tile that grows
         octaves = [img]
         for _ in range(int(ks.max(initial=0))):
             prev = octaves[-1]
