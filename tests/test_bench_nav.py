@@ -9,8 +9,8 @@ import sys
 import pytest
 
 from ezreal.bench.nav import plan_episodes
-from ezreal.eval.nav_report import aggregate, by_duration, event_details, leaders, markdown, outcome
-from ezreal.eval.stats import bootstrap_mean_ci, mean_ci, wilson
+from ezreal.eval.nav_report import aggregate, by_duration, event_details, leaders, markdown, outcome, paired
+from ezreal.eval.stats import bootstrap_mean_ci, mean_ci, sign_test_p, wilson
 
 
 def test_wilson_and_mean_ci():
@@ -131,6 +131,33 @@ def test_leaders_and_the_pooled_row_beside_the_paper():
     assert "| full | all | 20 |" in text and "82.6 / 22.7 / 40.3" in text  # the paper's pooled ablation
     assert "90.5 / 10.1 / 42.0" in text and "abc1234" in text
     assert "| no-fusion | short | 3 | 7 | 0 | 0 | 0 |" in text  # outcome counts
+
+
+def test_sign_test_is_exact_and_two_sided():
+    assert sign_test_p(0, 0) is None  # no episode ends differently: nothing to test
+    assert sign_test_p(1, 1) == 1.0
+    assert sign_test_p(5, 0) == pytest.approx(2 / 32) == sign_test_p(0, 5)
+    assert sign_test_p(1, 6) == pytest.approx(2 * (1 + 7) / 128)
+    assert sign_test_p(3, 2) == 1.0  # capped: the two tails overlap
+
+
+def test_paired_counts_the_episodes_that_end_differently_on_the_same_worlds():
+    rows = [_row("full", s, k, not (s == "long" and k == 3)) for s in ("short", "long") for k in range(1, 6)]
+    rows += [_row("no-fusion", s, k, s == "short" or k == 3) for s in ("short", "long") for k in range(1, 6)]
+    rows += [_row("no-fusion", "mixed", 1, True)]  # the full method never ran it: not a pair
+    rows += [{**_row("fixed-heading", "short", 1, None), "fault": "router died"},
+             _row("fixed-heading", "short", 2, True)]
+    (nf, fh) = paired(rows, ["full", "no-fusion", "fixed-heading"])
+    assert (nf["episodes"], nf["both"], nf["reference_only"], nf["method_only"], nf["neither"]) == (10, 5, 4, 1, 0)
+    assert nf["reference_only_episodes"] == ["long-1", "long-2", "long-4", "long-5"]
+    assert nf["method_only_episodes"] == ["long-3"]
+    assert nf["p"] == pytest.approx(sign_test_p(4, 1))
+    assert fh["episodes"] == 1 and fh["p"] is None  # the faulted episode is no pair
+    assert paired(rows, ["no-fusion", "fixed-heading"]) == []  # no reference method, no comparison
+    short = paired(rows, ["full", "no-fusion"], listed=2)[0]
+    assert short["reference_only_episodes"] == ["long-1", "long-2"] and short["reference_only"] == 4
+    text = markdown(aggregate(rows, ["full", "no-fusion"], ["short", "long"]), pairs=[short])
+    assert "| no-fusion | 10 | 5 | 4 | 1 | 0 | 0.375 | long-1, long-2 (+2 more) | long-3 |" in text
 
 
 def test_a_single_recovery_prints_no_interval_and_leads_nothing_clearly():

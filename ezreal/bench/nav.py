@@ -30,7 +30,7 @@ from ezreal import progress
 from ezreal.common import add_config_arguments
 from ezreal.eval.determinism import compare_runs, describe
 from ezreal.eval.figures import save_figure
-from ezreal.eval.nav_report import aggregate, by_duration, event_details, plot, write_outputs
+from ezreal.eval.nav_report import aggregate, by_duration, event_details, paired, plot, write_outputs
 from ezreal.eval.provenance import git_commit
 
 # Method -> how the stack is configured. Fixed-Heading: keep the last observed direction, no
@@ -287,14 +287,16 @@ def _run(args: argparse.Namespace) -> int:
     cells = aggregate(rows, methods, scenarios, pooled=True)
     commits = sorted({str(r.get("commit", "unknown")) for r in rows})
     faults = sum(1 for r in rows if r.get("fault"))
-    figures = {"cells": cells, "episodes": len(rows), "faults": faults, "commits": commits, "pending": pending}
+    pairs = paired(rows, methods)
+    figures = {"cells": cells, "episodes": len(rows), "faults": faults, "commits": commits, "pending": pending,
+               "paired": pairs}
     if args.repeat > 1:
         verdicts = repeat_verdicts(args.out, planned, args.repeat)
         figures["repeats"] = verdicts
         figures["repeats_identical"] = sum(v["identical"] for v in verdicts)
         (args.out / "repeat.md").write_text(repeat_markdown(verdicts))
     # The numbers first (files, then stdout), the picture last: a plotting error costs only the picture.
-    write_outputs(cells, args.out, commits, pending, by_duration(rows, methods), figures)
+    write_outputs(cells, args.out, commits, pending, by_duration(rows, methods), figures, pairs)
     if args.json:
         print(json.dumps(figures), flush=True)
     else:

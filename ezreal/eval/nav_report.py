@@ -10,7 +10,7 @@ import math
 from pathlib import Path
 
 from ezreal.eval.figures import error_bars
-from ezreal.eval.stats import bootstrap_mean_ci, wilson
+from ezreal.eval.stats import bootstrap_mean_ci, sign_test_p, wilson
 
 # The paper's figures (method §10b): RSR %, RPL m, SR %. Per scenario for the two methods the paper
 # reports that way (Fixed-Heading, EZREAL = our "full"); the ablation only pooled over scenarios.
@@ -136,6 +136,46 @@ def leaders(cells: list[dict]) -> list[dict]:
     return out
 
 
+def paired(rows: list[dict], methods: list[str], reference: str = "full", listed: int = 8) -> list[dict]:
+    """Every other method against `reference` on the episodes both ran (same scenario and seed, so
+    the same world and occluders; faulted episodes left out): how many both won, only one won, or
+    neither, the exact sign test on the episodes that differ, and which those are. The ablations
+    end most episodes exactly as the full method does, so their SR gap is a handful of episodes,
+    and those episodes are what a reader has to look at."""
+    def outcomes(method: str) -> dict[tuple[str, int], bool]:
+        out: dict[tuple[str, int], bool] = {}
+        for r in rows:
+            if r["method"] == method and not r.get("fault"):
+                out.setdefault((r["scenario"], r["seed"]), bool(r["success"]))
+        return out
+
+    if reference not in methods:
+        return []
+    ref = outcomes(reference)
+    result = []
+    for method in methods:
+        if method == reference:
+            continue
+        other = outcomes(method)
+        common = sorted(set(ref) & set(other), key=lambda k: (k[0], k[1]))
+        ref_only = [f"{s}-{k}" for s, k in common if ref[(s, k)] and not other[(s, k)]]
+        other_only = [f"{s}-{k}" for s, k in common if other[(s, k)] and not ref[(s, k)]]
+        both = sum(1 for key in common if ref[key] and other[key])
+        result.append({"reference": reference, "method": method, "episodes": len(common), "both": both,
+                       "reference_only": len(ref_only), "method_only": len(other_only),
+                       "neither": len(common) - both - len(ref_only) - len(other_only),
+                       "p": sign_test_p(len(ref_only), len(other_only)),
+                       "reference_only_episodes": ref_only[:listed], "method_only_episodes": other_only[:listed]})
+    return result
+
+
+def _episode_list(names: list[str], total: int) -> str:
+    if not names:
+        return "–"
+    more = total - len(names)
+    return ", ".join(names) + (f" (+{more} more)" if more > 0 else "")
+
+
 def _fmt(ci: tuple, pct: bool = False, digits: int = 1) -> str:
     v, lo, hi = ci
     if v is None:
@@ -157,7 +197,7 @@ def _bin_label(lo: float, hi: float) -> str:
 
 
 def markdown(cells: list[dict], commits: list[str] | None = None, pending: int = 0,
-             durations: list[dict] | None = None) -> str:
+             durations: list[dict] | None = None, pairs: list[dict] | None = None) -> str:
     lines = ["| method | scenario | n | events | RSR % | RPL m | SR % | paper RSR / RPL / SR | time s | collisions |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for c in cells:
@@ -201,14 +241,27 @@ def markdown(cells: list[dict], commits: list[str] | None = None, pending: int =
             parts = [f"{_fmt(d['rsr'], True)} (n={d['events']})<br>ended: {_fmt(d['rsr_closed'], True)} "
                      f"(n={d['closed']})" for d in durations if d["method"] == method]
             lines.append(f"| {method} | " + " | ".join(parts) + " |")
+    if pairs:
+        ref = pairs[0]["reference"]
+        lines += ["", f"Paired against {ref} (the episodes both ran: same scenario and seed, faults left out; "
+                  "p: exact two-sided sign test on the episodes that end differently):", "",
+                  f"| method | n | both succeed | only {ref} | only the method | neither | p | only {ref} in "
+                  "| only the method in |", "|---|---|---|---|---|---|---|---|---|"]
+        for p in pairs:
+            pval = "–" if p["p"] is None else f"{p['p']:.3g}"
+            lines.append(f"| {p['method']} | {p['episodes']} | {p['both']} | {p['reference_only']} | "
+                         f"{p['method_only']} | {p['neither']} | {pval} | "
+                         f"{_episode_list(p['reference_only_episodes'], p['reference_only'])} | "
+                         f"{_episode_list(p['method_only_episodes'], p['method_only'])} |")
     return "\n".join(lines) + "\n"
 
 
 def write_outputs(cells: list[dict], out: Path, commits: list[str] | None = None, pending: int = 0,
-                  durations: list[dict] | None = None, figures: dict | None = None) -> None:
+                  durations: list[dict] | None = None, figures: dict | None = None,
+                  pairs: list[dict] | None = None) -> None:
     """OUT/nav.md, nav.csv and (with figures) nav.json: the numbers, before any picture (plot)."""
     out.mkdir(parents=True, exist_ok=True)
-    (out / "nav.md").write_text(markdown(cells, commits, pending, durations))
+    (out / "nav.md").write_text(markdown(cells, commits, pending, durations, pairs))
     with open(out / "nav.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["method", "scenario", "episodes", "events", "rsr", "rsr_lo", "rsr_hi", "rpl_m", "rpl_lo",

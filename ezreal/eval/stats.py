@@ -58,3 +58,15 @@ def mean_ci(values: list[float]) -> tuple[float | None, float | None, float | No
     sd = math.sqrt(sum((v - m) ** 2 for v in vals) / (len(vals) - 1))
     half = Z95 * sd / math.sqrt(len(vals))
     return contain(m, m - half, m + half)
+
+
+def sign_test_p(wins: int, losses: int) -> float | None:
+    """Exact two-sided sign test (McNemar's exact test) on the discordant pairs of a paired
+    comparison: two methods run on the same worlds mostly end alike, so whether one beats the other
+    rests on the few episodes where they differ, and overlapping Wilson intervals of the two shares
+    cannot say that. None without a discordant pair (nothing to test)."""
+    n = wins + losses
+    if n == 0:
+        return None
+    tail = sum(math.comb(n, i) for i in range(min(wins, losses) + 1)) / 2 ** n
+    return min(1.0, 2.0 * tail)
