@@ -157,7 +157,7 @@ def paired(rows: list[dict], methods: list[str], reference: str = "full", listed
         if method == reference:
             continue
         other = outcomes(method)
-        common = sorted(set(ref) & set(other), key=lambda k: (k[0], k[1]))
+        common = sorted(set(ref) & set(other))
         ref_only = [f"{s}-{k}" for s, k in common if ref[(s, k)] and not other[(s, k)]]
         other_only = [f"{s}-{k}" for s, k in common if other[(s, k)] and not ref[(s, k)]]
         both = sum(1 for key in common if ref[key] and other[key])
