@@ -51,6 +51,10 @@ follows fusion.partial_policy: "fused" treats it as occluded but falls back to t
 confidence. With nothing at all the heading is the robot's own forward direction, source "none",
 confidence 0.
 
+A "partial" observation may seed a memory that holds nothing (keyframes.partial_seed, off by
+default): it becomes the first committed keyframe without starting a track, and the next visible
+sighting is then a provisional track verified against it.
+
 The window belongs to one target: a new prompt, a new episode (goal stream) or the message clock
 jumping back by more than time_reset_tolerance_s (a new simulated episode restarting at t = 0)
 clears it, provisional keyframes and the track included. Pure: messages in, messages out; no Zenoh,
@@ -250,6 +254,17 @@ class MemoryCore(ABC):
             return True, f"{reason}; track self-verified", False, n
         return True, f"{reason} (provisional)", True, 0
 
+    def _empty(self) -> bool:
+        """Memory holds nothing a partial seed could contradict: no keyframe of either kind, no track."""
+        return len(self.window) == 0 and not self._pending and self.track is None
+
+    def _seed(self, cand: Keyframe) -> tuple[bool, str]:
+        """A partial observation seeds the empty memory (keyframes.py, "Partial seed"): committed
+        directly, as the episode's first visible sighting would be, without starting a track."""
+        self.window.add(cand)
+        self._rebuild_index()
+        return True, "first keyframe: partial seed"
+
     def _reidentifies(self, kf: Keyframe, before: float) -> bool:
         """Self-verification: the keyframe's descriptor against the frozen reference, as a query would."""
         index = self._reference_index(before)
@@ -292,8 +307,10 @@ class MemoryCore(ABC):
             reset = self._check_reset(obs)
             started, dropped = self._follow_track(obs)
             admitted, provisional, verified = False, False, 0
-            cand, reason = keyframe_from_observation(obs, self.cfg.keyframes)
-            if cand is not None:
+            cand, reason = keyframe_from_observation(obs, self.cfg.keyframes, seeding=self._empty())
+            if cand is not None and obs.visibility != "visible":
+                admitted, reason = self._seed(cand)
+            elif cand is not None:
                 admitted, reason, provisional, verified = self._admit(cand)
             dirty = admitted or reset is not None or started or dropped > 0
             if obs.visibility == "visible":

@@ -19,6 +19,14 @@ move still refreshes one every `refresh_interval_s` (the freshest sighting is wh
 The newest keyframe is the newest of any kind, committed or provisional (tracks.py): a track awaiting
 re-ID fills memory at the same rate as a trusted one, so committing it changes nothing about the rate.
 
+Partial seed (KeyframeParams.partial_seed, off by default): while memory holds nothing at all (no
+keyframe of either kind, no track), a "partial" observation passing min_anchor_score is a candidate
+too, and MemoryCore admits it as the first committed keyframe. Why: a target seen early only
+"partially" (the coarse level failing, e.g. a thin statue 40-66 m away) otherwise leaves memory
+empty, and the first later sighting, true or false, is then trusted without a reference
+(docs/results.md, long-11). A seed is weak evidence, so it only seeds: once memory holds anything,
+"partial" makes no keyframe, and every later visible track is verified against the seed.
+
 Everything here is pure: numpy and dataclasses, no Zenoh, no files.
 """
 
@@ -95,9 +103,13 @@ def anchor_level_stats(obs: TargetObservation, level: int | None) -> LevelStats 
     return None
 
 
-def keyframe_from_observation(obs: TargetObservation, params: KeyframeParams) -> tuple[Keyframe | None, str]:
-    """A keyframe candidate from one observation, or (None, why not). Gating is separate."""
-    if obs.visibility != "visible":
+def keyframe_from_observation(obs: TargetObservation, params: KeyframeParams,
+                              seeding: bool = False) -> tuple[Keyframe | None, str]:
+    """A keyframe candidate from one observation, or (None, why not). Gating is separate.
+
+    `seeding`: memory holds nothing, so a "partial" observation may seed it (params.partial_seed)."""
+    partial_seed = seeding and params.partial_seed and obs.visibility == "partial"
+    if obs.visibility != "visible" and not partial_seed:
         return None, f"visibility is {obs.visibility}"
     if obs.anchor_score < params.min_anchor_score:
         return None, f"anchor score {obs.anchor_score:.4g} < min_anchor_score {params.min_anchor_score:.4g}"
@@ -121,7 +133,7 @@ def keyframe_from_observation(obs: TargetObservation, params: KeyframeParams) ->
         encoder=obs.encoder,
         frame_id=obs.frame_id,
     )
-    return kf, "candidate"
+    return kf, "partial seed candidate" if partial_seed else "candidate"
 
 
 def direction_angle(a: np.ndarray, b: np.ndarray) -> float:
