@@ -11,7 +11,7 @@ import pytest
 from pydantic import ValidationError
 from test_memory_support import obs, same_heading, scripted_sequence, unit_desc, visible_weighted_mean
 
-from services.memory.config import FusionParams, MemoryConfig, TargetPointParams
+from services.memory.config import FusionParams, KeyframeParams, MemoryConfig, TargetPointParams
 from services.memory.impls import IMPLS, FixedHeadingMemory, FusedMemory, LatestMemory, make_core
 from shared.codec import decode, encode
 from shared.geometry import angle_diff
@@ -116,9 +116,13 @@ def test_empty_memory_heads_along_the_robot_with_zero_confidence():
 
 
 def test_partial_visibility_policy():
+    no_seed = MemoryConfig(keyframes=KeyframeParams(partial_seed=False))
+    h = FusedMemory(no_seed).observe(obs(0, 0.0, math.radians(40), visibility="partial")).heading
+    assert h.source == "live" and h.confidence == no_seed.fusion.partial_live_confidence  # memory empty
+    h = FusedMemory(CFG).observe(obs(0, 0.0, math.radians(40), visibility="partial")).heading
+    assert h.source == "fused" and h.keyframe_count == 1  # the default: the partial sighting seeded memory
+    assert math.degrees(h.bearing_world) == pytest.approx(40.0)
     core = FusedMemory(CFG)
-    h = core.observe(obs(0, 0.0, math.radians(40), visibility="partial")).heading
-    assert h.source == "live" and h.confidence == CFG.fusion.partial_live_confidence  # memory empty
     core.observe(obs(1, 1.0, math.radians(10)))
     h = core.observe(obs(2, 2.0, math.radians(40), visibility="partial")).heading
     assert h.source == "fused" and math.degrees(h.bearing_world) == pytest.approx(10.0)

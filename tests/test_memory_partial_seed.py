@@ -1,7 +1,7 @@
 """The partial seed (keyframes.partial_seed, issue 12's long-11): a target seen early only "partially"
 leaves memory a heading and a re-ID reference, so the first later sighting is verified, not trusted.
 
-Off by default: these tests say what the option does, and that without it nothing changes.
+On by default (config/defaults/memory.json5); off, a partial sighting makes no keyframe, as before.
 """
 
 from __future__ import annotations
@@ -17,7 +17,8 @@ from services.memory.config import KeyframeParams, MemoryConfig
 from services.memory.impls import IMPLS, FusedMemory, make_core
 from services.memory.store import WindowStore
 
-SEED_CFG = MemoryConfig(keyframes=KeyframeParams(partial_seed=True))
+SEED_CFG = MemoryConfig()
+NO_SEED_CFG = MemoryConfig(keyframes=KeyframeParams(partial_seed=False))
 LOOK_ALIKE = np.array([30.0, -20.0])
 
 
@@ -25,8 +26,12 @@ def _partial(seq: int, t: float, x: float = 0.0):
     return seen(seq, t, x, visibility="partial")
 
 
+def test_the_seed_is_on_by_default():
+    assert SEED_CFG.keyframes.partial_seed
+
+
 def test_without_the_option_a_partial_sighting_leaves_memory_empty():
-    core = FusedMemory(MemoryConfig())
+    core = FusedMemory(NO_SEED_CFG)
     out = core.observe(_partial(0, 0.0))
     assert not out.admitted and "visibility is partial" in out.reason and len(core.window) == 0
     # and the first visible sighting, here a look-alike, is then trusted without a reference
@@ -82,7 +87,7 @@ def test_every_impl_seeds_the_same_keyframe():
 
 
 def test_a_partial_below_min_anchor_score_does_not_seed():
-    cfg = MemoryConfig(keyframes=KeyframeParams(partial_seed=True, min_anchor_score=0.5))
+    cfg = MemoryConfig(keyframes=KeyframeParams(min_anchor_score=0.5))
     core = FusedMemory(cfg)
     out = core.observe(obs(0, 0.0, math.atan2(TARGET[1], TARGET[0]), visibility="partial", score=0.3))
     assert not out.admitted and "min_anchor_score" in out.reason and len(core.window) == 0

@@ -32,7 +32,7 @@ class KeyframeParams(_Strict):
     refresh_interval_s: float = Field(2.0, ge=0.0, allow_inf_nan=False)
     time_reset_tolerance_s: float = Field(1.0, ge=0.0, allow_inf_nan=False)
     # A "partial" observation seeds a memory that holds nothing (keyframes.py, "Partial seed").
-    partial_seed: bool = False
+    partial_seed: bool = True
 
     @property
     def min_angle_rad(self) -> float:

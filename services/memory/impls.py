@@ -51,7 +51,7 @@ follows fusion.partial_policy: "fused" treats it as occluded but falls back to t
 confidence. With nothing at all the heading is the robot's own forward direction, source "none",
 confidence 0.
 
-A "partial" observation may seed a memory that holds nothing (keyframes.partial_seed, off by
+A "partial" observation may seed a memory that holds nothing (keyframes.partial_seed, on by
 default): it becomes the first committed keyframe without starting a track, and the next visible
 sighting is then a provisional track verified against it.
 

@@ -19,7 +19,7 @@ move still refreshes one every `refresh_interval_s` (the freshest sighting is wh
 The newest keyframe is the newest of any kind, committed or provisional (tracks.py): a track awaiting
 re-ID fills memory at the same rate as a trusted one, so committing it changes nothing about the rate.
 
-Partial seed (KeyframeParams.partial_seed, off by default): while memory holds nothing at all (no
+Partial seed (KeyframeParams.partial_seed, on by default): while memory holds nothing at all (no
 keyframe of either kind, no track), a "partial" observation passing min_anchor_score is a candidate
 too, and MemoryCore admits it as the first committed keyframe. Why: a target seen early only
 "partially" (the coarse level failing, e.g. a thin statue 40-66 m away) otherwise leaves memory
