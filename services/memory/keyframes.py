@@ -133,7 +133,7 @@ def keyframe_from_observation(obs: TargetObservation, params: KeyframeParams,
         encoder=obs.encoder,
         frame_id=obs.frame_id,
     )
-    return kf, "partial seed candidate" if partial_seed else "candidate"
+    return kf, "candidate"
 
 
 def direction_angle(a: np.ndarray, b: np.ndarray) -> float:
