@@ -10,8 +10,7 @@ import math
 
 import numpy as np
 import pytest
-from test_memory_support import obs
-from test_memory_tracks import D_FAKE, TARGET, hidden, reid_req, seen
+from test_memory_support import D_FAKE, TARGET, hidden, obs, reid_req, seen
 
 from services.memory.config import KeyframeParams, MemoryConfig
 from services.memory.impls import IMPLS, FusedMemory, make_core

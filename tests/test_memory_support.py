@@ -11,7 +11,7 @@ import numpy as np
 
 from shared.codec import encode
 from shared.geometry import quat_from_yaw, wrap_angle
-from shared.messages import Heading, LevelStats, Pose, TargetObservation
+from shared.messages import Heading, LevelStats, Pose, ReidRequest, TargetObservation
 
 DESC_DIM = 32
 
@@ -110,3 +110,34 @@ def visible_weighted_mean(seq: list[TargetObservation], now: float, half_life_s:
 def same_heading(a: Heading, b: Heading) -> bool:
     """Equal on the wire (Heading carries an ndarray, which pydantic's == cannot compare)."""
     return encode(a) == encode(b)
+
+
+# --- the track stories (test_memory_tracks, test_memory_partial_seed) ----------------------------
+
+TARGET = np.array([20.0, 15.0])
+D_TRUE = unit_desc(1)
+
+
+def _orthogonal(d: np.ndarray, seed: int) -> np.ndarray:
+    v = unit_desc(seed).astype(np.float64)
+    v -= (v @ d) * d
+    return (v / np.linalg.norm(v)).astype(np.float32)
+
+
+D_FAKE = _orthogonal(D_TRUE.astype(np.float64), 2)
+
+
+def seen(seq: int, t: float, x: float, *, desc: np.ndarray = D_TRUE, target=TARGET, visibility="visible",
+         noise: float = 0.0):
+    """The robot at (x, 0) looking at `target` (bearing from its position), 10 Hz stamps."""
+    b = math.atan2(target[1], target[0] - x) + noise
+    d = (desc + 0.02 * unit_desc(1000 + seq)).astype(np.float32)  # the same object, slightly different view
+    return obs(seq, t, b, visibility=visibility, position=(x, 0.0, 0.0), descriptor=d)
+
+
+def hidden(seq: int, t: float, x: float):
+    return obs(seq, t, 0.0, visibility="occluded", position=(x, 0.0, 0.0))
+
+
+def reid_req(desc: np.ndarray, before: float | None, settle: bool = False, score: float = 0.3) -> ReidRequest:
+    return ReidRequest(embeddings=desc[None], prompt_scores=[score], reference_before=before, settle=settle)

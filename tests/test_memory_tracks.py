@@ -12,42 +12,18 @@ import math
 
 import numpy as np
 import pytest
-from test_memory_support import obs, same_heading, unit_desc
+from test_memory_support import D_FAKE, D_TRUE, TARGET, hidden, obs, reid_req, same_heading, seen
 
 from services.memory import tracks
 from services.memory.config import MemoryConfig, TrackParams
 from services.memory.impls import FixedHeadingMemory, FusedMemory, LatestMemory, make_core
 from services.memory.store import WindowStore
-from shared.messages import ReidRequest
 
 CFG = MemoryConfig()
-TARGET = np.array([20.0, 15.0])
-D_TRUE = unit_desc(1)
-
-
-def _orthogonal(d: np.ndarray, seed: int) -> np.ndarray:
-    v = unit_desc(seed).astype(np.float64)
-    v -= (v @ d) * d
-    return (v / np.linalg.norm(v)).astype(np.float32)
-
-
-D_FAKE = _orthogonal(D_TRUE.astype(np.float64), 2)
 
 
 def cfg_with(**tracks_kw) -> MemoryConfig:
     return MemoryConfig(tracks=TrackParams(**tracks_kw))
-
-
-def seen(seq: int, t: float, x: float, *, desc: np.ndarray = D_TRUE, target=TARGET, visibility="visible",
-         noise: float = 0.0):
-    """The robot at (x, 0) looking at `target` (bearing from its position), 10 Hz stamps."""
-    b = math.atan2(target[1], target[0] - x) + noise
-    d = (desc + 0.02 * unit_desc(1000 + seq)).astype(np.float32)  # the same object, slightly different view
-    return obs(seq, t, b, visibility=visibility, position=(x, 0.0, 0.0), descriptor=d)
-
-
-def hidden(seq: int, t: float, x: float):
-    return obs(seq, t, 0.0, visibility="occluded", position=(x, 0.0, 0.0))
 
 
 def track1(core, n: int = 60) -> int:
@@ -65,10 +41,6 @@ def fake_track(core, seq0: int, n: int = 30):
     for k in range(seq0, seq0 + n):
         out.append(core.observe(seen(k, 0.1 * k, 0.1 * k, desc=D_FAKE, target=np.array([30.0, -20.0]))).heading)
     return out
-
-
-def reid_req(desc: np.ndarray, before: float | None, settle: bool = False, score: float = 0.3) -> ReidRequest:
-    return ReidRequest(embeddings=desc[None], prompt_scores=[score], reference_before=before, settle=settle)
 
 
 # --- the track rule ----------------------------------------------------------------------------
