@@ -286,3 +286,37 @@ def test_an_interrupted_bench_stops_its_episodes_and_starts_no_more(tmp_path, si
     assert "interrupted" in err and "the same command resumes" in err
     jsonl = tmp_path / "out" / "episodes.jsonl"
     assert not jsonl.exists() or jsonl.read_text() == ""  # the stopped episodes are not recorded
+
+
+# The same stand-in bench, with Ctrl-C landing while episodes are still being queued: the third
+# submit raises KeyboardInterrupt, as a SIGINT does when it arrives there on a loaded machine.
+_INTERRUPT_WHILE_QUEUEING = _FAKE_BENCH.replace("er.run_episode = fake\n", """er.run_episode = fake
+import ezreal.bench.nav as nav
+_submit, _count = nav.ThreadPoolExecutor.submit, [0]
+def submit(self, *a, **k):
+    _count[0] += 1
+    if _count[0] == 3:
+        time.sleep(0.3)  # the two submitted episodes have started
+        raise KeyboardInterrupt
+    return _submit(self, *a, **k)
+nav.ThreadPoolExecutor.submit = submit
+""")
+
+
+@pytest.mark.timeout(120)
+def test_ctrl_c_while_episodes_are_queued_stops_the_running_ones(tmp_path):
+    """A SIGINT that landed while the bench was still submitting episodes escaped the handler: the
+    pool then waited for every started episode to run to its end (CI saw a 15 s timeout under load)
+    and the bench died with a traceback instead of exiting 130."""
+    import subprocess
+    import sys
+    import time
+
+    from shared.config import REPO_ROOT
+
+    t0 = time.monotonic()
+    proc = subprocess.run([sys.executable, "-c", _INTERRUPT_WHILE_QUEUEING, str(tmp_path / "out")], cwd=REPO_ROOT,
+                          capture_output=True, text=True, timeout=60)
+    assert time.monotonic() - t0 < 12, "the started episodes ran to their end"
+    assert proc.returncode == 130, proc.stderr[-2000:]
+    assert "interrupted" in proc.stderr

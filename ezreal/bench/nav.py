@@ -263,9 +263,11 @@ def _run(args: argparse.Namespace) -> int:
 
     with SigtermAsInterrupt(), ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool, \
             progress.bar(total, "bench nav", "episode", disable=total == 0) as episodes:
-        futures = [pool.submit(_one, m, s, k, args, commit, r, stop) for m, s, k, r in runs]
+        futures: list = []
         consumed: set = set()
-        try:
+        try:  # submitting is inside: a Ctrl-C while episodes are queued must stop the started ones too
+            for m, s, k, r in runs:
+                futures.append(pool.submit(_one, m, s, k, args, commit, r, stop))
             for fut in as_completed(futures):
                 consumed.add(fut)
                 record(fut.result())
