@@ -306,8 +306,8 @@ nav.ThreadPoolExecutor.submit = submit
 @pytest.mark.timeout(120)
 def test_ctrl_c_while_episodes_are_queued_stops_the_running_ones(tmp_path):
     """A SIGINT that landed while the bench was still submitting episodes escaped the handler: the
-    pool then waited for every started episode to run to its end (CI saw a 15 s timeout under load)
-    and the bench died with a traceback instead of exiting 130."""
+    pool then waited for every started episode to run to its end and the bench died with a
+    traceback instead of exiting 130."""
     import subprocess
     import sys
     import time
