@@ -255,11 +255,17 @@ sys.exit(main(["bench", "nav", "--methods", "full", "--scenarios", "short", "--s
 
 
 @pytest.mark.timeout(120)
-@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
-def test_an_interrupted_bench_stops_its_episodes_and_starts_no_more(tmp_path, sig):
+@pytest.mark.parametrize(("sig", "inherited_ignore"), [("SIGINT", False), ("SIGTERM", False), ("SIGINT", True)],
+                         ids=["SIGINT", "SIGTERM", "SIGINT-as-a-background-job"])
+def test_an_interrupted_bench_stops_its_episodes_and_starts_no_more(tmp_path, sig, inherited_ignore):
     """Ctrl-C used to stop only the loop that records results: the pool went on running every queued
     episode (hours of work, none of it recorded); SIGTERM killed the bench and orphaned the running
-    episodes' services. Now both stop within seconds, start nothing new, and exit 130."""
+    episodes' services. Now both stop within seconds, start nothing new, and exit 130.
+
+    A bench started with `&` from a script (no job control) inherits SIGINT ignored, and Python keeps
+    it ignored unless the program installs a handler: `kill -INT` then did nothing. CI runners start
+    the tests that way, which is why the plain SIGINT case failed on clean clones and passed in a
+    terminal; the third case starts the bench so on purpose."""
     import signal
     import subprocess
     import sys
@@ -267,8 +273,13 @@ def test_an_interrupted_bench_stops_its_episodes_and_starts_no_more(tmp_path, si
 
     from shared.config import REPO_ROOT
 
+    def start_as_launched() -> None:
+        # Both ways are set explicitly, so the case does not depend on how pytest itself was started.
+        signal.signal(signal.SIGINT, signal.SIG_IGN if inherited_ignore else signal.SIG_DFL)
+
     proc = subprocess.Popen([sys.executable, "-c", _FAKE_BENCH, str(tmp_path / "out")], cwd=REPO_ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=start_as_launched)
     try:
         started = [proc.stdout.readline(), proc.stdout.readline()]  # the two jobs' first episodes
         assert all(line.startswith("START") for line in started), started

@@ -191,23 +191,28 @@ def _with_event_details(row: dict, out: Path) -> dict:
         return row
 
 
-class SigtermAsInterrupt:
-    """While active, SIGTERM in the main thread raises KeyboardInterrupt, so `kill` stops the bench
-    as Ctrl-C does (services stopped, finished episodes kept) instead of killing it where it stands
-    and orphaning the running episodes' services, which live in their own process groups."""
+class SignalsAsInterrupt:
+    """While active, SIGINT and SIGTERM in the main thread raise KeyboardInterrupt, so `kill` and
+    `kill -INT` stop the bench as Ctrl-C does (services stopped, finished episodes kept) instead of
+    killing it where it stands and orphaning the running episodes' services, which live in their own
+    process groups. SIGINT is installed explicitly, as the services' runner and `ezreal record` do:
+    a bench started as a background job of a script inherits SIGINT ignored, and Python then leaves
+    it ignored, so `kill -INT` did nothing and the bench ran on for hours."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
     def __enter__(self) -> None:
-        self.previous = None
+        self.previous: dict = {}
         if threading.current_thread() is threading.main_thread():
-            self.previous = signal.signal(signal.SIGTERM, self._raise)
+            self.previous = {sig: signal.signal(sig, self._raise) for sig in self.SIGNALS}
 
     @staticmethod
     def _raise(_signum: int, _frame: object) -> None:
         raise KeyboardInterrupt
 
     def __exit__(self, *exc: object) -> None:
-        if self.previous is not None:
-            signal.signal(signal.SIGTERM, self.previous)
+        for sig, previous in self.previous.items():  # None: a handler not set from Python
+            signal.signal(sig, signal.SIG_DFL if previous is None else previous)
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -261,7 +266,7 @@ def _run(args: argparse.Namespace) -> int:
             episodes.set_postfix_str(f"{row['method']}/{row['scenario']}/{row['seed']}: {verdict}", refresh=False)
             episodes.update(1)
 
-    with SigtermAsInterrupt(), ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool, \
+    with SignalsAsInterrupt(), ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool, \
             progress.bar(total, "bench nav", "episode", disable=total == 0) as episodes:
         futures: list = []
         consumed: set = set()
