@@ -200,6 +200,69 @@ def test_plan_is_seed_major_and_reruns_results_of_other_settings():
     assert ("full", "short", 2) in todo and len(todo) == 7
 
 
+def _nav_args(*overrides: str, config: str | None = None):
+    import argparse
+
+    return argparse.Namespace(encoder="compact", max_sim_time=180.0, config=config, overrides=list(overrides))
+
+
+def _stored_under(settings: dict) -> dict:
+    return {"full/short/1": {"method": "full", "scenario": "short", "seed": 1, **settings}}
+
+
+def test_an_episode_stored_under_another_ezreal_set_is_not_done(monkeypatch):
+    """EZREAL_SET reaches every episode's services but was not part of the stored settings: a rerun
+    without it counted the episodes run with it as done, one table from two configurations."""
+    from ezreal.bench.nav import _settings
+
+    monkeypatch.setenv("EZREAL_SET", "memory.keyframes.partial_seed=false")
+    stored = _stored_under(_settings(_nav_args()))
+    monkeypatch.delenv("EZREAL_SET")
+    done, todo = plan_episodes(stored, ["full"], ["short"], range(1, 2), _settings(_nav_args()))
+    assert not done and todo == [("full", "short", 1)]
+
+
+def test_an_override_that_sets_the_default_is_the_same_setting():
+    """The records of a run with `--set memory.keyframes.partial_seed=true` from before that became
+    the default ran what a plain run runs now; matching on the arguments asked for a rerun (or a
+    hand edit of the records)."""
+    from ezreal.bench.nav import _settings
+    from shared.config import load_config
+
+    assert load_config()["memory"]["keyframes"]["partial_seed"] is True  # the case's premise
+    stored = _stored_under(_settings(_nav_args("memory.keyframes.partial_seed=true")))
+    done, _ = plan_episodes(stored, ["full"], ["short"], range(1, 2), _settings(_nav_args()))
+    assert list(done) == ["full/short/1"]
+    other = _stored_under(_settings(_nav_args("memory.keyframes.partial_seed=false")))
+    assert not plan_episodes(other, ["full"], ["short"], range(1, 2), _settings(_nav_args()))[0]
+
+
+def test_weights_retrained_in_place_are_another_setting(tmp_path):
+    """Same path, other bytes: the episodes of the old weights must not stand in the new table."""
+    import shutil
+
+    from ezreal.bench.nav import _settings
+    from shared.config import REPO_ROOT
+
+    weights = tmp_path / "compact.pt"
+    shutil.copy(REPO_ROOT / "services/perception/weights/compact.pt", weights)
+    args = _nav_args(f"perception.compact.weights={weights}")
+    stored = _stored_under(_settings(args))
+    assert plan_episodes(stored, ["full"], ["short"], range(1, 2), _settings(args))[0]  # unchanged: done
+    weights.write_bytes(weights.read_bytes() + b"retrained")
+    assert not plan_episodes(stored, ["full"], ["short"], range(1, 2), _settings(args))[0]
+
+
+def test_records_from_before_the_digest_match_on_their_arguments():
+    """docs/data holds records without a digest; their tables must still rebuild with --report-only."""
+    from ezreal.bench.nav import _settings
+
+    legacy = {"encoder": "compact", "max_sim_time_s": 180.0, "config": None, "overrides": []}
+    assert plan_episodes(_stored_under(legacy), ["full"], ["short"], range(1, 2), _settings(_nav_args()))[0]
+    other = _stored_under({**legacy, "overrides": ["memory.keyframes.partial_seed=false"]})
+    assert not plan_episodes(other, ["full"], ["short"], range(1, 2), _settings(_nav_args()))[0]
+
+
 @pytest.mark.slow
 @pytest.mark.timeout(900)
 def test_tiny_nav_benchmark_runs_and_resumes(tmp_path):

@@ -2,7 +2,9 @@
 
 Scenarios short / long / mixed x K seeds x methods, each episode the real services over Zenoh in
 lockstep (ezreal.eval.episode_runner), episodes in parallel. Resumable: one JSON line per finished
-episode is appended to OUT/episodes.jsonl and a rerun skips what is there. Writes OUT/nav.md,
+episode is appended to OUT/episodes.jsonl and a rerun skips what is there with the same effective
+settings (encoder, budget, and the digest of the resolved configuration and the weights it names:
+ezreal.eval.provenance.settings_digest). Writes OUT/nav.md,
 OUT/nav.csv, OUT/nav.json (what --json prints) and OUT/nav.png: RSR, RPL (m), SR, mean time and
 collisions, each with a 95 % CI. The numbers come first; a plotting error only warns.
 
@@ -31,7 +33,7 @@ from ezreal.common import add_config_arguments
 from ezreal.eval.determinism import compare_runs, describe
 from ezreal.eval.figures import save_figure
 from ezreal.eval.nav_report import aggregate, by_duration, event_details, paired, plot, write_outputs
-from ezreal.eval.provenance import git_commit
+from ezreal.eval.provenance import git_commit, settings_digest
 
 # Method -> how the stack is configured. Fixed-Heading: keep the last observed direction, no
 # recovery behaviour (method §10b).
@@ -90,9 +92,24 @@ def _load(path: Path, with_repeat: bool = False) -> dict[str, dict]:
 
 def _settings(args: argparse.Namespace) -> dict:
     """What besides method/scenario/seed decides an episode: a stored result counts as done only if
-    it was run with the same settings, so a rerun with another budget cannot mix two tables."""
+    it was run with the same settings (`_same_settings`), so a rerun with another budget, another
+    configuration or retrained weights cannot mix two tables. `config` and `overrides` are kept as
+    given, for the reader; `settings_digest` is what they resolved to."""
+    from shared.config import load_config
+
     return {"encoder": args.encoder, "max_sim_time_s": args.max_sim_time, "config": args.config,
-            "overrides": list(args.overrides)}
+            "overrides": list(args.overrides),
+            "settings_digest": settings_digest(load_config(args.config, args.overrides))}
+
+
+# Matched by value in every record; a record with a digest is matched on it instead of its arguments.
+_MATCHED = ("encoder", "max_sim_time_s")
+_LEGACY_MATCHED = ("config", "overrides")  # records from before the digest (docs/data): as given
+
+
+def _same_settings(record: dict, settings: dict) -> bool:
+    fields = _MATCHED + (("settings_digest",) if "settings_digest" in record else _LEGACY_MATCHED)
+    return all(record.get(f) == settings.get(f) for f in fields if f in settings)
 
 
 def validate_config(config: str | None, overrides: list[str]) -> None:
@@ -112,7 +129,7 @@ def plan_episodes(stored: dict[str, dict], methods: list[str], scenarios: list[s
                   settings: dict) -> tuple[dict[str, dict], list[tuple[str, str, int]]]:
     """(results that count as done, episodes still to run). Stored results run with other settings
     are not done. Seed-major order: a run stopped part-way leaves every cell with (nearly) equal K."""
-    done = {k: r for k, r in stored.items() if all(r.get(f) == v for f, v in settings.items())}
+    done = {k: r for k, r in stored.items() if _same_settings(r, settings)}
     todo = [(m, s, k) for k in seeds for s in scenarios for m in methods if _key(m, s, k) not in done]
     return done, todo
 
@@ -156,7 +173,7 @@ def plan_repeats(stored: dict[str, dict], episodes: list[tuple[str, str, int]], 
                  settings: dict) -> list[tuple[str, str, int, int]]:
     """The repeated runs (method, scenario, seed, r >= 2) not yet stored with these settings."""
     def done(key: str) -> bool:
-        return key in stored and all(stored[key].get(f) == v for f, v in settings.items())
+        return key in stored and _same_settings(stored[key], settings)
 
     return [(m, s, k, r) for m, s, k in episodes for r in range(2, repeat + 1) if not done(f"{_key(m, s, k)}/{r}")]
 
