@@ -39,6 +39,32 @@ def test_far_share_and_distractor_frames_leave_the_rest_of_the_plan_alone():
             assert a == b
 
 
+def test_a_kinds_own_far_share_adds_far_frames_of_that_kind_only():
+    """More 100-150 m statues (the kind missed at 150 m) without touching any other frame, so a
+    candidate trained with it differs from the shipped recipe in those frames alone."""
+    closest = min_distances(KINDS)
+    shipped = frame_plan(DataParams(n_frames=400, far_share=0.4), False, KINDS, HFOV, closest)
+    more = frame_plan(DataParams(n_frames=400, far_share=0.4, far_share_by_kind={"statue": 0.8}), False, KINDS,
+                      HFOV, closest)
+    changed = [i for i, (a, b) in enumerate(zip(shipped, more, strict=True)) if a != b]
+    assert changed and {more[i]["kind"] for i in changed} == {"statue"}
+    assert all(100.0 <= more[i]["distance"] <= 150.0 for i in changed)
+    statues = [it for it in more if it["kind"] == "statue"]
+    assert 0.65 < sum(it["distance"] >= 100.0 for it in statues) / len(statues) < 0.95  # asked: 0.8
+    held_out = [frame_plan(DataParams(n_frames=400, far_share=0.4, **kw), True, KINDS, HFOV, closest)
+                for kw in ({}, {"far_share_by_kind": {"statue": 0.8}})]
+    assert held_out[0] == held_out[1]  # the held-out frames stay comparable across candidates
+
+
+def test_far_share_kind_arguments_are_checked_naming_the_item(capsys):
+    from ezreal.commands.perception import _far_share_by_kind
+
+    assert _far_share_by_kind(["statue=0.7"], 0.4) == {"statue": 0.7}
+    for bad in (["statue=0.2"], ["statu=0.7"], ["statue=x"], ["statue=0.7", "statue=0.8"], ["statue=1.5"]):
+        assert _far_share_by_kind(bad, 0.4) is None
+        assert repr(bad[-1]) in capsys.readouterr().err
+
+
 def test_near_share_redraws_some_frames_into_the_last_metres_of_each_kind():
     """The statue 4 m away fills three quarters of the view; an encoder trained from 10 m on called
     it occluded there (issue 12: statues lost close up). near_share draws such frames."""
@@ -159,7 +185,7 @@ def test_target_crops_are_fine_tiles_around_the_target_and_leave_the_other_boxes
 
 
 def test_cache_key_and_command_name_new_data_options_only_when_set():
-    """Caches written before target_crops / resize existed still match at the defaults; set, the
+    """Caches written before target_crops / resize / far_share_by_kind existed still match at the defaults; set, the
     options change the key and appear in the reproducing command."""
     import json
 
@@ -171,3 +197,8 @@ def test_cache_key_and_command_name_new_data_options_only_when_set():
     assert crops["data"]["target_crops"] == 6 and crops["resize"] == "octave"
     assert " --target-crops 6" in train_command(DataParams(target_crops=6), TrainParams())
     assert "--target-crops" not in train_command(DataParams(), TrainParams())
+    assert "far_share_by_kind" not in plain["data"]
+    statue = DataParams(far_share=0.4, far_share_by_kind={"statue": 0.7})
+    assert json.loads(cache_key(statue, 48, KINDS))["data"]["far_share_by_kind"] == {"statue": 0.7}
+    assert " --far-share 0.4 --far-share-kind statue=0.7" in train_command(statue, TrainParams())
+    assert "--far-share-kind" not in train_command(DataParams(far_share=0.4), TrainParams())

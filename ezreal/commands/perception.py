@@ -57,6 +57,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "(gates, close-up walls) instead of an open snapshot; 0 = off, as the shipped weights")
     t.add_argument("--far-share", type=float, default=0.0,
                    help="share of frames whose distance is redrawn uniformly in 100-150 m (default %(default)s)")
+    t.add_argument("--far-share-kind", action="append", default=[], metavar="KIND=SHARE",
+                   help="this kind's own far share, at least --far-share (repeatable; e.g. statue=0.7): "
+                        "more 100-150 m frames of one kind, the other kinds' frames unchanged")
     t.add_argument("--near-share", type=float, default=0.0,
                    help="share of frames whose distance is redrawn uniformly between the kind's closest snapshot "
                         "distance and 10 m: the end of an approach (default %(default)s)")
@@ -166,10 +169,32 @@ def _data_params(args: argparse.Namespace) -> DataParams | None:
               "--far-share in [0, 1], "
               "--near-share in [0, 1 - far-share], --target-boost >= 1", file=sys.stderr)
         return None
+    by_kind = _far_share_by_kind(args.far_share_kind, args.far_share)
+    if by_kind is None:
+        return None
     return DataParams(n_frames=args.frames, n_holdout=args.holdout, seed=args.seed,
                       scenario_every=args.scenario_every, far_share=args.far_share, near_share=args.near_share,
                       distractor_every=args.distractor_every, target_boost=args.target_boost,
-                      target_crops=args.target_crops)
+                      target_crops=args.target_crops, far_share_by_kind=by_kind)
+
+
+def _far_share_by_kind(items: list[str], far_share: float) -> dict[str, float] | None:
+    """--far-share-kind KIND=SHARE items, checked (None after a one-line error naming the item)."""
+    from ezreal.training.renderer import target_kinds
+
+    known, out = target_kinds(), {}
+    for item in items:
+        kind, _, value = item.partition("=")
+        try:
+            share = float(value)
+        except ValueError:
+            share = -1.0
+        if kind not in known or not far_share <= share <= 1.0 or kind in out:
+            print(f"ezreal perception train: --far-share-kind {item!r}: need KIND=SHARE once per kind, KIND one of "
+                  f"{', '.join(sorted(known))}, SHARE in [--far-share, 1]", file=sys.stderr)
+            return None
+        out[kind] = share
+    return out
 
 
 def _train_clip(args: argparse.Namespace) -> int:

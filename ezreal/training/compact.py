@@ -292,11 +292,13 @@ def write_loss_plot(history: list[dict[str, float]], path: Path, title: str = "c
 
 
 def cache_key(dp: DataParams, input_size: int, kinds: list[str], resize: str = "area") -> str:
-    """What the cached tiles depend on. Options added after caches existed (target_crops, resize)
-    stay out of the key at their defaults, so a cache written before them still matches."""
+    """What the cached tiles depend on. Options added after caches existed (target_crops, resize,
+    far_share_by_kind) stay out of the key at their defaults, so a cache written before them still matches."""
     data_key = asdict(dp)
     if not dp.target_crops:
         data_key.pop("target_crops")
+    if not dp.far_share_by_kind:
+        data_key.pop("far_share_by_kind")
     key_fields = {"data": data_key, "input": input_size, "min_distance": min_distances(kinds)}
     if resize != "area":
         key_fields["resize"] = resize
@@ -407,7 +409,9 @@ def data_flags(dp: DataParams) -> list[str]:
     """The frame options of `ezreal perception train` that differ from the defaults (both trainers)."""
     d0 = DataParams()
     return _flags([("--scenario-every", dp.scenario_every, d0.scenario_every),
-                   ("--far-share", dp.far_share, d0.far_share),
+                   ("--far-share", dp.far_share, d0.far_share)]) \
+        + [f"--far-share-kind {kind}={share:g}" for kind, share in sorted(dp.far_share_by_kind.items())] \
+        + _flags([
                    ("--near-share", dp.near_share, d0.near_share),
                    ("--distractor-every", dp.distractor_every, d0.distractor_every),
                    ("--target-crops", dp.target_crops, d0.target_crops),

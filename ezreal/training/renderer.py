@@ -71,6 +71,12 @@ class DataParams:
     # log-uniform draw only): far targets are the ones the shipped encoder misses.
     far_share: float = 0.0
     far_min: float = 100.0
+    # Kind -> its own far share, at least far_share (empty: every kind far_share, the shipped
+    # weights). The extra frames come from a stream of their own, so the other kinds' frames and the
+    # frames of this kind far_share already redrew stay exactly as they were. Why: the statue is the
+    # one kind still missed at 150 m (docs/results_range.md), and 100-150 m statues are a tenth of
+    # the frames.
+    far_share_by_kind: dict[str, float] = field(default_factory=dict)
     # Share of frames whose distance is redrawn uniformly in [the kind's closest snapshot distance,
     # near_max] (0: off, the shipped weights): the last metres of an approach, where a statue fills
     # three quarters of the view and an encoder trained from 10 m on no longer recognises it.
@@ -111,11 +117,17 @@ def frame_plan(p: DataParams, holdout: bool, kinds: list[str], hfov_deg: float,
     # shipped plan untouched.
     frng = random.Random(f"ezreal-compact-far/{base}/{holdout}")
     nrng = random.Random(f"ezreal-compact-near/{base}/{holdout}")
+    krng = random.Random(f"ezreal-compact-far-kind/{base}/{holdout}")
     for i in range(n):
         kind = kinds[i % len(kinds)]
         d = math.exp(rng.uniform(math.log(p.d_min), math.log(p.d_max)))
         if p.far_share > 0 and frng.random() < p.far_share:
             d = frng.uniform(p.far_min, p.d_max)
+        elif not holdout and kind in p.far_share_by_kind and p.far_share < 1.0 \
+                and krng.random() < (p.far_share_by_kind[kind] - p.far_share) / (1.0 - p.far_share):
+            # the rest of the kind's share, among the frames far_share left: P(far) = its share (the
+            # held-out frames keep far_share, so candidates stay comparable on them)
+            d = krng.uniform(p.far_min, p.d_max)
         closest = (min_distance or {}).get(kind, 0.0)
         if p.near_share > 0 and nrng.random() < p.near_share and closest < p.near_max:
             d = nrng.uniform(closest, p.near_max)
