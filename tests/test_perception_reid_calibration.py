@@ -63,3 +63,20 @@ def test_train_and_calibrations_never_write_over_the_shipped_files_by_default():
     assert not OUT_DIR.startswith(WEIGHTS_DIR) and OUT_DIR.startswith("out/")
     for action in ("calibrate", "calibrate-reid"):
         assert parser.parse_args(["perception", action]).out is None  # -> OUT_DIR/<report>.json
+
+
+@pytest.mark.timeout(300)
+def test_visibility_calibration_can_draw_its_frames_far_as_training_does(tmp_path, capsys):
+    """A 150 m target is one calibration frame in seven under the log-uniform draw, so F1 hardly sees
+    the single-tile case where the fine level's sigma tops out at ~0.10 (docs/results_range.md);
+    --far-share redraws a share of the frames at 100-150 m and the report's command says so."""
+    from ezreal.cli import main
+
+    out = tmp_path / "cal.json"
+    assert main(["perception", "calibrate", "--encoder", "oracle", "--frames", "4", "--negatives", "none",
+                 "--far-share", "1", "--out", str(out)]) == 0
+    report = json.loads(out.read_text())
+    assert report["frames"] and all(100.0 <= f["distance"] <= 150.0 for f in report["frames"])
+    assert report["command"].endswith("--far-share 1")
+    assert main(["perception", "calibrate", "--far-share", "1.5", "--out", str(out)]) == 2
+    assert "--far-share" in capsys.readouterr().err

@@ -104,6 +104,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--level-f1-slack", type=float, default=0.05,
                    help="every level keeps its own F1 within this of its own optimum while the combined rule "
                         "is tuned; inf = the unconstrained ascent of the shipped calibration (default %(default)s)")
+    c.add_argument("--far-share", type=float, default=0.0,
+                   help="share of the frames redrawn at 100-150 m, as in training (default %(default)s: "
+                        "log-uniform 10-150 m only, where a 150 m target is one frame in seven)")
     c.add_argument("--max-false-rate", type=float, default=None,
                    help="cap on the combined rule's false-positive rate over the target-absent frames "
                         "(default: none)")
@@ -242,7 +245,11 @@ def _calibrate(args: argparse.Namespace) -> int:
     pipe = Pipeline(enc, opts)
     cam = SimConfig().camera
     hfov = math.degrees(2 * math.atan(math.tan(math.radians(cam.effective_vfov_deg) / 2) * cam.width / cam.height))
-    dp = DataParams(n_frames=args.frames, seed=args.seed + CALIBRATION_SEED_OFFSET, negative_every=2)
+    if not 0.0 <= args.far_share <= 1.0:
+        print("ezreal perception calibrate: need --far-share in [0, 1]", file=sys.stderr)
+        return 2
+    dp = DataParams(n_frames=args.frames, seed=args.seed + CALIBRATION_SEED_OFFSET, negative_every=2,
+                    far_share=args.far_share)
     samples, skipped = [], 0
     t0 = time.time()
     kinds = sorted(TARGET_KINDS)
@@ -280,6 +287,7 @@ def _calibrate(args: argparse.Namespace) -> int:
                   command=f"ezreal perception calibrate --encoder {args.encoder} --frames {args.frames} "
                           f"--seed {args.seed} --negatives {args.negatives or 'none'} "
                           f"--level-f1-slack {args.level_f1_slack:g}"
+                          + (f" --far-share {args.far_share:g}" if args.far_share else "")
                           + (f" --max-false-rate {args.max_false_rate:g}" if args.max_false_rate is not None else ""),
                   config_snippet=calibration.json5_snippet(kind, report),
                   frames=[{**s.meta, "r": np.round(s.r, 4).tolist(), "sigma": np.round(s.sigma, 5).tolist()}
