@@ -134,9 +134,10 @@ def plan_episodes(stored: dict[str, dict], methods: list[str], scenarios: list[s
     return done, todo
 
 
-def _one(method: str, scenario: str, seed: int, args: argparse.Namespace, commit: str, repeat: int = 1,
-         stop: threading.Event | None = None) -> dict | None:
-    """One episode's row, or None when `stop` interrupted it (nothing to record)."""
+def _one(method: str, scenario: str, seed: int, args: argparse.Namespace, settings: dict, commit: str,
+         repeat: int = 1, stop: threading.Event | None = None) -> dict | None:
+    """One episode's row (stored with `settings`, the run's `_settings`), or None when `stop`
+    interrupted it (nothing to record)."""
     from ezreal.eval.episode_runner import EpisodeInterrupted, EpisodeSpec, SystemFault, run_episode
 
     m = METHODS[method]
@@ -160,7 +161,7 @@ def _one(method: str, scenario: str, seed: int, args: argparse.Namespace, commit
             "recovered": sum(1 for e in events if e["recovered"]),
             "recovery_paths_m": [e["recovery_path_m"] for e in events if e["recovered"]],
             "end_reason": r.get("end_reason"), "wall_s": round(time.monotonic() - t0, 1), **event_details(r),
-            **_settings(args), "commit": commit, "repeat": repeat}
+            **settings, "commit": commit, "repeat": repeat}
 
 
 def _episode_dir(out: Path, method: str, scenario: str, seed: int, repeat: int = 1) -> Path:
@@ -246,14 +247,15 @@ def _run(args: argparse.Namespace) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     path = args.out / "episodes.jsonl"
     seeds = range(args.seed_start, args.seed_start + args.seeds)
-    done, todo = plan_episodes(_load(path), methods, scenarios, seeds, _settings(args))
+    settings = _settings(args)  # once: it resolves the configuration and hashes the weights
+    done, todo = plan_episodes(_load(path), methods, scenarios, seeds, settings)
     if args.repeat < 1:
         print("ezreal bench nav: --repeat must be at least 1", file=sys.stderr)
         return 2
     planned = [(m, s, k) for k in seeds for s in scenarios for m in methods]
     repeats_path = args.out / "repeats.jsonl"
     stored_repeats = _load(repeats_path, with_repeat=True)
-    repeat_todo = plan_repeats(stored_repeats, planned, args.repeat, _settings(args))
+    repeat_todo = plan_repeats(stored_repeats, planned, args.repeat, settings)
     pending = len(todo) if args.report_only else 0
     if args.report_only:
         todo, repeat_todo = [], []
@@ -289,7 +291,7 @@ def _run(args: argparse.Namespace) -> int:
         consumed: set = set()
         try:  # submitting is inside: a Ctrl-C while episodes are queued must stop the started ones too
             for m, s, k, r in runs:
-                futures.append(pool.submit(_one, m, s, k, args, commit, r, stop))
+                futures.append(pool.submit(_one, m, s, k, args, settings, commit, r, stop))
             for fut in as_completed(futures):
                 consumed.add(fut)
                 record(fut.result())

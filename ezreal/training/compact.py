@@ -408,14 +408,14 @@ def _flags(opts: list[tuple[str, Any, Any]]) -> list[str]:
 def data_flags(dp: DataParams) -> list[str]:
     """The frame options of `ezreal perception train` that differ from the defaults (both trainers)."""
     d0 = DataParams()
-    return _flags([("--scenario-every", dp.scenario_every, d0.scenario_every),
-                   ("--far-share", dp.far_share, d0.far_share)]) \
-        + [f"--far-share-kind {kind}={share:g}" for kind, share in sorted(dp.far_share_by_kind.items())] \
-        + _flags([
-                   ("--near-share", dp.near_share, d0.near_share),
-                   ("--distractor-every", dp.distractor_every, d0.distractor_every),
-                   ("--target-crops", dp.target_crops, d0.target_crops),
-                   ("--target-boost", dp.target_boost, d0.target_boost)])
+    per_kind = [f"--far-share-kind {kind}={share:g}" for kind, share in sorted(dp.far_share_by_kind.items())]
+    return (_flags([("--scenario-every", dp.scenario_every, d0.scenario_every),
+                    ("--far-share", dp.far_share, d0.far_share)])
+            + per_kind
+            + _flags([("--near-share", dp.near_share, d0.near_share),
+                      ("--distractor-every", dp.distractor_every, d0.distractor_every),
+                      ("--target-crops", dp.target_crops, d0.target_crops),
+                      ("--target-boost", dp.target_boost, d0.target_boost)]))
 
 
 def train_command(dp: DataParams, tp: TrainParams) -> str:
