@@ -65,6 +65,37 @@ def test_far_share_kind_arguments_are_checked_naming_the_item(capsys):
         assert repr(bad[-1]) in capsys.readouterr().err
 
 
+def test_distractor_range_arguments_are_checked_naming_the_value(capsys):
+    from ezreal.commands.perception import _distractor_range
+
+    assert _distractor_range("4,15") == (4.0, 15.0)
+    for bad in ("15,4", "0,10", "4", "4,x", "4,10,20", "-1,5"):
+        assert _distractor_range(bad) is None
+        assert repr(bad) in capsys.readouterr().err
+
+
+def test_the_distractor_range_bounds_the_distractor_frames_and_is_in_key_and_command():
+    """Close kiosks and balls (4-15 m) are what the library prompt fired on in the range bench; the
+    range moves only the distractor frames' distances, and a cache of another range never matches."""
+    import json
+
+    from ezreal.training.compact import TrainParams, cache_key, train_command
+
+    wide = frame_plan(DataParams(n_frames=240, distractor_every=4), False, KINDS, HFOV, min_distances(KINDS))
+    close = frame_plan(DataParams(n_frames=240, distractor_every=4, distractor_range_m=(4.0, 15.0)), False, KINDS,
+                       HFOV, min_distances(KINDS))
+    moved = [b for b in close if b.get("distractor_m") is not None]
+    assert moved and all(4.0 <= b["distractor_m"] <= 15.0 for b in moved)
+    assert max(a["distractor_m"] for a in wide if a.get("distractor_m") is not None) > 15.0
+    assert [i for i, a in enumerate(wide) if a.get("distractor_m") is not None] == \
+        [i for i, b in enumerate(close) if b.get("distractor_m") is not None]
+    dp = DataParams(distractor_every=4, distractor_range_m=(4.0, 15.0))
+    assert json.loads(cache_key(dp, 48, KINDS))["data"]["distractor_range_m"] == [4.0, 15.0]
+    assert cache_key(dp, 48, KINDS) != cache_key(DataParams(distractor_every=4), 48, KINDS)
+    assert " --distractor-every 4 --distractor-range 4,15" in train_command(dp, TrainParams())
+    assert "--distractor-range" not in train_command(DataParams(distractor_every=4), TrainParams())
+
+
 def test_near_share_redraws_some_frames_into_the_last_metres_of_each_kind():
     """The statue 4 m away fills three quarters of the view; an encoder trained from 10 m on called
     it occluded there (issue 12: statues lost close up). near_share draws such frames."""

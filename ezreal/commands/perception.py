@@ -66,6 +66,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--distractor-every", type=int, default=0, metavar="N",
                    help="every N-th frame looks at a target-coloured distractor from 4-40 m (hard negative); "
                         "0 = off (default)")
+    t.add_argument("--distractor-range", default="4,40", metavar="LO,HI",
+                   help="the distractor frames' distance range in m, 0 < LO < HI (default %(default)s; e.g. 4,15 "
+                        "for the close kiosks and balls the prompt fired on in the range bench)")
     t.add_argument("--target-crops", type=int, default=0, metavar="N",
                    help="per frame with the target in view, N extra fine-tile-sized boxes around random target "
                         "pixels (more positives of small far targets at every alignment); 0 = off (default)")
@@ -173,12 +176,28 @@ def _data_params(args: argparse.Namespace) -> DataParams | None:
               "--near-share in [0, 1 - far-share], --target-boost >= 1", file=sys.stderr)
         return None
     by_kind = _far_share_by_kind(args.far_share_kind, args.far_share)
-    if by_kind is None:
+    distractor_range = _distractor_range(args.distractor_range)
+    if by_kind is None or distractor_range is None:
         return None
     return DataParams(n_frames=args.frames, n_holdout=args.holdout, seed=args.seed,
                       scenario_every=args.scenario_every, far_share=args.far_share, near_share=args.near_share,
                       distractor_every=args.distractor_every, target_boost=args.target_boost,
-                      target_crops=args.target_crops, far_share_by_kind=by_kind)
+                      target_crops=args.target_crops, far_share_by_kind=by_kind,
+                      distractor_range_m=distractor_range)
+
+
+def _distractor_range(text: str) -> tuple[float, float] | None:
+    """--distractor-range LO,HI, checked (None after a one-line error naming the value)."""
+    lo_hi = text.split(",")
+    try:
+        lo, hi = (float(v) for v in lo_hi)
+    except ValueError:
+        lo = hi = -1.0
+    if len(lo_hi) != 2 or not 0.0 < lo < hi:
+        print(f"ezreal perception train: --distractor-range {text!r}: need LO,HI in metres with 0 < LO < HI",
+              file=sys.stderr)
+        return None
+    return lo, hi
 
 
 def _far_share_by_kind(items: list[str], far_share: float) -> dict[str, float] | None:

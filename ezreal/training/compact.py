@@ -409,12 +409,15 @@ def data_flags(dp: DataParams) -> list[str]:
     """The frame options of `ezreal perception train` that differ from the defaults (both trainers)."""
     d0 = DataParams()
     per_kind = [f"--far-share-kind {kind}={share:g}" for kind, share in sorted(dp.far_share_by_kind.items())]
+    lo, hi = dp.distractor_range_m
+    distractor_range = [f"--distractor-range {lo:g},{hi:g}"] if (lo, hi) != tuple(d0.distractor_range_m) else []
     return (_flags([("--scenario-every", dp.scenario_every, d0.scenario_every),
                     ("--far-share", dp.far_share, d0.far_share)])
             + per_kind
             + _flags([("--near-share", dp.near_share, d0.near_share),
-                      ("--distractor-every", dp.distractor_every, d0.distractor_every),
-                      ("--target-crops", dp.target_crops, d0.target_crops),
+                      ("--distractor-every", dp.distractor_every, d0.distractor_every)])
+            + distractor_range
+            + _flags([("--target-crops", dp.target_crops, d0.target_crops),
                       ("--target-boost", dp.target_boost, d0.target_boost)]))
 
 
