@@ -96,6 +96,33 @@ def test_the_distractor_range_bounds_the_distractor_frames_and_is_in_key_and_com
     assert "--distractor-range" not in train_command(DataParams(distractor_every=4), TrainParams())
 
 
+def test_a_distractor_boost_labels_a_few_distractor_pixels_as_the_distractor():
+    """A tile 4 % kiosk and 96 % building: with the target boosted alone its label stays the building
+    (and 4 % library-coloured *target* pixels would make it the target), so colour is what the labels
+    teach. Boosted x25 too, the kiosk's tile says distractor; the target's own boost is unchanged."""
+    import numpy as np
+
+    from ezreal.training.compact import boosted
+
+    # classes: 0 building, 1 distractor, 2 target
+    kiosk = np.array([[0.96, 0.04, 0.0]], np.float32)
+    target = np.array([[0.96, 0.0, 0.04]], np.float32)
+    plain = boosted(np.concatenate([kiosk, target]), [2], 25.0)
+    both = boosted(np.concatenate([kiosk, target]), [2, 1], [25.0, 25.0])
+    assert plain[0].argmax() == 0 and plain[1].argmax() == 2
+    assert both[0].argmax() == 1 and both[0, 1] == pytest.approx(1.0)
+    np.testing.assert_allclose(both[1], plain[1])
+    np.testing.assert_allclose(both.sum(1), 1.0, atol=1e-6)
+
+
+def test_the_distractor_boost_reuses_the_tile_cache_and_is_in_the_command():
+    from ezreal.training.compact import TrainParams, cache_key, train_command
+
+    assert cache_key(DataParams(distractor_boost=25.0), 48, KINDS) == cache_key(DataParams(), 48, KINDS)
+    assert " --distractor-boost 25" in train_command(DataParams(distractor_boost=25.0), TrainParams())
+    assert "--distractor-boost" not in train_command(DataParams(), TrainParams())
+
+
 def test_near_share_redraws_some_frames_into_the_last_metres_of_each_kind():
     """The statue 4 m away fills three quarters of the view; an encoder trained from 10 m on called
     it occluded there (issue 12: statues lost close up). near_share draws such frames."""

@@ -74,6 +74,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "pixels (more positives of small far targets at every alignment); 0 = off (default)")
     t.add_argument("--target-boost", type=float, default=4.0,
                    help="target-kind pixels count x this in a tile's label (default %(default)s)")
+    t.add_argument("--distractor-boost", type=float, default=1.0,
+                   help="distractor pixels count x this in a tile's label, as target pixels do x --target-boost: "
+                        "the look-alikes' tiles say 'a small object' (default %(default)s = off; reuses a --cache "
+                        "of any value)")
     t.add_argument("--pool", choices=("avg", "avgmax"), default="avg",
                    help="image tower head: global average, or average + max (keeps small far targets) "
                         "(default %(default)s)")
@@ -170,10 +174,11 @@ def _data_params(args: argparse.Namespace) -> DataParams | None:
 
     if args.scenario_every < 0 or args.distractor_every < 0 or args.target_crops < 0 \
             or not 0.0 <= args.far_share <= 1.0 \
-            or args.target_boost < 1.0 or not 0.0 <= args.near_share <= 1.0 - args.far_share:
+            or args.target_boost < 1.0 or args.distractor_boost < 1.0 \
+            or not 0.0 <= args.near_share <= 1.0 - args.far_share:
         print("ezreal perception train: need --scenario-every, --distractor-every, --target-crops >= 0, "
               "--far-share in [0, 1], "
-              "--near-share in [0, 1 - far-share], --target-boost >= 1", file=sys.stderr)
+              "--near-share in [0, 1 - far-share], --target-boost >= 1, --distractor-boost >= 1", file=sys.stderr)
         return None
     by_kind = _far_share_by_kind(args.far_share_kind, args.far_share)
     distractor_range = _distractor_range(args.distractor_range)
@@ -183,7 +188,7 @@ def _data_params(args: argparse.Namespace) -> DataParams | None:
                       scenario_every=args.scenario_every, far_share=args.far_share, near_share=args.near_share,
                       distractor_every=args.distractor_every, target_boost=args.target_boost,
                       target_crops=args.target_crops, far_share_by_kind=by_kind,
-                      distractor_range_m=distractor_range)
+                      distractor_range_m=distractor_range, distractor_boost=args.distractor_boost)
 
 
 def _distractor_range(text: str) -> tuple[float, float] | None:

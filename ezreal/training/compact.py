@@ -104,12 +104,15 @@ def label_histograms(labels: np.ndarray, boxes: np.ndarray, n_classes: int) -> n
     return out
 
 
-def boosted(hist: np.ndarray, target_classes: list[int], boost: float) -> np.ndarray:
-    """Target-kind mass x boost (capped at 1 in total), the rest rescaled to fill the remainder."""
+def boosted(hist: np.ndarray, target_classes: list[int], boost: float | list[float]) -> np.ndarray:
+    """Boosted classes' mass x boost (capped at 1 in total), the rest rescaled to fill the remainder.
+    `boost` is one factor for all of `target_classes` or one per class, in their order."""
     h = hist.copy()
     t = np.zeros(h.shape[1], bool)
     t[target_classes] = True
-    tm = np.minimum(h[:, t] * boost, 1.0)
+    factor = np.ones(h.shape[1], np.float32)
+    factor[target_classes] = boost
+    tm = np.minimum(h[:, t] * factor[t], 1.0)
     s = tm.sum(axis=1, keepdims=True)
     tm = np.where(s > 1.0, tm / np.maximum(s, 1e-9), tm)
     rest = h[:, ~t]
@@ -293,8 +296,10 @@ def write_loss_plot(history: list[dict[str, float]], path: Path, title: str = "c
 
 def cache_key(dp: DataParams, input_size: int, kinds: list[str], resize: str = "area") -> str:
     """What the cached tiles depend on. Options added after caches existed (target_crops, resize,
-    far_share_by_kind) stay out of the key at their defaults, so a cache written before them still matches."""
+    far_share_by_kind) stay out of the key at their defaults, so a cache written before them still matches;
+    distractor_boost never enters it (it weighs the cached histograms, it does not change them)."""
     data_key = asdict(dp)
+    data_key.pop("distractor_boost")  # labels only: the cache holds the unboosted histograms
     if not dp.target_crops:
         data_key.pop("target_crops")
     if not dp.far_share_by_kind:
@@ -356,7 +361,10 @@ def training_data(dp: DataParams, input_size: int, cache: Path | None, log: Any 
     t0 = time.time()
     tiles, hists = training_tiles(dp, input_size, kinds, hfov, cache, log, resize)
     seconds = time.time() - t0
-    labels = boosted(hists, [names.index(k) for k in kinds], dp.target_boost)
+    boosted_classes, boosts = [names.index(k) for k in kinds], [dp.target_boost] * len(kinds)
+    if dp.distractor_boost != 1.0:
+        boosted_classes, boosts = [*boosted_classes, names.index("distractor")], [*boosts, dp.distractor_boost]
+    labels = boosted(hists, boosted_classes, boosts)
     return TrainingData(tiles, labels, captions_by_class(names, kinds_by_name), names, kinds, hfov, seconds)
 
 
@@ -418,7 +426,8 @@ def data_flags(dp: DataParams) -> list[str]:
                       ("--distractor-every", dp.distractor_every, d0.distractor_every)])
             + distractor_range
             + _flags([("--target-crops", dp.target_crops, d0.target_crops),
-                      ("--target-boost", dp.target_boost, d0.target_boost)]))
+                      ("--target-boost", dp.target_boost, d0.target_boost),
+                      ("--distractor-boost", dp.distractor_boost, d0.distractor_boost)]))
 
 
 def train_command(dp: DataParams, tp: TrainParams) -> str:

@@ -86,6 +86,13 @@ class DataParams:
     # red ball / striped pole / kiosk a navigating robot passes and the prompt must not fire on.
     distractor_every: int = 0
     distractor_range_m: tuple[float, float] = (4.0, 40.0)
+    # Distractor pixels count x this in a tile's label, as target pixels count x target_boost (1: off,
+    # the shipped weights). Why: with the target boosted alone, a tile with a few target-coloured
+    # pixels is labelled the target when they are the target's and background when they are a
+    # kiosk's, so colour is what the labels teach; the close library-coloured kiosk then fires the
+    # library prompt (range bench, 10 m: 8 of 16 views). Boosted too, the kiosk's tiles say "a small
+    # object", the caption the prompt's softmax competes with.
+    distractor_boost: float = 1.0
     # Per frame with the target in view, this many extra fine-tile-sized boxes (size +-15 %) placed
     # so that a random target pixel falls anywhere inside them (0: off, the shipped weights). Why: a
     # 150 m statue sits in one or two fixed fine tiles per frame, always in whatever position the
