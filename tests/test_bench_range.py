@@ -265,6 +265,10 @@ def test_tiny_run_end_to_end(tmp_path, capsys):
     md = (out / "range.md").read_text()
     assert "| oracle | full method |" in md and "(26.0)" in md and "frames/s" in md
     assert "False detections %" in md and "| oracle | water_tower | full |" in md
+    # §4's per-level evidence per row, and the frontier of what thresholds alone could buy
+    levels = {r["variant"]: {len(r["level_sigma"].split(";")), len(r["level_r"].split(";"))} for r in all_rows}
+    assert levels["full"] == {3} and levels["no-pyramid"] == {1}
+    assert "Threshold frontier" in md and "| oracle | as calibrated |" in md
     assert (out / "range.png").stat().st_size > 10_000
 
 

@@ -25,10 +25,13 @@ same prompt (--negatives: the camera turned away, another target kind's world, a
 distractor; ezreal/eval/range_eval.py plan_negatives), and the report gives the false-detection rate
 beside the detection rate. --render-cache DIR keeps every rendered view so that candidate encoders
 are compared on the very same frames without re-rendering. OUT/range_<D>m.png shows the missed and
-the hardest detected views at the farthest distance (--gallery-encoder).
+the hardest detected views at the farthest distance (--gallery-encoder). The report's "threshold
+frontier" says what the thresholds alone could buy on these views (ezreal/eval/threshold_frontier.py,
+from each row's per-level r and sigma): whether a miss of the goals is the encoder's or the thresholds'.
 
 Writes OUT/range.md (e_avg per encoder/variant and distance beside the paper's numbers, detection
-and false-detection rates, per-target figures), OUT/range.csv (one row per view per encoder per variant), OUT/range.png
+and false-detection rates, the threshold frontier, per-target figures), OUT/range.csv (one row per view per
+encoder per variant, with §4's per-level r and sigma), OUT/range.png
 (e_avg against distance, one line per variant, one panel per encoder) and OUT/range.json, the object
 --json prints (written and printed before the picture: a plotting error is only a warning).
 """
@@ -54,6 +57,7 @@ import numpy as np
 
 from ezreal import progress
 from ezreal.eval import range_eval as rev
+from ezreal.eval import threshold_frontier
 from ezreal.eval.figures import save_figure
 from ezreal.eval.provenance import git_commit
 
@@ -400,6 +404,9 @@ class Evaluator:
                                             round(rev.penalised_error_deg(hat, r.bearing_truth_deg, det), 4)),
                     "anchor_row": res.anchor[0], "anchor_col": res.anchor[1],
                     "anchor_score": round(res.anchor_score, 5),
+                    # §4's per-level evidence, finest first (threshold_frontier reads them)
+                    "level_r": ";".join(f"{st.r:.5g}" for st in res.stats),
+                    "level_sigma": ";".join(f"{st.sigma:.5g}" for st in res.stats),
                     "target_visible_px": r.visible_px,
                     "target_visible_fraction": None if r.visible_fraction is None else round(r.visible_fraction, 4),
                     "target_unoccluded_fraction": (None if r.unoccluded_fraction is None
@@ -594,6 +601,7 @@ def markdown(cells: Sequence[dict[str, Any]], rows: Sequence[dict[str, Any]], en
         if skipped:
             out.append(f"\n{skipped} negative rows still showed the prompted kind after every redraw and are "
                        "left out of the rates.")
+        out += frontier_lines(rows, encoders, meta.get("thresholds", {}), distances)
     targets = list(dict.fromkeys(r["target"] for r in rows))
     pos = [r for r in rows if r.get("role", rev.TARGET_ROLE) == rev.TARGET_ROLE]
     out += ["", "Per target kind, full method / refined direction: detection % / e_avg (deg) / false detections % "
@@ -642,10 +650,46 @@ def markdown(cells: Sequence[dict[str, Any]], rows: Sequence[dict[str, Any]], en
     return "\n".join(out) + "\n"
 
 
+def frontier_lines(rows: Sequence[dict[str, Any]], encoders: Sequence[str], thresholds: dict[str, Any],
+                   distances: Sequence[float]) -> list[str]:
+    """The threshold frontier (ezreal/eval/threshold_frontier.py) of each encoder's full method: what
+    any scaling of its sigma thresholds could buy on these views. A diagnostic, not a calibration."""
+    out = ["", f"Threshold frontier (full method; a diagnostic on these very views, never thresholds to ship): "
+           f"the best detection at {distances[-1]:g} m that any per-level scaling (x0.8-2.6) of the sigma "
+           "thresholds reaches with false detections within the cap at every distance. Short of a goal here, "
+           "no threshold meets it: the encoder must change.", "",
+           f"| encoder | false detections cap | sigma thresholds | detection at {distances[-1]:g} m % | "
+           f"false detections % {'/'.join(f'{d:g}' for d in distances)} m |", "|---|---|---|---|---|"]
+    for enc in encoders:
+        sel = [r for r in rows if r["encoder"] == enc and r["variant"] == "full" and r.get("level_sigma")
+               and (r.get("target_absent") or r.get("role", rev.TARGET_ROLE) == rev.TARGET_ROLE)]
+        if enc not in thresholds or not sel:
+            continue
+        try:
+            found = threshold_frontier.frontier(
+                np.array([[float(v) for v in r["level_r"].split(";")] for r in sel]),
+                np.array([[float(v) for v in r["level_sigma"].split(";")] for r in sel]),
+                thresholds[enc], np.array([bool(r.get("target_absent")) for r in sel]),
+                np.array([r["distance_m"] for r in sel]), distances[-1])
+        except ValueError as e:
+            out.append(f"| {enc} | – | {e} | | |")
+            continue
+        for f in found:
+            cap = "as calibrated" if f["cap"] is None else f"<= {_pct(f['cap'])} %"
+            if f["thresholds"] is None:
+                out.append(f"| {enc} | {cap} | none keeps within it | – | – |")
+                continue
+            fa = "/".join(_pct(v) for v in f["false_rate_by_distance"].values())
+            out.append(f"| {enc} | {cap} | {' / '.join(f'{ws:.4f}' for _, ws in f['thresholds'])} | "
+                       f"{_pct(f['detection_far'])} | {fa} |")
+    return out
+
+
 CSV_FIELDS = ["encoder", "variant", "target", "distance_m", "view", "role", "shown_kind", "target_absent",
               "seed", "redraws", "prompt",
               "bearing_planned_deg", "bearing_truth_deg", "bearing_hat_deg", "visibility", "detected",
               "abs_error_deg", "penalised_error_deg", "anchor_row", "anchor_col", "anchor_score",
+              "level_r", "level_sigma",
               "target_visible_px", "target_visible_fraction", "target_unoccluded_fraction",
               *(f"light_{k}" for k in rev.Lighting.__dataclass_fields__)]
 
