@@ -69,7 +69,7 @@ def test_distractor_range_arguments_are_checked_naming_the_value(capsys):
     from ezreal.commands.perception import _distractor_range
 
     assert _distractor_range("4,15") == (4.0, 15.0)
-    for bad in ("15,4", "0,10", "4", "4,x", "4,10,20", "-1,5"):
+    for bad in ("15,4", "0,10", "4", "4,x", "4,10,20", "-1,5", "4,inf", "nan,5"):
         assert _distractor_range(bad) is None
         assert repr(bad) in capsys.readouterr().err
 

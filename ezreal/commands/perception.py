@@ -64,8 +64,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="share of frames whose distance is redrawn uniformly between the kind's closest snapshot "
                         "distance and 10 m: the end of an approach (default %(default)s)")
     t.add_argument("--distractor-every", type=int, default=0, metavar="N",
-                   help="every N-th frame looks at a target-coloured distractor from 4-40 m (hard negative); "
-                        "0 = off (default)")
+                   help="every N-th frame looks at a target-coloured distractor from --distractor-range "
+                        "(hard negative); 0 = off (default)")
     t.add_argument("--distractor-range", default="4,40", metavar="LO,HI",
                    help="the distractor frames' distance range in m, 0 < LO < HI (default %(default)s; e.g. 4,15 "
                         "for the close kiosks and balls the prompt fired on in the range bench)")
@@ -198,7 +198,7 @@ def _distractor_range(text: str) -> tuple[float, float] | None:
         lo, hi = (float(v) for v in lo_hi)
     except ValueError:
         lo = hi = -1.0
-    if len(lo_hi) != 2 or not 0.0 < lo < hi:
+    if len(lo_hi) != 2 or not 0.0 < lo < hi < math.inf:
         print(f"ezreal perception train: --distractor-range {text!r}: need LO,HI in metres with 0 < LO < HI",
               file=sys.stderr)
         return None
