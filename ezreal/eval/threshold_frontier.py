@@ -22,14 +22,10 @@ from typing import Any
 
 import numpy as np
 
+from services.perception.visibility import levels_pass
+
 SCALES = tuple(float(s) for s in np.round(np.linspace(0.8, 2.6, 19), 3))  # factors tried per level
 CAPS = (0.05, 0.10)
-
-
-def passes(r: np.ndarray, sigma: np.ndarray, thresholds: Sequence[tuple[float, float]]) -> np.ndarray:
-    """(views, levels) bool: the §4 test per level (r > w_r and sigma > w_sigma)."""
-    w = np.asarray(thresholds, dtype=np.float64)
-    return (r > w[:, 0]) & (sigma > w[:, 1])
 
 
 def frontier(r: np.ndarray, sigma: np.ndarray, thresholds: Sequence[tuple[float, float]], negative: np.ndarray,
@@ -49,23 +45,22 @@ def frontier(r: np.ndarray, sigma: np.ndarray, thresholds: Sequence[tuple[float,
     base = [(float(wr), float(ws)) for wr, ws in thresholds]
 
     def evaluate(th: list[tuple[float, float]]) -> tuple[float, list[float]]:
-        detected = passes(r, sigma, th).any(axis=1)
+        detected = levels_pass(r, sigma, th).any(axis=1)
         return float(detected[far].mean()), [float(detected[m].mean()) for m in neg_at]
 
-    def entry(cap: float | None, th: list[tuple[float, float]] | None) -> dict[str, Any]:
-        if th is None:
-            return {"cap": cap, "thresholds": None, "detection_far": None, "false_rate_by_distance": None}
-        det, fa = evaluate(th)
+    def entry(cap: float | None, th: list[tuple[float, float]], det: float, fa: list[float]) -> dict[str, Any]:
         return {"cap": cap, "thresholds": [(wr, round(ws, 5)) for wr, ws in th], "detection_far": det,
                 "false_rate_by_distance": dict(zip(dists, fa, strict=True))}
 
     tried = []
     for factors in itertools.product(scales, repeat=len(base)):
         th = [(wr, ws * f) for (wr, ws), f in zip(base, factors, strict=True)]
-        det, fa = evaluate(th)
-        tried.append((max(fa), det, th))
-    out = [entry(None, base)]
+        tried.append((th, *evaluate(th)))
+    out = [entry(None, base, *evaluate(base))]
     for cap in caps:
-        ok = [t for t in tried if t[0] <= cap + 1e-12]
-        out.append(entry(cap, max(ok, key=lambda t: (t[1], -t[0]))[2] if ok else None))
+        ok = [t for t in tried if max(t[2]) <= cap + 1e-12]
+        if ok:
+            out.append(entry(cap, *max(ok, key=lambda t: (t[1], -max(t[2])))))
+        else:
+            out.append({"cap": cap, "thresholds": None, "detection_far": None, "false_rate_by_distance": None})
     return out

@@ -32,6 +32,8 @@ from typing import Any
 
 import numpy as np
 
+from services.perception.visibility import levels_pass
+
 
 @dataclass
 class Sample:
@@ -95,7 +97,7 @@ def calibrate(samples: Sequence[Sample], rounds: int = 3, n_grid: int = 40, leve
         own_f1.append(m["f1"] if m["f1"] > trivial + 0.02 else 0.0)
 
     def passes(th: list[tuple[float, float]]) -> np.ndarray:
-        return np.stack([(R[:, i] > th[i][0]) & (S[:, i] > th[i][1]) for i in range(n_lv)], 1)
+        return levels_pass(R, S, th)
 
     def score(th: list[tuple[float, float]]) -> tuple[float, float, float]:
         P = passes(th)

@@ -59,6 +59,14 @@ def level_stats(scores: np.ndarray, eps: float = 1e-6) -> tuple[float, float, fl
     return mu, sigma, r if np.isfinite(r) else 0.0, mx
 
 
+def levels_pass(r: np.ndarray, sigma: np.ndarray, thresholds: Sequence[tuple[float, float]]) -> np.ndarray:
+    """The per-level test of `evaluate` for many frames at once: (frames, levels) bool from their
+    r and sigma (frames, levels) and one (w_r, w_sigma) per level. For the searches over
+    thresholds (calibration.py, ezreal/eval/threshold_frontier.py), which re-test the same stats."""
+    w = np.asarray(thresholds, dtype=np.float64)
+    return (np.asarray(r) > w[:, 0]) & (np.asarray(sigma) > w[:, 1])
+
+
 def evaluate(
     maps: Sequence[np.ndarray],
     thresholds: Sequence[tuple[float, float]],
