@@ -343,6 +343,15 @@ def control_key(robot: str) -> str:
     return f"{keys.PREFIX}/{robot}/supervisor"
 
 
+def write_status(path: Path, status: dict) -> None:
+    """supervisor.json, replaced whole (a temp file, then os.replace): `ezreal up`'s stop and the
+    tests read it while the loop rewrites it every 0.3 s, and a plain rewrite truncates it first, so
+    a reader could meet an empty or half-written document. One writer, so one temp name."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(status, indent=2))
+    os.replace(tmp, path)
+
+
 def supervise(profile: DeployProfile) -> int:
     """Run the supervisor in this process until SIGTERM/SIGINT. Writes <run_dir>/supervisor.pid."""
     sup = Supervisor(profile)
@@ -369,7 +378,7 @@ def supervise(profile: DeployProfile) -> int:
             qbl = session.declare_queryable(control_key(profile.robot), on_query)
             while not sup.stop.is_set():
                 sup.watch_once()
-                (sup.dir / "supervisor.json").write_text(json.dumps(sup.status(), indent=2))
+                write_status(sup.dir / "supervisor.json", sup.status())
                 with qlock:
                     pending, requests[:] = list(requests), []
                 while pending:
@@ -378,7 +387,7 @@ def supervise(profile: DeployProfile) -> int:
             qbl.undeclare()
     finally:
         sup.shutdown()
-        (sup.dir / "supervisor.json").write_text(json.dumps(sup.status(), indent=2))
+        write_status(sup.dir / "supervisor.json", sup.status())
         pidfile.unlink(missing_ok=True)
     return 0
 
