@@ -230,8 +230,8 @@ def test_target_crops_are_fine_tiles_around_the_target_and_leave_the_other_boxes
     assert len(set((401 - boxes[:, 0]).tolist())) > 20
     assert target_crop_boxes(labels * 0, [5], 8, (53, 60), np.random.default_rng(0)).shape == (0, 4)
 
-    plain_t, plain_h = tiles_of_frame(rgb, labels, DataParams(), 32, 8, np.random.default_rng(3))
-    crop_t, crop_h = tiles_of_frame(rgb, labels, DataParams(target_crops=8), 32, 8, np.random.default_rng(3),
+    plain_t, plain_h, _ = tiles_of_frame(rgb, labels, DataParams(), 32, 8, np.random.default_rng(3))
+    crop_t, crop_h, _ = tiles_of_frame(rgb, labels, DataParams(target_crops=8), 32, 8, np.random.default_rng(3),
                                     target_classes=[5], crop_rng=np.random.default_rng(4))
     n = len(plain_t)
     assert len(crop_t) == n + 8

@@ -90,6 +90,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="how tiles are resized to the input size: area (per tile, as the shipped weights) or "
                         "octave (the frame halved by box filtering, then bilinear per tile: ~4x less "
                         "preprocessing); stored in the checkpoint (default %(default)s)")
+    t.add_argument("--coords", choices=("none", "row"), default="none",
+                   help="extra input plane: row = each pixel's frame row, so the tower knows where a tile stands "
+                        "against the horizon (a close kiosk from a far library); stored in the checkpoint; "
+                        "needs tiles cached with their boxes (default %(default)s)")
     t.add_argument("--out", default=f"{OUT_DIR}/<arch>",
                    help=f"output folder (default %(default)s; the shipped weights live in {WEIGHTS_DIR})")
     t.add_argument("--cache", default=None, metavar="DIR",
@@ -159,7 +163,7 @@ def _train(args: argparse.Namespace) -> int:
         return 2
     tp = TrainParams(epochs=args.epochs, input_size=args.input_size, seed=args.seed, threads=args.threads,
                      pool=args.pool, exposure_aug=args.exposure_aug, channels_last=args.channels_last,
-                     resize=args.resize)
+                     resize=args.resize, coords=args.coords)
     t0 = time.time()
     report = run(Path(args.out), dp, tp, Path(args.cache) if args.cache else None)
     print(json.dumps({k: report[k] for k in ("fine_tile_accuracy", "target_tile_recall", "mean_err_deg",
@@ -226,14 +230,13 @@ def _far_share_by_kind(items: list[str], far_share: float) -> dict[str, float] |
 
 def _train_clip(args: argparse.Namespace) -> int:
     """--arch clip-vit: the compact trainer's data options that change its frames apply as well;
-    the CNN-only ones (--pool, --exposure-aug, --input-size, --channels-last, --resize) do not."""
+    the CNN-only ones (--pool, --exposure-aug, --input-size, --channels-last, --resize, --coords) do not."""
     from ezreal.training.clip import ClipTrainParams, run
 
     if args.pool != "avg" or args.exposure_aug != 0.0 or args.input_size != 32 or args.channels_last \
-            or args.resize != "area":
-        print("ezreal perception train: --pool, --exposure-aug, --input-size, --channels-last and --resize are for "
-              "--arch compact",
-              file=sys.stderr)
+            or args.resize != "area" or args.coords != "none":
+        print("ezreal perception train: --pool, --exposure-aug, --input-size, --channels-last, --resize and --coords "
+              "are for --arch compact", file=sys.stderr)
         return 2
     dp = _data_params(args)
     if dp is None:

@@ -17,7 +17,8 @@ Reproducible from one command and a seed. Steps:
    boxes per frame (sizes between a fine and a coarse tile) for robustness to alignment (with
    `target_crops` > 0 also that many fine-tile-sized boxes around random target pixels), each
    resized to the model's input exactly as the encoder does at run time (TileBatcher, in the
-   run's resize mode, which the checkpoint records). A tile's
+   run's resize mode, which the checkpoint records), and where it was cut (its box: with coords
+   "row" the tower also gets each pixel's frame row, preprocessing.row_plane). A tile's
    label is its pixel class histogram from segmentation, with target-kind pixels boosted x
    `target_boost` (a tile a quarter covered by the target counts as the target): small far targets
    still dominate their fine tiles' labels.
@@ -51,8 +52,8 @@ from ezreal.training.renderer import (
     render,
     target_kinds,
 )
-from services.perception.encoders.compact import CompactCLIP, Vocabulary, save_checkpoint
-from services.perception.encoders.preprocessing import Normalizer, TileBatcher
+from services.perception.encoders.compact import CompactCLIP, Vocabulary, input_channels, save_checkpoint
+from services.perception.encoders.preprocessing import COORDS, Normalizer, TileBatcher, row_plane
 from services.perception.pyramid import PyramidSpec
 
 # Captions of the non-target classes (names as in the simulator's CLASS_NAMES). The first caption of
@@ -91,6 +92,9 @@ class TrainParams:
     # arch.resize so that run time feeds the model the pixels it was trained on. "octave": ~4x less
     # preprocessing than the default "area" (the shipped weights' mode).
     resize: str = "area"
+    # extra input planes (preprocessing.COORDS): "row" adds each pixel's frame row, stored in the
+    # checkpoint as arch.coords; "none" is the shipped RGB-only tower.
+    coords: str = "none"
 
 
 # --- data ---------------------------------------------------------------------------------------
@@ -144,7 +148,8 @@ def target_crop_boxes(labels: np.ndarray, target_classes: list[int], n: int, fin
 
 def tiles_of_frame(rgb: np.ndarray, labels: np.ndarray, p: DataParams, input_size: int, n_classes: int,
                    rng: np.random.Generator, resize: str = "area", target_classes: list[int] | None = None,
-                   crop_rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:
+                   crop_rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A frame's tiles at `input_size`, their class histograms and their (x0, y0, x1, y1) boxes."""
     h, w = rgb.shape[:2]
     boxes, _ = PyramidSpec(tuple(tuple(lv) for lv in p.levels)).flat_boxes(h, w)
     (rf, cf), (rc, cc) = p.levels[0], p.levels[-1]
@@ -160,7 +165,7 @@ def tiles_of_frame(rgb: np.ndarray, labels: np.ndarray, p: DataParams, input_siz
         boxes = np.concatenate([boxes, target_crop_boxes(labels, target_classes, p.target_crops,
                                                          (w // cf, h // rf), crop_rng)])
     tiles = TileBatcher(input_size, resize).cut(rgb, boxes).copy()
-    return tiles, label_histograms(labels, boxes, n_classes)
+    return tiles, label_histograms(labels, boxes, n_classes), boxes
 
 
 def captions_by_class(class_names: list[str], target_kinds: dict[str, Any]) -> list[list[str]]:
@@ -177,14 +182,22 @@ def captions_by_class(class_names: list[str], target_kinds: dict[str, Any]) -> l
 
 
 def train(tiles: np.ndarray, labels: np.ndarray, captions: list[list[str]], tp: TrainParams,
-          log: Any = print) -> tuple[CompactCLIP, Vocabulary, list[dict[str, float]]]:
+          log: Any = print, boxes: np.ndarray | None = None, image_height: int | None = None
+          ) -> tuple[CompactCLIP, Vocabulary, list[dict[str, float]]]:
+    """The contrastive training loop; `boxes` and `image_height` (where each tile was cut) are
+    needed only for coords "row", whose plane is appended after the colour augmentations."""
     import torch
 
+    if tp.coords not in COORDS:
+        raise ValueError(f"coords {tp.coords!r} is not one of {', '.join(COORDS)}")
+    if tp.coords == "row" and (boxes is None or image_height is None or len(boxes) != len(tiles)):
+        raise ValueError("coords 'row' needs every tile's box and the frames' height")
     torch.manual_seed(tp.seed)
     torch.set_num_threads(tp.threads)
     rng = np.random.default_rng(tp.seed)
     vocab = Vocabulary.build([c for cs in captions for c in cs])
-    model = CompactCLIP(len(vocab.tokens), tp.dim, tuple(tp.channels), tp.word_dim, tp.pool)
+    model = CompactCLIP(len(vocab.tokens), tp.dim, tuple(tp.channels), tp.word_dim, tp.pool,
+                        input_channels(tp.coords))
     fmt = torch.channels_last if tp.channels_last else torch.contiguous_format
     model = model.to(memory_format=fmt)
     opt, sched = one_cycle(model, tp, len(tiles))
@@ -202,6 +215,8 @@ def train(tiles: np.ndarray, labels: np.ndarray, captions: list[list[str]], tp: 
             x = x * (1.0 + 0.1 * torch.randn(len(x), 3, 1, 1)) + 0.1 * torch.randn(len(x), 3, 1, 1)
             if tp.exposure_aug > 0:
                 x = exposure_haze(x, arng, tp.exposure_aug)
+            if tp.coords == "row":
+                x = torch.cat([x, row_plane(boxes[idx], image_height, tp.input_size)], 1)
             x = x.contiguous(memory_format=fmt)
             picks = [cs[rng.integers(len(cs))] for cs in enc]
             ids = torch.cat([p[0] for p in picks])
@@ -310,32 +325,54 @@ def cache_key(dp: DataParams, input_size: int, kinds: list[str], resize: str = "
     return json.dumps(key_fields, sort_keys=True)
 
 
+@dataclass
+class TileSet:
+    """The training tiles, their class histograms, and where each was cut: `boxes` (x0, y0, x1, y1)
+    in frames of `image_height` rows; None for a cache written before boxes were kept."""
+
+    tiles: np.ndarray
+    hists: np.ndarray
+    boxes: np.ndarray | None
+    image_height: int | None
+
+
 def training_tiles(dp: DataParams, input_size: int, kinds: list[str], hfov: float, cache: Path | None,
-                   log: Any = print, resize: str = "area") -> tuple[np.ndarray, np.ndarray]:
+                   log: Any = print, resize: str = "area", need_boxes: bool = False) -> TileSet:
     """The training frames' tiles at `input_size` and their label histograms, cached under `cache`
-    keyed by the data parameters: both trainers (compact here, clip.py) reuse one cache."""
+    keyed by the data parameters: both trainers (compact here, clip.py) reuse one cache. A cache
+    without the tiles' boxes is re-rendered when `need_boxes` (the row plane is computed from them)."""
     CLASS_NAMES = class_names()
     key = cache_key(dp, input_size, kinds, resize)
     if cache is not None and (cache / "train.npz").is_file() and (cache / "key.json").read_text() == key:
         z = np.load(cache / "train.npz")
-        log(f"loaded {len(z['tiles'])} cached tiles from {cache}")
-        return z["tiles"], z["hists"]
+        if "boxes" in z.files or not need_boxes:
+            log(f"loaded {len(z['tiles'])} cached tiles from {cache}")
+            if "boxes" not in z.files:
+                return TileSet(z["tiles"], z["hists"], None, None)
+            return TileSet(z["tiles"], z["hists"], z["boxes"], int(z["image_height"]))
+        log(f"the cache in {cache} has no tile boxes (written before they were kept): rendering again")
     rng = np.random.default_rng(dp.seed)
     crop_rng = np.random.default_rng([dp.seed, 1])  # its own stream: target_crops leaves the random boxes alone
     target_classes = [CLASS_NAMES.index(k) for k in kinds]
-    all_t, all_h = [], []
+    all_t, all_h, all_b, heights = [], [], [], set()
     for item in progress.each(frame_plan(dp, False, kinds, hfov, min_distances(kinds)), "training frames", "frame"):
         fr = render(item)
-        t, h = tiles_of_frame(fr["rgb"], fr["labels"], dp, input_size, len(CLASS_NAMES), rng, resize,
-                              target_classes, crop_rng)
+        t, h, b = tiles_of_frame(fr["rgb"], fr["labels"], dp, input_size, len(CLASS_NAMES), rng, resize,
+                                 target_classes, crop_rng)
         all_t.append(t)
         all_h.append(h)
-    tiles, hists = np.concatenate(all_t), np.concatenate(all_h)
+        all_b.append(b)
+        heights.add(fr["rgb"].shape[0])
+    if len(heights) != 1:
+        raise RuntimeError(f"training frames of several heights {sorted(heights)}: the row plane needs one")
+    out = TileSet(np.concatenate(all_t), np.concatenate(all_h), np.concatenate(all_b).astype(np.int32),
+                  heights.pop())
     if cache is not None:
         cache.mkdir(parents=True, exist_ok=True)
-        np.savez(cache / "train.npz", tiles=tiles, hists=hists)
+        np.savez(cache / "train.npz", tiles=out.tiles, hists=out.hists, boxes=out.boxes,
+                 image_height=np.int64(out.image_height))
         (cache / "key.json").write_text(key)
-    return tiles, hists
+    return out
 
 
 @dataclass
@@ -350,22 +387,26 @@ class TrainingData:
     kinds: list[str]
     hfov: float
     seconds: float  # rendering (or loading the cache) and tiling
+    boxes: np.ndarray | None = None  # where each tile was cut (TileSet)
+    image_height: int | None = None
 
 
 def training_data(dp: DataParams, input_size: int, cache: Path | None, log: Any = print,
-                  resize: str = "area") -> TrainingData:
+                  resize: str = "area", need_boxes: bool = False) -> TrainingData:
     """The training frames' tiles at `input_size`, labelled (target pixels boosted) and captioned."""
     names, kinds_by_name = class_names(), target_kinds()
     kinds = sorted(kinds_by_name)
     hfov = camera_hfov_deg()
     t0 = time.time()
-    tiles, hists = training_tiles(dp, input_size, kinds, hfov, cache, log, resize)
+    ts = training_tiles(dp, input_size, kinds, hfov, cache, log, resize, need_boxes)
+    tiles, hists = ts.tiles, ts.hists
     seconds = time.time() - t0
     boosted_classes, boosts = [names.index(k) for k in kinds], [dp.target_boost] * len(kinds)
     if dp.distractor_boost != 1.0:
         boosted_classes, boosts = [*boosted_classes, names.index("distractor")], [*boosts, dp.distractor_boost]
     labels = boosted(hists, boosted_classes, boosts)
-    return TrainingData(tiles, labels, captions_by_class(names, kinds_by_name), names, kinds, hfov, seconds)
+    return TrainingData(tiles, labels, captions_by_class(names, kinds_by_name), names, kinds, hfov, seconds,
+                        ts.boxes, ts.image_height)
 
 
 def write_history(history: list[dict[str, float]], out_dir: Path, title: str = "compact encoder training") -> None:
@@ -384,14 +425,14 @@ def run(out_dir: Path, dp: DataParams, tp: TrainParams, cache: Path | None = Non
 
     torch.set_num_threads(tp.threads)
     out_dir.mkdir(parents=True, exist_ok=True)
-    data = training_data(dp, tp.input_size, cache, log, tp.resize)
+    data = training_data(dp, tp.input_size, cache, log, tp.resize, need_boxes=tp.coords != "none")
     tiles, captions = data.tiles, data.captions
     t1 = time.time()
-    model, vocab, history = train(tiles, data.labels, captions, tp, log)
+    model, vocab, history = train(tiles, data.labels, captions, tp, log, data.boxes, data.image_height)
     t_train = time.time() - t1
     meta = {
         "arch": {"input_size": tp.input_size, "dim": tp.dim, "channels": list(tp.channels), "word_dim": tp.word_dim,
-                 "pool": tp.pool, "resize": tp.resize},
+                 "pool": tp.pool, "resize": tp.resize, "coords": tp.coords},
         "mean": list(MEAN), "std": list(STD), "class_names": list(data.class_names), "captions": captions,
         "background_captions": [cs[0] for cs in captions if cs],
         "train": {"data": asdict(dp), "train": asdict(tp), "tiles": len(tiles)},
@@ -436,7 +477,8 @@ def train_command(dp: DataParams, tp: TrainParams) -> str:
     t0 = TrainParams()
     parts += data_flags(dp)
     parts += _flags([("--input-size", tp.input_size, t0.input_size), ("--pool", tp.pool, t0.pool),
-                     ("--exposure-aug", tp.exposure_aug, t0.exposure_aug), ("--resize", tp.resize, t0.resize)])
+                     ("--exposure-aug", tp.exposure_aug, t0.exposure_aug), ("--resize", tp.resize, t0.resize),
+                     ("--coords", tp.coords, t0.coords)])
     if tp.channels_last:
         parts.append("--channels-last")
     return " ".join(parts)

@@ -8,7 +8,8 @@ against captions) at a size that runs the full pyramid at ~20 frames/s on one co
 - image tower: a 6-layer CNN (three stride-2 stages, BatchNorm + ReLU, global average pool, or
   average + max pool ("avgmax", keeps a small far target's evidence), linear projection) on
   48x48 px tiles in the shipped weights (32x32 before; input size and pool stored in the
-  checkpoint), run channels-last;
+  checkpoint), run channels-last; optionally a fourth input plane with each pixel's frame row
+  ("row" coords, preprocessing.row_plane: where the tile stands against the horizon);
 - text tower: a bag of words (mean of word embeddings over a vocabulary built from the training
   captions) + linear projection. A closed vocabulary: a prompt is grounded only when every word
   that names something (FUNCTION_WORDS aside) is in it; otherwise it is rejected with the prompts
@@ -32,7 +33,7 @@ import torch
 from torch import nn
 
 from services.perception.encoders.base import Encoder, FrameAux, UngroundablePrompt, l2_normalize
-from services.perception.encoders.preprocessing import Normalizer, TileBatcher
+from services.perception.encoders.preprocessing import COORDS, Normalizer, TileBatcher, row_plane
 
 FORMAT = "ezreal-compact-v1"
 _WORD = re.compile(r"[a-z0-9]+")
@@ -70,7 +71,7 @@ class CompactCLIP(nn.Module):
     """Image tower (CNN) + text tower (bag of words), both ending in `dim`-d unit vectors."""
 
     def __init__(self, vocab_size: int, dim: int = 64, channels: tuple[int, int, int] = (24, 48, 96),
-                 word_dim: int = 64, pool: str = "avg") -> None:
+                 word_dim: int = 64, pool: str = "avg", in_channels: int = 3) -> None:
         super().__init__()
         if pool not in POOLS:
             raise ValueError(f"compact encoder: pool {pool!r} is not one of {', '.join(POOLS)}")
@@ -78,7 +79,8 @@ class CompactCLIP(nn.Module):
         head = ([nn.AdaptiveAvgPool2d(1), nn.Flatten(), nn.Linear(c, dim)] if pool == "avg"
                 else [AvgMaxPool(), nn.Flatten(), nn.Linear(2 * c, dim)])
         self.image = nn.Sequential(
-            _block(3, a, 2), _block(a, a, 1), _block(a, b, 2), _block(b, b, 1), _block(b, c, 2), _block(c, c, 1),
+            _block(in_channels, a, 2), _block(a, a, 1), _block(a, b, 2), _block(b, b, 1),
+            _block(b, c, 2), _block(c, c, 1),
             *head,
         )
         self.words = nn.EmbeddingBag(vocab_size, word_dim, mode="mean")
@@ -134,6 +136,11 @@ class Vocabulary:
         return torch.tensor(ids, dtype=torch.long), torch.tensor(offsets, dtype=torch.long), unknown
 
 
+def input_channels(coords: str) -> int:
+    """The image tower's input planes: RGB, plus the row plane (preprocessing.row_plane) for "row"."""
+    return 3 + (coords == "row")
+
+
 def save_checkpoint(path: str | Path, model: CompactCLIP, vocab: Vocabulary, meta: dict[str, Any]) -> None:
     torch.save({"format": FORMAT, "state_dict": model.state_dict(), "vocab": vocab.tokens, **meta}, str(path))
 
@@ -150,8 +157,12 @@ def load_checkpoint(path: str | Path) -> tuple[CompactCLIP, Vocabulary, dict[str
         raise RuntimeError(f"{p} is not an {FORMAT} checkpoint")
     vocab = Vocabulary(ck["vocab"])
     arch = ck["arch"]
+    coords = arch.get("coords", "none")  # pre-option checkpoints: RGB only
+    if coords not in COORDS:
+        raise RuntimeError(f"{p}: arch.coords {coords!r} is not one of {', '.join(COORDS)}")
     model = CompactCLIP(len(vocab.tokens), dim=arch["dim"], channels=tuple(arch["channels"]),
-                        word_dim=arch["word_dim"], pool=arch.get("pool", "avg"))  # pre-pool checkpoints: avg
+                        word_dim=arch["word_dim"], pool=arch.get("pool", "avg"),  # pre-pool checkpoints: avg
+                        in_channels=input_channels(coords))
     model.load_state_dict(ck["state_dict"])
     return model.eval(), vocab, ck
 
@@ -174,6 +185,8 @@ class CompactEncoder(Encoder):
         # the resize its tiles were trained with (pre-option checkpoints: area)
         self.resize = str(meta["arch"].get("resize", "area"))
         self.batcher = TileBatcher(self.input_size, self.resize)
+        # the extra input planes it was trained with (pre-option checkpoints: none)
+        self.coords = str(meta["arch"].get("coords", "none"))
         self.normalize = Normalizer(meta["mean"], meta["std"])
         self.dim = int(meta["arch"]["dim"])
 
@@ -185,6 +198,9 @@ class CompactEncoder(Encoder):
     def encode_tiles(self, image: np.ndarray, boxes: np.ndarray, aux: FrameAux | None = None) -> np.ndarray:
         t0 = time.perf_counter()
         x = self.normalize(self.batcher.cut(image, boxes), self.memory_format)
+        if self.coords == "row":
+            x = torch.cat([x, row_plane(boxes, image.shape[0], self.input_size)], 1).contiguous(
+                memory_format=self.memory_format)
         t1 = time.perf_counter()
         with torch.inference_mode():
             e = self.model.encode_image(x)

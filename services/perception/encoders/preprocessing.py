@@ -31,6 +31,27 @@ import torch
 
 RESIZES = ("area", "octave")
 
+# Extra input planes a compact checkpoint may ask for (arch.coords): "none", or "row", one plane
+# holding each pixel's image row (see row_plane).
+COORDS = ("none", "row")
+
+
+def row_plane(boxes: np.ndarray, image_height: int, size: int) -> torch.Tensor:
+    """(N, 1, size, size) float32: for each tile row, the frame row it samples, scaled to [-1, 1]
+    from the top of the frame to the bottom (0 at the optical centre, where a level camera's horizon lies).
+
+    Why: a tile alone cannot tell a 3 m brick kiosk 10 m away from a 16 m brick library 50 m away,
+    since both fill it alike; where the tile sits against the horizon, and how many frame rows it
+    spans (the plane's slope), can. This is CoordConv's idea (Liu et al. 2018) with the vertical
+    coordinate only: a target seen from either side, or at any bearing, is the same target, so the
+    column carries nothing. It assumes the training camera's mounting (level, the same vertical
+    field of view): a camera pitched or zoomed differently shifts the planes, and needs its own weights."""
+    b = np.asarray(boxes, dtype=np.float32).reshape(-1, 4)
+    centres = (np.arange(size, dtype=np.float32) + 0.5) / size
+    rows = b[:, 1:2] + centres[None, :] * (b[:, 3:4] - b[:, 1:2])  # (N, size) frame rows
+    v = rows * (2.0 / float(image_height)) - 1.0
+    return torch.from_numpy(np.ascontiguousarray(np.broadcast_to(v[:, None, :, None], (len(b), 1, size, size))))
+
 
 class TileBatcher:
     """Cuts tiles into a reused (N, size, size, 3) uint8 buffer; reallocated only when N changes."""
