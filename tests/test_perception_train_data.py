@@ -123,6 +123,47 @@ def test_the_distractor_boost_reuses_the_tile_cache_and_is_in_the_command():
     assert "--distractor-boost" not in train_command(DataParams(), TrainParams())
 
 
+def _train_args(extra: list[str]):
+    from ezreal.cli import build_parser
+
+    return build_parser("perception").parse_args(["perception", "train", *extra])
+
+
+def test_boost_by_area_keeps_a_fine_tiles_boost_and_takes_most_of_a_coarse_tiles():
+    """A coarse tile 90 % grass with a strip of a close library's wall (5 %) along its top edge was
+    labelled the library at x25; a kiosk 10 m away puts the same strip there. By area, the coarse
+    tile (16 fine tiles) gets x2.5 and says grass; a fine tile 5 % statue still says statue."""
+    import numpy as np
+
+    from ezreal.training.compact import area_scale, boosted
+    from services.perception.pyramid import PyramidSpec
+
+    boxes, sl = PyramidSpec(((8, 12), (4, 6), (2, 3))).flat_boxes(480, 640)
+    scale = area_scale(boxes, 640 / 12 * 480 / 8)
+    assert np.all(scale[sl[0]] > 0.98) and np.allclose(scale[sl[1]], 0.25, atol=0.01)
+    assert np.allclose(scale[sl[2]], 1 / 16, atol=0.002)
+    # classes: 0 grass, 1 distractor, 2 target
+    hist = np.array([[0.95, 0.0, 0.05], [0.95, 0.0, 0.05], [0.90, 0.10, 0.0]], np.float32)
+    by_area = boosted(hist, [2, 1], [25.0, 25.0], np.array([1.0, 1 / 16, 1 / 16], np.float32))
+    flat = boosted(hist, [2, 1], [25.0, 25.0])
+    assert flat[1].argmax() == 2 and by_area[1].argmax() == 0  # the coarse strip: grass now
+    assert by_area[1, 2] == pytest.approx(0.05 * 2.5, rel=1e-5)
+    np.testing.assert_allclose(by_area[0], flat[0])  # the fine tile keeps its full boost
+    assert by_area[2, 1] == pytest.approx(0.25, rel=1e-5)  # the kiosk strip x2.5 as well
+    np.testing.assert_allclose(by_area.sum(1), 1.0, atol=1e-6)
+
+
+def test_boost_by_area_reuses_the_tile_cache_and_is_in_the_command(capsys):
+    from ezreal.commands.perception import _data_params
+    from ezreal.training.compact import TrainParams, cache_key, train_command
+
+    assert cache_key(DataParams(boost_by_area=True), 48, KINDS) == cache_key(DataParams(), 48, KINDS)
+    assert train_command(DataParams(boost_by_area=True), TrainParams()).endswith(" --boost-by-area")
+    assert "--boost-by-area" not in train_command(DataParams(), TrainParams())
+    assert _data_params(_train_args(["--boost-by-area"])).boost_by_area
+    assert not _data_params(_train_args([])).boost_by_area
+
+
 def test_near_share_redraws_some_frames_into_the_last_metres_of_each_kind():
     """The statue 4 m away fills three quarters of the view; an encoder trained from 10 m on called
     it occluded there (issue 12: statues lost close up). near_share draws such frames."""

@@ -78,6 +78,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="distractor pixels count x this in a tile's label, as target pixels do x --target-boost: "
                         "the look-alikes' tiles say 'a small object' (default %(default)s = off; reuses a --cache "
                         "of any value)")
+    t.add_argument("--boost-by-area", action="store_true",
+                   help="the target and distractor boosts fall with a tile's area: 1 + (B - 1) x fine-tile area / "
+                        "tile area (a coarse tile x2.5 for B = 25), so a grass tile with a strip of wall along its "
+                        "edge is not labelled the target; labels only (reuses a --cache holding tile boxes)")
     t.add_argument("--pool", choices=("avg", "avgmax"), default="avg",
                    help="image tower head: global average, or average + max (keeps small far targets) "
                         "(default %(default)s)")
@@ -192,7 +196,8 @@ def _data_params(args: argparse.Namespace) -> DataParams | None:
                       scenario_every=args.scenario_every, far_share=args.far_share, near_share=args.near_share,
                       distractor_every=args.distractor_every, target_boost=args.target_boost,
                       target_crops=args.target_crops, far_share_by_kind=by_kind,
-                      distractor_range_m=distractor_range, distractor_boost=args.distractor_boost)
+                      distractor_range_m=distractor_range, distractor_boost=args.distractor_boost,
+                      boost_by_area=args.boost_by_area)
 
 
 def _distractor_range(text: str) -> tuple[float, float] | None:

@@ -108,15 +108,20 @@ def label_histograms(labels: np.ndarray, boxes: np.ndarray, n_classes: int) -> n
     return out
 
 
-def boosted(hist: np.ndarray, target_classes: list[int], boost: float | list[float]) -> np.ndarray:
+def boosted(hist: np.ndarray, target_classes: list[int], boost: float | list[float],
+            tile_scale: np.ndarray | None = None) -> np.ndarray:
     """Boosted classes' mass x boost (capped at 1 in total), the rest rescaled to fill the remainder.
-    `boost` is one factor for all of `target_classes` or one per class, in their order."""
+    `boost` is one factor for all of `target_classes` or one per class, in their order. With
+    `tile_scale` (one value in [0, 1] per tile) a tile's factor is 1 + (boost - 1) x its scale."""
     h = hist.copy()
     t = np.zeros(h.shape[1], bool)
     t[target_classes] = True
     factor = np.ones(h.shape[1], np.float32)
     factor[target_classes] = boost
-    tm = np.minimum(h[:, t] * factor[t], 1.0)
+    per_tile = factor[None, t]
+    if tile_scale is not None:
+        per_tile = 1.0 + (per_tile - 1.0) * np.asarray(tile_scale, np.float32)[:, None]
+    tm = np.minimum(h[:, t] * per_tile, 1.0)
     s = tm.sum(axis=1, keepdims=True)
     tm = np.where(s > 1.0, tm / np.maximum(s, 1e-9), tm)
     rest = h[:, ~t]
@@ -126,6 +131,13 @@ def boosted(hist: np.ndarray, target_classes: list[int], boost: float | list[flo
     h[:, ~t] = np.where(rs > 0, rest / np.maximum(rs, 1e-9) * left, 0.0)
     z = h.sum(axis=1, keepdims=True)
     return h / np.maximum(z, 1e-9)
+
+
+def area_scale(boxes: np.ndarray, fine_area: float) -> np.ndarray:
+    """Per tile, a fine tile's area over its own, at most 1 (DataParams.boost_by_area)."""
+    b = np.asarray(boxes, np.float64)
+    area = np.maximum((b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1]), 1.0)
+    return np.minimum(fine_area / area, 1.0).astype(np.float32)
 
 
 def target_crop_boxes(labels: np.ndarray, target_classes: list[int], n: int, fine_size: tuple[int, int],
@@ -312,9 +324,11 @@ def write_loss_plot(history: list[dict[str, float]], path: Path, title: str = "c
 def cache_key(dp: DataParams, input_size: int, kinds: list[str], resize: str = "area") -> str:
     """What the cached tiles depend on. Options added after caches existed (target_crops, resize,
     far_share_by_kind) stay out of the key at their defaults, so a cache written before them still matches;
-    distractor_boost never enters it (it weighs the cached histograms, it does not change them)."""
+    distractor_boost and boost_by_area never enter it (they weigh the cached histograms, they do not
+    change them)."""
     data_key = asdict(dp)
     data_key.pop("distractor_boost")  # labels only: the cache holds the unboosted histograms
+    data_key.pop("boost_by_area")
     if not dp.target_crops:
         data_key.pop("target_crops")
     if not dp.far_share_by_kind:
@@ -398,13 +412,18 @@ def training_data(dp: DataParams, input_size: int, cache: Path | None, log: Any 
     kinds = sorted(kinds_by_name)
     hfov = camera_hfov_deg()
     t0 = time.time()
-    ts = training_tiles(dp, input_size, kinds, hfov, cache, log, resize, need_boxes)
+    ts = training_tiles(dp, input_size, kinds, hfov, cache, log, resize, need_boxes or dp.boost_by_area)
     tiles, hists = ts.tiles, ts.hists
     seconds = time.time() - t0
     boosted_classes, boosts = [names.index(k) for k in kinds], [dp.target_boost] * len(kinds)
     if dp.distractor_boost != 1.0:
         boosted_classes, boosts = [*boosted_classes, names.index("distractor")], [*boosts, dp.distractor_boost]
-    labels = boosted(hists, boosted_classes, boosts)
+    scale = None
+    if dp.boost_by_area:
+        # the pyramid's coarse tiles of every frame reach its right edge: the largest x1 is its width
+        (rows, cols) = dp.levels[0]
+        scale = area_scale(ts.boxes, (float(ts.boxes[:, 2].max()) / cols) * (ts.image_height / rows))
+    labels = boosted(hists, boosted_classes, boosts, scale)
     return TrainingData(tiles, labels, captions_by_class(names, kinds_by_name), names, kinds, hfov, seconds,
                         ts.boxes, ts.image_height)
 
@@ -468,7 +487,8 @@ def data_flags(dp: DataParams) -> list[str]:
             + distractor_range
             + _flags([("--target-crops", dp.target_crops, d0.target_crops),
                       ("--target-boost", dp.target_boost, d0.target_boost),
-                      ("--distractor-boost", dp.distractor_boost, d0.distractor_boost)]))
+                      ("--distractor-boost", dp.distractor_boost, d0.distractor_boost)])
+            + (["--boost-by-area"] if dp.boost_by_area else []))
 
 
 def train_command(dp: DataParams, tp: TrainParams) -> str:

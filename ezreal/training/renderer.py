@@ -93,6 +93,13 @@ class DataParams:
     # library prompt (range bench, 10 m: 8 of 16 views). Boosted too, the kiosk's tiles say "a small
     # object", the caption the prompt's softmax competes with.
     distractor_boost: float = 1.0
+    # The boosts fall with a tile's area (False: every tile x the full boost, the shipped weights):
+    # a tile's factor is 1 + (boost - 1) x fine-tile area / its area, so a fine tile keeps x25 and a
+    # coarse tile (16 fine tiles) gets x2.5. Why: x25 on a coarse tile labels a mostly-grass tile
+    # "the library" when a strip of a close library's wall runs along its top edge; a kiosk 10 m
+    # away puts the same strip there, and the library prompt fired on exactly those tiles (range
+    # bench, 10 m: the firing coarse tile ~90 % ground, ~10 % kiosk). Labels only, like the boosts.
+    boost_by_area: bool = False
     # Per frame with the target in view, this many extra fine-tile-sized boxes (size +-15 %) placed
     # so that a random target pixel falls anywhere inside them (0: off, the shipped weights). Why: a
     # 150 m statue sits in one or two fixed fine tiles per frame, always in whatever position the
