@@ -268,6 +268,11 @@ def test_tiny_run_end_to_end(tmp_path, capsys):
     # §4's per-level evidence per row, and the frontier of what thresholds alone could buy
     levels = {r["variant"]: {len(r["level_sigma"].split(";")), len(r["level_r"].split(";"))} for r in all_rows}
     assert levels["full"] == {3} and levels["no-pyramid"] == {1}
+    # the anchor's own raw score and its fine tiles' raw scores, best first (16 under a coarse anchor)
+    for r in all_rows:
+        fine = [float(x) for x in r["anchor_fine_scores"].split(";")]
+        assert len(fine) == (1 if r["variant"] == "no-pyramid" else 16) and fine == sorted(fine, reverse=True)
+        assert 0.0 <= float(r["anchor_raw"]) <= 1.0 and all(0.0 <= x <= 1.0 for x in fine)
     assert "Threshold frontier" in md and "| oracle | as calibrated |" in md
     assert (out / "range.png").stat().st_size > 10_000
 

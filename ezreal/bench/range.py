@@ -407,6 +407,11 @@ class Evaluator:
                     # §4's per-level evidence, finest first (threshold_frontier reads them)
                     "level_r": ";".join(f"{st.r:.5g}" for st in res.stats),
                     "level_sigma": ";".join(f"{st.sigma:.5g}" for st in res.stats),
+                    # the anchor tile's own raw score and its fine tiles' raw scores, best first: whether
+                    # a detection rests on one fine tile (a far target) or on many, and whether the
+                    # tile that sees the whole of it agrees (docs/results_range.md, the kiosk)
+                    "anchor_raw": round(float(res.raw[-1][res.anchor]), 5),
+                    "anchor_fine_scores": ";".join(f"{x:.4g}" for x in res.target_box_scores),
                     "target_visible_px": r.visible_px,
                     "target_visible_fraction": None if r.visible_fraction is None else round(r.visible_fraction, 4),
                     "target_unoccluded_fraction": (None if r.unoccluded_fraction is None
@@ -689,7 +694,7 @@ CSV_FIELDS = ["encoder", "variant", "target", "distance_m", "view", "role", "sho
               "seed", "redraws", "prompt",
               "bearing_planned_deg", "bearing_truth_deg", "bearing_hat_deg", "visibility", "detected",
               "abs_error_deg", "penalised_error_deg", "anchor_row", "anchor_col", "anchor_score",
-              "level_r", "level_sigma",
+              "level_r", "level_sigma", "anchor_raw", "anchor_fine_scores",
               "target_visible_px", "target_visible_fraction", "target_unoccluded_fraction",
               *(f"light_{k}" for k in rev.Lighting.__dataclass_fields__)]
 
