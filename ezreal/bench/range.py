@@ -31,7 +31,8 @@ from each row's per-level r and sigma): whether a miss of the goals is the encod
 
 Writes OUT/range.md (e_avg per encoder/variant and distance beside the paper's numbers, detection
 and false-detection rates, the threshold frontier, per-target figures), OUT/range.csv (one row per view per
-encoder per variant, with §4's per-level r and sigma), OUT/range.png
+encoder per variant, with §4's per-level r and sigma, the anchor tile's own raw score and its
+fine tiles' raw scores), OUT/range.png
 (e_avg against distance, one line per variant, one panel per encoder) and OUT/range.json, the object
 --json prints (written and printed before the picture: a plotting error is only a warning).
 """
