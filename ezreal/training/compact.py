@@ -93,7 +93,8 @@ class TrainParams:
     # preprocessing than the default "area" (the shipped weights' mode).
     resize: str = "area"
     # extra input planes (preprocessing.COORDS): "row" adds each pixel's frame row, stored in the
-    # checkpoint as arch.coords; "none" is the shipped RGB-only tower.
+    # checkpoint as arch.coords; "none" is the shipped RGB-only tower. Measured: not better than it on
+    # the range bench's threshold frontier (docs/results_range.md "Where the kiosk fires").
     coords: str = "none"
 
 

@@ -99,6 +99,8 @@ class DataParams:
     # "the library" when a strip of a close library's wall runs along its top edge; a kiosk 10 m
     # away puts the same strip there, and the library prompt fired on exactly those tiles (range
     # bench, 10 m: the firing coarse tile ~90 % ground, ~10 % kiosk). Labels only, like the boosts.
+    # Measured: no fewer false detections and worse at 150 m, since the kiosk fires through the
+    # fusion from its fine tiles (docs/results_range.md "Where the kiosk fires").
     boost_by_area: bool = False
     # Per frame with the target in view, this many extra fine-tile-sized boxes (size +-15 %) placed
     # so that a random target pixel falls anywhere inside them (0: off, the shipped weights). Why: a
