@@ -123,6 +123,8 @@ def test_twins_end_to_end_on_three_views(tmp_path, capsys):
     assert cell["twins_alone_fire"] == int(row["twins_alone"] != "occluded")
     if row["twin_tiles"] == 0:
         assert row["twins_alone"] == "occluded"                # no twin, no evidence
+    assert len(row["twin_tile_indices"]) == row["twin_tiles"]
+    assert row["closest_reference_view"]["distance_m"] in (10.0, 25.0)
     assert row["closest_rms"] <= row["best_twin_rms"]          # the closest tile is the closest
     assert (row["twin_tiles"] > 0) == (row["closest_rms"] <= fig["twin_rms"])
     assert "| 10 | turned | 0 | yes |" in (out / "twins.md").read_text()
@@ -173,3 +175,29 @@ def test_twins_alone_state_applies_the_shipped_fusion_and_rule():
     fills = Options(thresholds=((1.1, 9.0),) * 3, fills_view_score=0.8, fills_view_fraction=0.4)
     assert twins_alone_state(full, levels, fills) == "visible"
     assert twins_alone_state(full, levels, Options(thresholds=((1.1, 9.0),) * 3)) == "occluded"
+
+
+def test_picture_shows_the_views_twins_fire(tmp_path):
+    """The picture draws a view that twins alone fire, and none when no view is fired by twins."""
+    from types import SimpleNamespace
+
+    from ezreal.bench.twins import References, picture
+    from services.perception.encoders.preprocessing import TileBatcher
+
+    batcher = TileBatcher(8)
+    fine = np.array([[0, 0, 16, 16], [16, 0, 32, 16]])
+    tiles = np.stack([np.full((8, 8, 3), v, np.uint8) for v in (40, 41)])
+    refs = References(tiles, np.eye(2, dtype=np.float32), np.array([0, 1]),
+                      [SimpleNamespace(distance_m=25.0, index=3), SimpleNamespace(distance_m=50.0, index=4)])
+    frame = SimpleNamespace(rgb=np.full((16, 32, 3), 40, np.uint8))
+    row = {"role": "distractor", "distance_m": 10.0, "view": 7, "detected": True, "twin_tiles": 1,
+           "twin_tile_indices": [0], "twins_alone": "visible", "best_tile": 1, "closest_tile": 0,
+           "closest_reference": 0, "closest_reference_view": {"distance_m": 25.0, "view": 3},
+           "closest_score": 0.86, "closest_rms": 0.0}
+    views = {("distractor", 10.0, 7): object()}
+    path = tmp_path / "twins.png"
+    picture([row], views, lambda v: frame, refs, batcher, fine, "library", path)
+    assert path.stat().st_size > 1000
+    quiet = tmp_path / "none.png"
+    picture([{**row, "twins_alone": "occluded"}], views, lambda v: frame, refs, batcher, fine, "library", quiet)
+    assert not quiet.exists()

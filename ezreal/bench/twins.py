@@ -21,7 +21,9 @@ frames):
    clear the view); and, with --range-csv, whether the range run called the view detected (full
    variant).
 
-Writes OUT/twins.md and OUT/twins.json (the object --json prints).
+Writes OUT/twins.md, OUT/twins.json (the object --json prints; per view also the twin tiles and
+where the closest one's original is) and OUT/twins.png (up to four views that twins alone fire:
+the frame with its twins outlined, the closest twin beside the target's tile it copies).
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from ezreal import progress
+from ezreal.eval.figures import save_figure
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -117,10 +120,12 @@ class References:
     and their distances to one another across views; `query` measures a target-absent view against
     them."""
 
-    def __init__(self, tiles: np.ndarray, embeddings: np.ndarray, groups: np.ndarray) -> None:
+    def __init__(self, tiles: np.ndarray, embeddings: np.ndarray, groups: np.ndarray,
+                 views: list[Any] | None = None) -> None:
         from ezreal.eval.tile_twins import nearest_rms
 
         self.tiles, self.embeddings, self.groups = tiles, embeddings, groups
+        self.views = views or []  # the view of each group, for naming where a twin's original is
         own, _ = nearest_rms(tiles, tiles, groups, groups)
         self.own_rms = own[np.isfinite(own)]
         self._scores: dict[str, np.ndarray] = {}
@@ -131,18 +136,19 @@ class References:
         """The tiles that `label` fills in each view; None when no view has one."""
         from ezreal.eval.tile_twins import filled_tiles
 
-        tiles, embs, groups = [], [], []
-        for g, v in enumerate(views):
+        tiles, embs, groups, kept = [], [], [], []
+        for v in views:
             r = render(v)
             keep = filled_tiles(r.labels, fine, label, min_fraction)
             if keep.any():
                 tiles.append(cut_tiles(batcher, r.rgb, fine[keep]))
                 embs.append(np.array(encoder.encode_tiles(r.rgb, fine[keep])))
-                groups += [g] * int(keep.sum())
+                groups += [len(kept)] * int(keep.sum())
+                kept.append(v)
             tick()
         if not tiles:
             return None
-        return References(np.concatenate(tiles), np.concatenate(embs), np.array(groups))
+        return References(np.concatenate(tiles), np.concatenate(embs), np.array(groups), kept)
 
     def scores(self, encoder: Any, prompt: str) -> np.ndarray:
         """What the encoder gives the target's own tiles under `prompt` (cached per prompt)."""
@@ -163,14 +169,17 @@ class References:
         cls, frac = _dominant(r.labels, fine[best], names)
         ncls, nfrac = _dominant(r.labels, fine[near], names)
         x0, y0, x1, y1 = (int(v) for v in fine[best])
+        src = self.views[self.groups[near_ref[near]]] if self.views and near_ref[near] >= 0 else None
         return {"best_tile": best, "best_score": round(float(scores[best]), 4), "best_class": cls,
                 "best_class_fraction": round(frac, 3),
                 "best_distractor_fraction": round(float((r.labels[y0:y1, x0:x1] == lookalike).mean()), 3),
                 "best_twin_rms": round(float(d[best]), 2), "twin_tiles": int(twins.sum()),
                 "twins_alone": twins_alone_state(ideal, options.levels, options),
+                "twin_tile_indices": [int(i) for i in np.flatnonzero(twins)],
                 "closest_tile": near, "closest_rms": round(float(d[near]), 2),
                 "closest_score": round(float(scores[near]), 4), "closest_class": ncls,
-                "closest_class_fraction": round(nfrac, 3)}
+                "closest_class_fraction": round(nfrac, 3), "closest_reference": int(near_ref[near]),
+                "closest_reference_view": None if src is None else {"distance_m": src.distance_m, "view": src.index}}
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -259,10 +268,59 @@ def _run(args: argparse.Namespace) -> int:
     (args.out / "twins.md").write_text(markdown(summary, rows))
     if args.json:
         print(json.dumps(summary), flush=True)
-    else:
+    # The numbers first, the picture last: a plotting error costs only the picture (a warning).
+    by_key = {(v.role, v.distance_m, v.index): v for v in negs_v}
+    save_figure(lambda path: picture(rows, by_key, render, refs, batcher, fine, args.target, path),
+                args.out / "twins.png")
+    if not args.json:
         print((args.out / "twins.md").read_text())
-        print(f"wrote {args.out / 'twins.md'}, twins.json")
+        print(f"wrote {args.out / 'twins.md'}, twins.json, twins.png")
     return 0
+
+
+def picture(rows: list[dict[str, Any]], views: dict[tuple[str, float, int], Any], render: Any, refs: References,
+            batcher: Any, fine: np.ndarray, target: str, path: Path, most: int = 4) -> None:
+    """Up to `most` views that twins alone fire (detected ones first): each frame with its twin
+    tiles outlined (magenta) and its best tile (yellow), and below it the closest twin beside the
+    target's tile it copies, as the encoder sees both. No view fired by twins: no picture."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
+
+    picks = sorted((r for r in rows if r["twins_alone"] != "occluded"),
+                   key=lambda r: (not r["detected"], r["distance_m"], r["view"]))[:most]
+    if not picks:
+        return
+    fig, axes = plt.subplots(2, len(picks), figsize=(4.0 * len(picks), 6.0), dpi=90, squeeze=False,
+                             gridspec_kw={"height_ratios": [3, 2]})
+    for ax in axes.ravel():
+        ax.axis("off")
+    for i, row in enumerate(picks):
+        frame = render(views[(row["role"], row["distance_m"], row["view"])])
+        top, bottom = axes[0][i], axes[1][i]
+        top.imshow(frame.rgb)
+        for k, colour in [(k, "magenta") for k in row["twin_tile_indices"]] + [(row["best_tile"], "yellow")]:
+            x0, y0, x1, y1 = (int(v) for v in fine[k])
+            top.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, edgecolor=colour, linewidth=1.2))
+        det = {True: "detected", False: "not detected", None: ""}[row["detected"]]
+        top.set_title(f"{row['role']} {row['distance_m']:g} m #{row['view']} {det}\n{row['twin_tiles']} twins, "
+                      f"alone: {row['twins_alone']}", fontsize=9)
+        src = row["closest_reference_view"] or {}
+        k = row["closest_tile"]
+        gap = np.full((refs.tiles.shape[1], 4, 3), 255, np.uint8)
+        pair = np.concatenate([cut_tiles(batcher, frame.rgb, fine[k:k + 1])[0], gap,
+                               refs.tiles[row["closest_reference"]]], 1)
+        bottom.imshow(pair, interpolation="nearest")
+        bottom.set_title(f"its tile (score {row['closest_score']:.2f}) | {target} "
+                         f"{src.get('distance_m', 0):g} m #{src.get('view', '?')}: {row['closest_rms']:.2f} RMS",
+                         fontsize=8)
+    fig.suptitle(f"pixel twins of the {target} in its target-absent views (magenta: twins, yellow: best tile)",
+                 fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
 
 
 def _summary(rows: list[dict[str, Any]], twin_rms: float, own: np.ndarray, n_refs: int, args: argparse.Namespace,
