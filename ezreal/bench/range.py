@@ -848,6 +848,18 @@ def _command_line(args: argparse.Namespace, targets: list[str], distances: list[
     return " ".join(parts)
 
 
+def planned_views(cam: Any, targets: Sequence[str], distances: Sequence[float], views: int, seed_start: int,
+                  lighting: float, negative_roles: Sequence[str] = rev.NEGATIVE_ROLES) -> list[rev.View]:
+    """Every view the benchmark renders, target views then their target-absent twins, for camera
+    `cam`: the one plan that `bench range` and `bench twins` share, so their world seeds agree."""
+    from services.base_driver.sim import TARGET_KINDS
+
+    half_fov = math.degrees(math.atan(math.tan(math.radians(cam.effective_vfov_deg) / 2) * cam.width / cam.height))
+    out = rev.plan_views(targets, distances, views, seed_start, half_fov,
+                         {t: TARGET_KINDS[t].prompts for t in targets}, lighting_strength=lighting)
+    return out + rev.plan_negatives(out, sorted(TARGET_KINDS), negative_roles)
+
+
 def _run(args: argparse.Namespace) -> int:
     import os
 
@@ -889,15 +901,12 @@ def _run(args: argparse.Namespace) -> int:
         err(str(exc))
         return 2
     cam = sim_cfg.camera if isinstance(sim_cfg, SimConfig) else SimConfig().camera
-    half_fov = math.degrees(math.atan(math.tan(math.radians(cam.effective_vfov_deg) / 2) * cam.width / cam.height))
-    views = rev.plan_views(targets, distances, args.views, args.seed_start, half_fov,
-                           {t: TARGET_KINDS[t].prompts for t in targets}, lighting_strength=args.lighting)
     neg_roles = [] if args.negatives.strip() in ("", "none") else _list(args.negatives)
     bad = [ro for ro in neg_roles if ro not in rev.NEGATIVE_ROLES]
     if bad:
         err(f"unknown negative view kind {bad[0]!r} (known: {', '.join(rev.NEGATIVE_ROLES)}, or none)")
         return 2
-    views += rev.plan_negatives(views, sorted(TARGET_KINDS), neg_roles)
+    views = planned_views(cam, targets, distances, args.views, args.seed_start, args.lighting, neg_roles)
     log = (lambda *a: None) if args.json else (lambda *a: print(*a, file=sys.stderr, flush=True))
     log(f"bench range: {len(views)} views ({len(targets)} target kinds x {len(distances)} distances x {args.views}"
         f", {sum(v.negative for v in views)} of them target-absent), "

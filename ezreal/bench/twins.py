@@ -31,7 +31,6 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import math
 import statistics
 import sys
 from pathlib import Path
@@ -187,7 +186,6 @@ def _run(args: argparse.Namespace) -> int:
 
     os.environ.setdefault("MUJOCO_GL", "egl")
     from ezreal.bench import range as rb
-    from ezreal.eval import range_eval as rev
     from ezreal.eval.provenance import git_commit
     from ezreal.eval.tile_twins import TWIN_RMS
     from services.base_driver.sim import CLASS_NAMES, LABEL, TARGET_KINDS
@@ -232,11 +230,7 @@ def _run(args: argparse.Namespace) -> int:
     except ValueError as exc:  # ConfigError: a field the user must fix
         return err(str(exc))
     cam = sim_cfg.camera
-    half_fov = math.degrees(math.atan(math.tan(math.radians(cam.effective_vfov_deg) / 2) * cam.width / cam.height))
-    kinds = sorted(TARGET_KINDS)
-    planned = rev.plan_views(kinds, planned_d, args.views, args.seed_start, half_fov,
-                             {t: TARGET_KINDS[t].prompts for t in kinds}, lighting_strength=args.lighting)
-    planned += rev.plan_negatives(planned, kinds)
+    planned = rb.planned_views(cam, sorted(TARGET_KINDS), planned_d, args.views, args.seed_start, args.lighting)
     refs_v = [v for v in planned if v.target == args.target and not v.negative and v.distance_m in ref_distances]
     negs_v = [v for v in planned if v.target == args.target and v.negative and v.distance_m in distances]
     fine = PyramidSpec(tuple(tuple(lv) for lv in pc.levels)).boxes(cam.height, cam.width)[0].reshape(-1, 4)

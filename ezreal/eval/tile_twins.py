@@ -79,13 +79,9 @@ def twins_alone_state(fine_scores: np.ndarray, levels: tuple[tuple[int, int], ..
     rule (options: services.perception.pipeline.Options). What an encoder that scores each twin as
     it scores the target tile it copies, and everything else 0, would still report: "visible" or
     "partial" means no weights that keep the target's own tile can clear the view."""
-    from services.perception import fusion, visibility
+    from services.perception import fusion
+    from services.perception.pipeline import visibility_state
 
     raw = [np.asarray(fine_scores, np.float64).reshape(levels[0])] + [np.zeros(lv) for lv in levels[1:]]
     fused = fusion.fuse_pyramid(raw, options.bases, options.top_k, options.amplification, options.hierarchical)
-    maps = fused if options.stats_on == "fused" else raw
-    state, _ = visibility.evaluate(maps, options.thresholds, options.eps, options.partial_min_levels)
-    if options.fills_view_score is not None and options.fills_view_overrides and \
-            float(np.mean(raw[0] >= options.fills_view_score)) >= options.fills_view_fraction:
-        state = "visible"   # as Pipeline.run: a target that fills the view is visible
-    return state
+    return visibility_state(raw, fused, options, options.thresholds)[0]

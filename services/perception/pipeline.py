@@ -109,6 +109,22 @@ class Result:
     timing: dict[str, float] = field(default_factory=dict)
 
 
+def visibility_state(raw: list[np.ndarray], fused: list[np.ndarray], options: Options,
+                     thresholds: tuple[tuple[float, float], ...]
+                     ) -> tuple[visibility.State, list[visibility.Stats], bool]:
+    """(state, per-level stats, fills_view) of one frame's maps: §4 on the maps `stats_on` names,
+    then the fills-view override. One function, so that a counterfactual (ezreal/eval/tile_twins.py)
+    decides exactly as the shipped core does."""
+    maps = fused if options.stats_on == "fused" else raw
+    state, stats = visibility.evaluate(maps, thresholds, options.eps, options.partial_min_levels)
+    fills = False
+    if options.fills_view_score is not None:
+        fills = bool(np.mean(raw[0] >= options.fills_view_score) >= options.fills_view_fraction)
+        if fills and options.fills_view_overrides:
+            state = "visible"
+    return state, stats, fills
+
+
 class Pipeline:
     def __init__(self, encoder: Encoder, options: Options | None = None) -> None:
         self.encoder = encoder
@@ -159,13 +175,7 @@ class Pipeline:
         ray = K.pixel_to_ray(*pixel)
         bearing = direction.bearing_camera(K, *pixel)
 
-        maps = fused if o.stats_on == "fused" else raw
-        state, stats = visibility.evaluate(maps, self.thresholds, o.eps, o.partial_min_levels)
-        fills = False
-        if o.fills_view_score is not None:
-            fills = bool(np.mean(raw[0] >= o.fills_view_score) >= o.fills_view_fraction)
-            if fills and o.fills_view_overrides:
-                state = "visible"
+        state, stats, fills = visibility_state(raw, fused, o, self.thresholds)
         coarse = emb[slices[top]]
         descriptor = coarse[anchor[0] * self.spec.levels[top][1] + anchor[1]]
         if o.descriptor_source == "target" and top > 0:
