@@ -36,6 +36,10 @@ def test_nearest_rms_is_the_per_pixel_rms_to_the_closest_reference():
     half[1, 0] = 200                        # half the pixels 55 away, half 0: RMS 55 / sqrt(2)
     d, _ = nearest_rms(half[1:], refs)
     assert d[0] == pytest.approx(55.0 / np.sqrt(2.0))
+    # no references at all (a kind with no filled tile) or no queries: inf / nothing, not a crash
+    d, i = nearest_rms(queries, refs[:0])
+    assert np.isinf(d).all() and i.tolist() == [-1, -1]
+    assert nearest_rms(queries[:0], refs[:0])[0].shape == (0,)
 
 
 def test_nearest_rms_skips_the_query_s_own_group():

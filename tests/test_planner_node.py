@@ -522,6 +522,8 @@ def test_wall_clock_new_heading_is_answered_without_waiting_for_the_tick(graph, 
     node, d = wall_clock_planner(graph, control_rate_hz=0.1, cycle_on_heading=react)
     d.frame(1, time.time())
     d.wait_cmd(1, timeout=25.0)  # the first cycle (or the tick after the first heading)
+    # a cycle sends its command before it counts itself: wait for the count, not just the command
+    assert wait_for(lambda: node.stats["cycles"] >= 1, 2.0, interval=0.01)
     cycles = node.stats["cycles"]
     d.cmds.drain()
     time.sleep(5.2)  # past the cap: a heading within half a period of the last cycle waits for the tick
@@ -536,7 +538,11 @@ def test_wall_clock_new_heading_is_answered_without_waiting_for_the_tick(graph, 
     answered = wait_for(lambda: any(c.seq == 2 for c in d.cmds.drain()), 2.0, interval=0.01)
     assert answered is react, f"answer within 2 s: {answered} (cycle_on_heading={react})"
     if react:
-        assert time.monotonic() - sent < 2.0 and node.stats["cycles"] == cycles + 1
+        assert time.monotonic() - sent < 2.0
+        # the counter lags the command by the rest of the cycle (state and grid publishing): CI saw
+        # the command 12 ms after the heading and the count not yet moved
+        assert wait_for(lambda: node.stats["cycles"] >= cycles + 1, 2.0, interval=0.01)
+        assert node.stats["cycles"] == cycles + 1
 
 
 def test_wall_clock_heading_just_after_a_tick_is_answered_at_once(graph):

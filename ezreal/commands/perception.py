@@ -82,6 +82,16 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="the target and distractor boosts fall with a tile's area: 1 + (B - 1) x fine-tile area / "
                         "tile area (a coarse tile x2.5 for B = 25), so a grass tile with a strip of wall along its "
                         "edge is not labelled the target; labels only (reuses a --cache holding tile boxes)")
+    t.add_argument("--hard-negatives", action="append", default=[], metavar="TEACHER",
+                   help="a compact checkpoint (or weights folder) whose hard negatives join the training tiles: "
+                        "tiles it scores >= --hard-negative-min-score under a kind the label says is absent, "
+                        "pixel twins of the kind's own tiles left out; repeatable (the union: mine again with "
+                        "the last student); the teacher's input size and resize must be the student's; reuses "
+                        "a --cache (default: off)")
+    t.add_argument("--hard-negative-repeat", type=int, default=4, metavar="N",
+                   help="each hard negative is added N more times, N >= 1 (default %(default)s)")
+    t.add_argument("--hard-negative-min-score", type=float, default=0.5, metavar="S",
+                   help="the teacher's score from which a negative tile is hard, in (0, 1) (default %(default)s)")
     t.add_argument("--pool", choices=("avg", "avgmax"), default="avg",
                    help="image tower head: global average, or average + max (keeps small far targets) "
                         "(default %(default)s)")
@@ -163,7 +173,7 @@ def _train(args: argparse.Namespace) -> int:
         print("ezreal perception train: --exposure-aug must be >= 0", file=sys.stderr)
         return 2
     dp = _data_params(args)
-    if dp is None:
+    if dp is None or not _teachers_fit(dp, args.input_size, args.resize):
         return 2
     tp = TrainParams(epochs=args.epochs, input_size=args.input_size, seed=args.seed, threads=args.threads,
                      pool=args.pool, exposure_aug=args.exposure_aug, channels_last=args.channels_last,
@@ -188,6 +198,10 @@ def _data_params(args: argparse.Namespace) -> DataParams | None:
               "--far-share in [0, 1], "
               "--near-share in [0, 1 - far-share], --target-boost >= 1, --distractor-boost >= 1", file=sys.stderr)
         return None
+    if args.hard_negative_repeat < 1 or not 0.0 < args.hard_negative_min_score < 1.0:
+        print(f"ezreal perception train: need --hard-negative-repeat >= 1 (got {args.hard_negative_repeat}) and "
+              f"--hard-negative-min-score in (0, 1) (got {args.hard_negative_min_score:g})", file=sys.stderr)
+        return None
     by_kind = _far_share_by_kind(args.far_share_kind, args.far_share)
     distractor_range = _distractor_range(args.distractor_range)
     if by_kind is None or distractor_range is None:
@@ -197,7 +211,23 @@ def _data_params(args: argparse.Namespace) -> DataParams | None:
                       distractor_every=args.distractor_every, target_boost=args.target_boost,
                       target_crops=args.target_crops, far_share_by_kind=by_kind,
                       distractor_range_m=distractor_range, distractor_boost=args.distractor_boost,
-                      boost_by_area=args.boost_by_area)
+                      boost_by_area=args.boost_by_area, hard_negatives=tuple(args.hard_negatives),
+                      hard_negative_repeat=args.hard_negative_repeat,
+                      hard_negative_min_score=args.hard_negative_min_score)
+
+
+def _teachers_fit(dp: DataParams, input_size: int, resize: str) -> bool:
+    """Every --hard-negatives teacher exists and scores tiles cut as the student's (else a one-line
+    error naming it, before any frame renders)."""
+    from ezreal.training.hard_negatives import check_teacher
+
+    for teacher in dp.hard_negatives:
+        try:
+            check_teacher(teacher, input_size, resize)
+        except (OSError, ValueError) as exc:
+            print(f"ezreal perception train: --hard-negatives {exc}", file=sys.stderr)
+            return False
+    return True
 
 
 def _distractor_range(text: str) -> tuple[float, float] | None:
@@ -239,9 +269,9 @@ def _train_clip(args: argparse.Namespace) -> int:
     from ezreal.training.clip import ClipTrainParams, run
 
     if args.pool != "avg" or args.exposure_aug != 0.0 or args.input_size != 32 or args.channels_last \
-            or args.resize != "area" or args.coords != "none":
-        print("ezreal perception train: --pool, --exposure-aug, --input-size, --channels-last, --resize and --coords "
-              "are for --arch compact", file=sys.stderr)
+            or args.resize != "area" or args.coords != "none" or args.hard_negatives:
+        print("ezreal perception train: --pool, --exposure-aug, --input-size, --channels-last, --resize, --coords "
+              "and --hard-negatives are for --arch compact", file=sys.stderr)
         return 2
     dp = _data_params(args)
     if dp is None:

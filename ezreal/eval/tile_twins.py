@@ -49,8 +49,10 @@ def nearest_rms(queries: np.ndarray, refs: np.ndarray, query_groups: np.ndarray 
     query's own view, so a reference is never its own neighbour. A query with no eligible
     reference gets distance inf and index -1.
     """
-    q = np.asarray(queries, np.float32).reshape(len(queries), -1)
-    r = np.asarray(refs, np.float32).reshape(len(refs), -1)
+    q, r = np.asarray(queries, np.float32), np.asarray(refs, np.float32)
+    # explicit widths: reshape(0, -1) of an empty array has no size to infer (a kind with no filled tile)
+    q = q.reshape(len(q), int(np.prod(q.shape[1:])))
+    r = r.reshape(len(r), int(np.prod(r.shape[1:])))
     if len(q) and len(r) and q.shape[1] != r.shape[1]:
         raise ValueError(f"queries have {q.shape[1]} values per tile, references {r.shape[1]}")
     if (query_groups is None) != (ref_groups is None):

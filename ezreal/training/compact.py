@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 
 from ezreal import progress
+from ezreal.training.hard_negatives import mine_teachers, with_repeats
 from ezreal.training.renderer import (
     DataParams,
     camera_hfov_deg,
@@ -325,11 +326,13 @@ def write_loss_plot(history: list[dict[str, float]], path: Path, title: str = "c
 def cache_key(dp: DataParams, input_size: int, kinds: list[str], resize: str = "area") -> str:
     """What the cached tiles depend on. Options added after caches existed (target_crops, resize,
     far_share_by_kind) stay out of the key at their defaults, so a cache written before them still matches;
-    distractor_boost and boost_by_area never enter it (they weigh the cached histograms, they do not
-    change them)."""
+    distractor_boost, boost_by_area and the hard-negative options never enter it (they weigh or
+    repeat the cached tiles, they do not change them)."""
     data_key = asdict(dp)
     data_key.pop("distractor_boost")  # labels only: the cache holds the unboosted histograms
     data_key.pop("boost_by_area")
+    for mined in ("hard_negatives", "hard_negative_repeat", "hard_negative_min_score"):
+        data_key.pop(mined)  # added to the cached tiles, not part of them
     if not dp.target_crops:
         data_key.pop("target_crops")
     if not dp.far_share_by_kind:
@@ -404,6 +407,7 @@ class TrainingData:
     seconds: float  # rendering (or loading the cache) and tiling
     boxes: np.ndarray | None = None  # where each tile was cut (TileSet)
     image_height: int | None = None
+    hard_negatives: list[dict[str, Any]] | None = None  # per teacher (hard_negatives.mine_teachers)
 
 
 def training_data(dp: DataParams, input_size: int, cache: Path | None, log: Any = print,
@@ -425,8 +429,17 @@ def training_data(dp: DataParams, input_size: int, cache: Path | None, log: Any 
         (rows, cols) = dp.levels[0]
         scale = area_scale(ts.boxes, (float(ts.boxes[:, 2].max()) / cols) * (ts.image_height / rows))
     labels = boosted(hists, boosted_classes, boosts, scale)
-    return TrainingData(tiles, labels, captions_by_class(names, kinds_by_name), names, kinds, hfov, seconds,
-                        ts.boxes, ts.image_height)
+    captions = captions_by_class(names, kinds_by_name)
+    boxes, mined = ts.boxes, None
+    if dp.hard_negatives:
+        t1 = time.time()
+        hard, mined = mine_teachers(dp.hard_negatives, tiles, labels, kinds, names, captions, resize,
+                                    dp.hard_negative_min_score, ts.boxes, ts.image_height, log)
+        tiles, labels, boxes = with_repeats(hard, dp.hard_negative_repeat, tiles, labels, ts.boxes)
+        log(f"{int(hard.sum())} hard negatives x{dp.hard_negative_repeat} added to {len(hists)} tiles "
+            f"({time.time() - t1:.0f} s)")
+        seconds = time.time() - t0
+    return TrainingData(tiles, labels, captions, names, kinds, hfov, seconds, boxes, ts.image_height, mined)
 
 
 def write_history(history: list[dict[str, float]], out_dir: Path, title: str = "compact encoder training") -> None:
@@ -455,7 +468,8 @@ def run(out_dir: Path, dp: DataParams, tp: TrainParams, cache: Path | None = Non
                  "pool": tp.pool, "resize": tp.resize, "coords": tp.coords},
         "mean": list(MEAN), "std": list(STD), "class_names": list(data.class_names), "captions": captions,
         "background_captions": [cs[0] for cs in captions if cs],
-        "train": {"data": asdict(dp), "train": asdict(tp), "tiles": len(tiles)},
+        "train": {"data": asdict(dp), "train": asdict(tp), "tiles": len(tiles),
+                  **({"hard_negatives": data.hard_negatives} if data.hard_negatives else {})},
     }
     weights = out_dir / "compact.pt"
     save_checkpoint(weights, model, vocab, meta)
@@ -465,6 +479,8 @@ def run(out_dir: Path, dp: DataParams, tp: TrainParams, cache: Path | None = Non
                   data=asdict(dp), train=asdict(tp), final_loss=history[-1]["loss"],
                   weights_bytes=weights.stat().st_size,
                   command=train_command(dp, tp))
+    if data.hard_negatives:
+        report["hard_negatives"] = data.hard_negatives
     (out_dir / "heldout.json").write_text(json.dumps(report, indent=2))
     return report
 
@@ -489,7 +505,11 @@ def data_flags(dp: DataParams) -> list[str]:
             + _flags([("--target-crops", dp.target_crops, d0.target_crops),
                       ("--target-boost", dp.target_boost, d0.target_boost),
                       ("--distractor-boost", dp.distractor_boost, d0.distractor_boost)])
-            + (["--boost-by-area"] if dp.boost_by_area else []))
+            + (["--boost-by-area"] if dp.boost_by_area else [])
+            + [f"--hard-negatives {t}" for t in dp.hard_negatives]
+            + (_flags([("--hard-negative-repeat", dp.hard_negative_repeat, d0.hard_negative_repeat),
+                       ("--hard-negative-min-score", dp.hard_negative_min_score, d0.hard_negative_min_score)])
+               if dp.hard_negatives else []))
 
 
 def train_command(dp: DataParams, tp: TrainParams) -> str:

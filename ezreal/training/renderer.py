@@ -107,6 +107,14 @@ class DataParams:
     # 150 m statue sits in one or two fixed fine tiles per frame, always in whatever position the
     # grid gave it; these are more positives of the rarest kind of tile, at every alignment.
     target_crops: int = 0
+    # Compact checkpoints whose hard negatives join the training tiles (empty: off, the shipped
+    # weights): tiles a teacher scores >= hard_negative_min_score under a kind whose label says it is
+    # not there, each added hard_negative_repeat more times (ezreal/training/hard_negatives.py). Why:
+    # the false detections are systematic; mined by the st weights they fell 92 -> 73 and 72 -> 54
+    # views on two seeds (docs/results_range.md). Tiles and labels after the cache, like the boosts.
+    hard_negatives: tuple[str, ...] = ()
+    hard_negative_repeat: int = 4
+    hard_negative_min_score: float = 0.5
     levels: list[tuple[int, int]] = field(default_factory=lambda: [(8, 12), (4, 6), (2, 3)])
 
 

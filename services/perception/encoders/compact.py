@@ -197,16 +197,39 @@ class CompactEncoder(Encoder):
 
     def encode_tiles(self, image: np.ndarray, boxes: np.ndarray, aux: FrameAux | None = None) -> np.ndarray:
         t0 = time.perf_counter()
-        x = self.normalize(self.batcher.cut(image, boxes), self.memory_format)
-        if self.coords == "row":
-            x = torch.cat([x, row_plane(boxes, image.shape[0], self.input_size)], 1).contiguous(
-                memory_format=self.memory_format)
+        x = self._input(self.batcher.cut(image, boxes), boxes, image.shape[0])
         t1 = time.perf_counter()
         with torch.inference_mode():
             e = self.model.encode_image(x)
         t2 = time.perf_counter()
         self.timing = {"preprocess_ms": (t1 - t0) * 1e3, "forward_ms": (t2 - t1) * 1e3}
         return e.numpy().astype(np.float32)
+
+    def encode_cut(self, tiles: np.ndarray, boxes: np.ndarray | None = None, image_height: int | None = None,
+                   batch: int = 2048) -> np.ndarray:
+        """(N, input_size, input_size, 3) uint8 tiles already cut and resized, as the trainer caches
+        them -> (N, D) embeddings. Why: a teacher mining hard negatives scores the training tiles
+        themselves, not frames. A row-plane checkpoint also needs where each tile was cut."""
+        if tiles.shape[1:3] != (self.input_size, self.input_size):
+            raise ValueError(f"encoder {self.name}: tiles of {tiles.shape[1]}x{tiles.shape[2]} px, "
+                             f"its input is {self.input_size} px")
+        if self.coords == "row" and (boxes is None or image_height is None):
+            raise ValueError(f"encoder {self.name}: coords 'row' needs the tiles' boxes and frame height")
+        out = []
+        with torch.inference_mode():
+            for s in range(0, len(tiles), batch):
+                b = None if boxes is None else boxes[s:s + batch]
+                x = self._input(np.ascontiguousarray(tiles[s:s + batch]), b, image_height)
+                out.append(self.model.encode_image(x).numpy().astype(np.float32))
+        return np.concatenate(out) if out else np.zeros((0, self.dim), np.float32)
+
+    def _input(self, cut: np.ndarray, boxes: np.ndarray | None, image_height: int | None) -> torch.Tensor:
+        """Cut tiles -> the tower's input: normalised, plus the row plane when trained with one."""
+        x = self.normalize(cut, self.memory_format)
+        if self.coords == "row":
+            x = torch.cat([x, row_plane(boxes, image_height, self.input_size)], 1).contiguous(
+                memory_format=self.memory_format)
+        return x
 
     def _encode_texts(self, texts: list[str]) -> np.ndarray:
         ids, offsets, unknown = self.vocab.encode(texts)
