@@ -522,9 +522,6 @@ def test_wall_clock_new_heading_is_answered_without_waiting_for_the_tick(graph, 
     node, d = wall_clock_planner(graph, control_rate_hz=0.1, cycle_on_heading=react)
     d.frame(1, time.time())
     d.wait_cmd(1, timeout=25.0)  # the first cycle (or the tick after the first heading)
-    # a cycle sends its command before it counts itself: wait for the count, not just the command
-    assert wait_for(lambda: node.stats["cycles"] >= 1, 2.0, interval=0.01)
-    cycles = node.stats["cycles"]
     d.cmds.drain()
     time.sleep(5.2)  # past the cap: a heading within half a period of the last cycle waits for the tick
     now = time.time()
@@ -537,12 +534,11 @@ def test_wall_clock_new_heading_is_answered_without_waiting_for_the_tick(graph, 
     d.pubs["memory/heading"].put(m.Heading(seq=2, stamp=now, source="live", bearing_world=0.0))
     answered = wait_for(lambda: any(c.seq == 2 for c in d.cmds.drain()), 2.0, interval=0.01)
     assert answered is react, f"answer within 2 s: {answered} (cycle_on_heading={react})"
-    if react:
-        assert time.monotonic() - sent < 2.0
-        # the counter lags the command by the rest of the cycle (state and grid publishing): CI saw
-        # the command 12 ms after the heading and the count not yet moved
-        assert wait_for(lambda: node.stats["cycles"] >= cycles + 1, 2.0, interval=0.01)
-        assert node.stats["cycles"] == cycles + 1
+    # Answered by a cycle the heading began (the tick was 4.8 s away), whatever path that cycle took.
+    # Not stats["cycles"]: a cycle sends its command before it counts itself, and a hold (the target
+    # not in yet) sends one without counting, so CI saw the answer 12 ms after the heading with the
+    # count unmoved, and a first command with a count of 0.
+    assert (node._last_heading_cycle >= sent) is react
 
 
 def test_wall_clock_heading_just_after_a_tick_is_answered_at_once(graph):
