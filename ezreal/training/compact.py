@@ -21,7 +21,9 @@ Reproducible from one command and a seed. Steps:
    "row" the tower also gets each pixel's frame row, preprocessing.row_plane). A tile's
    label is its pixel class histogram from segmentation, with target-kind pixels boosted x
    `target_boost` (a tile a quarter covered by the target counts as the target): small far targets
-   still dominate their fine tiles' labels.
+   still dominate their fine tiles' labels. With `hard_negatives` (teacher checkpoints), the tiles
+   a teacher fires on under a kind their label says is absent are then added again
+   (hard_negatives.py: score, mine, repeat), after the cache.
 3. Loss (CLIP-style contrastive): per batch one caption is drawn per class (the target kinds'
    prompt lists, background captions "a building", "a tree", "the sky", "grass"...); logits =
    scale * <image, caption>; soft cross-entropy against the label distribution. Every caption of a
