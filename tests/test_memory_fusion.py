@@ -45,6 +45,21 @@ def test_weights_follow_saliency():
     assert saliency(np.array([1.0]), np.array([0.0]), P)[0] == P.saliency_floor
 
 
+def test_a_huge_but_finite_saliency_keeps_the_window_fused():
+    """r = sigma = 1e200 are finite (the schema's test), but r * sigma overflowed to inf: the
+    weights' sum was not finite, every weight became 0 and the window had no heading (found in
+    review). Capped, the keyframe dominates and the others still count where it has aged out."""
+    r, s = np.array([2.0, 1e200, 1.0]), np.array([0.1, 1e200, 0.05])
+    with np.errstate(all="raise"):
+        w = fusion_weights(r, s, np.zeros(3), P)
+        assert np.isfinite(w).all() and w.sum() == pytest.approx(1.0) and w[1] == pytest.approx(1.0)
+        aged = fusion_weights(r, s, np.array([0.0, P.max_age_s + 1, 0.0]), P)
+        assert aged[1] == 0.0 and aged[0] / aged[2] == pytest.approx(4.0)
+        f = fuse(dirs(10.0, 80.0, 10.0), np.array([0.0, -(P.max_age_s + 1), 0.0]), r, s, 0.0, P)
+    assert f is not None and math.degrees(f.bearing) == pytest.approx(10.0)
+    assert saliency(np.array([0.0]), np.array([1e200]), P)[0] == P.saliency_floor  # 0 x inf: no sparsity
+
+
 def test_wrap_around_179_and_minus_179_fuse_to_180_not_0():
     f = fuse(dirs(179.0, -179.0), np.zeros(2), np.ones(2), np.full(2, 0.05), 0.0, P)
     assert abs(abs(math.degrees(f.bearing)) - 180.0) < 1e-6

@@ -291,6 +291,29 @@ def test_a_settle_with_reject_drops_the_track_even_when_its_descriptor_matches()
     assert rep.committed == 0 and rep.dropped == hs[-1].provisional_count and len(core.window) == n0  # ...dropped
 
 
+@pytest.mark.parametrize("how", ["not_target", "reject"])
+def test_a_rejected_track_stays_rejected_when_a_later_settle_would_accept_it(how):
+    """Rejected is final, like committed. A settle after a rejection (the planner names the same
+    track on every frame it sees the candidate in ACTIVE_SEARCH / FALLBACK) used to commit it, and
+    every later frame of the look-alike then entered the window (found in review)."""
+    core = FusedMemory(cfg_with(self_verify=False))
+    seq = track1(core)
+    before = [k.seq for k in core.window]
+    other = np.array([30.0, -20.0])
+    hs = [core.observe(seen(k, 0.1 * k, 0.1 * k, target=other)).heading for k in range(seq, seq + 5)]
+    first = reid_req(D_TRUE, hs[0].track_start, settle=True, score=0.01 if how == "not_target" else 1.0)
+    if how == "reject":
+        first = first.model_copy(update={"reject": True})
+    rep = core.reid(first)
+    assert rep.dropped > 0 and core.track.status == "rejected"
+    again = core.reid(reid_req(D_TRUE, hs[0].track_start, settle=True))
+    assert again.verdicts[0].is_target  # the descriptors agree this time...
+    assert again.committed == 0 and core.track.status == "rejected"  # ...and the track stays rejected
+    for k in range(seq + 5, seq + 25):
+        assert not core.observe(seen(k, 0.1 * k, 0.1 * k, target=other)).admitted
+    assert [k.seq for k in core.window] == before
+
+
 def test_self_verification_uses_its_stricter_per_encoder_threshold():
     """A sighting memory commits alone becomes everyone's reference: it needs more than a settle."""
     d = (D_TRUE + 0.6 * D_FAKE).astype(np.float32)  # consistency ~0.86 with the target's descriptor

@@ -6,7 +6,8 @@ evaluated at the current message stamp t (sim time in lockstep, never wall time)
 
     a_i = max(t - t_i, 0)                                  age of keyframe i
     s_i = max( max(r_i, 0)^p_r * max(sigma_i, 0)^p_s , eps )  saliency (p_r = r_exponent,
-                                                           p_s = sigma_exponent, eps = saliency_floor)
+                                                           p_s = sigma_exponent, eps = saliency_floor;
+                                                           capped at SALIENCY_MAX, see saliency())
     g_i = 2^(-a_i / h)   if a_i <= A_max,  else 0          decay (h = half_life_s, A_max = max_age_s)
     w_i = s_i g_i / sum_j s_j g_j                          weights, normalised: sum_i w_i = 1
     m   = sum_i w_i d_i                                    weighted resultant vector (3-D)
@@ -45,12 +46,21 @@ class FusedHeading:
     weights: np.ndarray  # (K,) w_i, sum 1 (zeros for keyframes past max_age_s)
 
 
+# Larger than any real r^p_r sigma^p_s, small enough that a window of them sums finitely.
+SALIENCY_MAX = 1e150
+
+
 def saliency(r: np.ndarray, sigma: np.ndarray, params: FusionParams) -> np.ndarray:
-    """s_i of the module equation."""
+    """s_i of the module equation, capped at SALIENCY_MAX. Why the cap: r and sigma are only
+    required to be finite, and a huge pair overflows the product to inf (or 0 x inf to NaN); one
+    such keyframe made the weights' sum non-finite, so the whole window lost its heading, also after
+    a restart (found in review). Capped, it weighs as the most salient keyframe can."""
     r = np.maximum(np.asarray(r, dtype=float), 0.0)
     sigma = np.maximum(np.asarray(sigma, dtype=float), 0.0)
-    s = np.power(r, params.r_exponent) * np.power(sigma, params.sigma_exponent)
-    return np.maximum(s, params.saliency_floor)
+    with np.errstate(over="ignore", invalid="ignore"):
+        s = np.power(r, params.r_exponent) * np.power(sigma, params.sigma_exponent)
+    s = np.nan_to_num(s, nan=params.saliency_floor, posinf=SALIENCY_MAX)  # NaN: 0 x inf, r or sigma 0
+    return np.clip(s, params.saliency_floor, SALIENCY_MAX)
 
 
 def decay(ages: np.ndarray, params: FusionParams) -> np.ndarray:

@@ -455,8 +455,10 @@ class MemoryCore(ABC):
             return reply, settled
 
     def _settle(self, before: float | None, accepted: bool) -> tuple[Settled | None, int, int]:
-        """Decide the track named by `before` (None: the current one if unverified). A committed track
-        is final; an unknown start settles nothing."""
+        """Decide the track named by `before` (None: the current one if unverified). A decided track
+        is final, committed or rejected: the planner names the same track on every frame it sees the
+        candidate, and a look-alike that scores near the threshold must not be rejected on one frame
+        and committed on the next. An unknown start settles nothing."""
         tol = self.cfg.tracks.settle_tolerance_s
         t = self.track
         if before is None:
@@ -468,7 +470,7 @@ class MemoryCore(ABC):
         if start is None:
             return None, 0, 0
         current = t is not None and t.start == start
-        if current and t.verified:
+        if current and t.status != "provisional":
             return None, 0, 0
         if accepted:
             n = self._commit(start)
@@ -476,7 +478,7 @@ class MemoryCore(ABC):
                 self.track = tracks.with_status(t, "committed")
             return ("commit" if n or current else None), n, 0
         n = self._drop(start)
-        changed = n > 0 or (current and t.status != "rejected")
+        changed = n > 0 or current
         if current:
             self.track = tracks.with_status(t, "rejected")
         return ("drop" if changed else None), 0, n
