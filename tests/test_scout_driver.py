@@ -30,11 +30,16 @@ class Harness:
         self.mode = p.ControlMode.STANDBY
         self.vehicle = p.VehicleState.NORMAL
         self.error = 0
-        self.talk = True
+        self.talk = True  # the base sends anything at all
+        self.talk_system = True  # 0x211 (system state)
+        self.talk_motion = True  # 0x221 (motion state), at rest: what a base on a stand reports
 
     def base(self) -> None:
         if self.talk and self.factory.opened:
-            self.factory.bus.inject(PROTO.encode_system_state(self.vehicle, self.mode, 26.4, self.error, 0))
+            if self.talk_system:
+                self.factory.bus.inject(PROTO.encode_system_state(self.vehicle, self.mode, 26.4, self.error, 0))
+            if self.talk_motion:
+                self.factory.bus.inject(PROTO.encode_motion_state(0.0, 0.0))
 
     def tick(self, n: int = 1) -> None:
         for _ in range(n):
@@ -269,6 +274,44 @@ def test_base_silence_is_a_fault_and_stops(h):
     h.talk = True
     h.tick(2)
     assert h.core.state is LinkState.ACTIVE and not any(f.startswith("base_silent") for f in h.core.faults())
+
+
+@pytest.mark.parametrize("silent", ["system", "motion"])
+def test_one_silent_stream_stops_motion_though_the_other_flows(h, silent):
+    """scout_can.md §4 step 6: the link is lost if 0x221 OR 0x211 is silent. Both refreshed one
+    timestamp, so with 0x221 flowing the driver drove on a system state (vehicle state, control
+    mode: the e-stop and RC takeover) of any age (found in review)."""
+    h.activate()
+    h.drive(0.5, 25)
+    setattr(h, f"talk_{silent}", False)
+    for _ in range(int(h.cfg.control.link_timeout_s / PERIOD) + 3):
+        h.cmd(0.5)
+        h.tick()
+    assert h.last_motion() == (0.0, 0.0)
+    assert any(f.startswith("base_stream_silent") for f in h.core.faults())
+    h.drive(0.5, 100)  # a planner that keeps asking does not move it while the stream is silent
+    assert h.last_motion() == (0.0, 0.0)
+    setattr(h, f"talk_{silent}", True)
+    h.tick(2)
+    assert h.last_motion() == (0.0, 0.0)  # the stream back does not resume the old command
+    assert not any(f.startswith("base_stream_silent") for f in h.core.faults())
+    h.drive(0.5, 30)
+    assert h.last_motion()[0] == 0.5
+
+
+def test_the_configured_maximum_turn_rate_keeps_the_0x111_stream(h):
+    """max_angular_rps may be the DBC's 2.5235, half a unit: every tick used to raise in encoding
+    (found in review), so no 0x111 went out while the planner turned at the limit."""
+    h2 = Harness(ScoutConfig.model_validate({"limits": {"max_angular_rps": 2.5235}}))
+    try:
+        h2.activate()
+        h2.clear()
+        h2.drive(0.0, 150, angular=2.5235)
+        frames = [m for m in h2.sent() if m.arbitration_id == 0x111]
+        assert len(frames) == 150
+        assert h2.last_motion() == (0.0, 2.523)
+    finally:
+        h2.core.shutdown()
 
 
 def test_malformed_and_unknown_frames_are_counted_and_ignored(h):

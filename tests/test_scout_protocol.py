@@ -145,6 +145,16 @@ def test_encoding_refuses_out_of_range(proto, linear, angular):
         proto.encode_motion(linear, angular)
 
 
+@pytest.mark.parametrize("angular", [2.5235, -2.5235, 2.5234999, -2.5234999])
+def test_a_value_inside_the_dbc_range_encodes_even_where_rounding_leaves_it(proto, angular):
+    """The angular limit 2.5235 rad/s is half a unit: rounding gives 2524 (2.524), outside the range.
+    It was refused, so a planner asking for the configured maximum turn made every tick raise and
+    the 0x111 stream stopped (found in review). Inside the range means the nearest unit inside."""
+    data = bytes(proto.encode_motion(0.0, angular).data)
+    raw = int.from_bytes(data[2:4], "big", signed=True)
+    assert raw == (2523 if angular > 0 else -2523)
+
+
 def test_protocol_v1_frame_is_refused_with_a_clear_message(proto):
     with pytest.raises(p.ProtocolV1Detected) as exc:
         proto.decode(frame(0x151, "0001010800000044"))

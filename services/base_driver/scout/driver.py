@@ -153,7 +153,10 @@ class ScoutDriverCore:
         self._base_speed = 0.0  # the base's own linear speed (0x221)
 
         self._sys: p.SystemState | None = None
-        self._last_link_rx: float | None = None
+        self._last_link_rx: float | None = None  # any 0x211 or 0x221: the base is alive
+        self._last_sys_rx: float | None = None  # 0x211: the vehicle state and mode motion rests on
+        self._last_motion_rx: float | None = None  # 0x221: the base's own speed (braking check, odometry)
+        self._silent_streams: tuple[str, ...] = ()
         self._link_lost = False
         self._v1_seen = False
 
@@ -283,7 +286,7 @@ class ScoutDriverCore:
         if held and verdict.cause is StopCause.CMD_TIMEOUT:
             self.counters.watchdog_stops += 1
             log.info("cmd_vel watchdog: no command for %.0f ms, stopping", self.failsafe.cmd_timeout_s * 1000)
-        if self.state is not LinkState.ACTIVE or self._link_lost:
+        if self.state is not LinkState.ACTIVE or self._link_lost or self._silent_streams:
             return None
         if self._sys is None or self._sys.vehicle_state != p.VehicleState.NORMAL:
             return None
@@ -345,10 +348,10 @@ class ScoutDriverCore:
 
     def _dispatch(self, frame: p.Frame, now: float, stamp: float) -> None:
         if isinstance(frame, p.SystemState):
-            self._last_link_rx = now
+            self._last_link_rx = self._last_sys_rx = now
             self._on_system_state(frame, now)
         elif isinstance(frame, p.MotionState):
-            self._last_link_rx = now
+            self._last_link_rx = self._last_motion_rx = now
             self._base_speed = frame.linear
             self.odom.on_motion_state(frame.linear, frame.angular, stamp)
         elif isinstance(frame, p.WheelOdometry):
@@ -414,6 +417,27 @@ class ScoutDriverCore:
             log.info("base link back")
             self._drop_command(immediate=True)
         self._link_lost = lost
+        self._check_streams(now)
+
+    def _check_streams(self, now: float) -> None:
+        """While commanding, each of 0x211 and 0x221 must be fresh, not just one of them
+        (scout_can.md §4 step 6). Why: with 0x221 flowing and 0x211 silent the driver drove on a
+        vehicle state and mode of any age, blind to the base's e-stop and an RC takeover; with 0x211
+        alone it is blind to the base's speed. A stream counts from the moment ACTIVE began."""
+        silent: tuple[str, ...] = ()
+        if self.state is LinkState.ACTIVE and not self._link_lost:
+            timeout = self.cfg.control.link_timeout_s
+            silent = tuple(name for name, last in (("0x211 (system state)", self._last_sys_rx),
+                                                   ("0x221 (motion state)", self._last_motion_rx))
+                           if now - max(last if last is not None else -math.inf, self._state_since) > timeout)
+        if silent and not self._silent_streams:
+            log.warning("no %s from the base for %.1f s while it sends the rest: motion refused",
+                        " or ".join(silent), self.cfg.control.link_timeout_s)
+            self._drop_command(immediate=True)
+        elif self._silent_streams and not silent:
+            log.info("base streams back (%s)", " and ".join(self._silent_streams))
+            self._drop_command(immediate=True)
+        self._silent_streams = silent
 
     # --- bus management ---------------------------------------------------------------------
 
@@ -427,7 +451,8 @@ class ScoutDriverCore:
         log.info("CAN bus open (%s %s)", self.cfg.can.interface, self.cfg.can.channel)
         self._transient.pop("can_open_failed", None)
         self._consecutive_send_errors = 0
-        self._last_link_rx = None
+        self._last_link_rx = self._last_sys_rx = self._last_motion_rx = None
+        self._silent_streams = ()
         self._link_lost = False
         self._sys = None
         self.odom.reset_baseline()
@@ -533,6 +558,9 @@ class ScoutDriverCore:
                 if now - t <= hold or (name == "can_open_failed" and self._bus is None):
                     hint = FAULT_HINTS.get(name)
                     out.append(f"{name}: {detail}" + (f" ({hint})" if hint else ""))
+            if self._bus is not None and self._silent_streams:
+                out.append(f"base_stream_silent: no {' or '.join(self._silent_streams)} from the base for more "
+                           f"than {self.cfg.control.link_timeout_s:g} s while it sends the rest: motion refused")
             if self._bus is not None and self._link_lost:
                 out.append("base_silent: no 0x211/0x221 from the base; check wiring (CAN_H yellow, CAN_L blue), "
                            "bitrate 500k, interface name, base power")

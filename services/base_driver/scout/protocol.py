@@ -103,6 +103,21 @@ def round_half_away(x: float) -> int:
     return math.floor(abs(x) + 0.5) * (1 if x >= 0 else -1)
 
 
+def _outside(x: float, lo: float | None, hi: float | None, eps: float) -> bool:
+    return (lo is not None and x < lo - eps) or (hi is not None and x > hi + eps)
+
+
+def _nearest_unit_inside(q: int, scale: float, offset: float, lo: float | None, hi: float | None) -> int:
+    """The raw value nearest q whose physical value lies in [lo, hi]. Why: a DBC limit need not be
+    a whole number of units (the Scout's 2.5235 rad/s at 0.001), and rounding a value inside the
+    range to the nearest unit may then step outside it; the base must still get a frame."""
+    bounds = sorted((x - offset) / scale for x in (lo, hi) if x is not None)
+    if lo is not None and hi is not None:
+        return min(max(q, math.ceil(bounds[0] - 1e-9)), math.floor(bounds[1] + 1e-9))
+    b = bounds[0]
+    return max(q, math.ceil(b - 1e-9)) if (lo is not None) == (scale > 0) else min(q, math.floor(b + 1e-9))
+
+
 # --- decoded frames -----------------------------------------------------------------------------
 
 
@@ -233,11 +248,12 @@ class ScoutProtocol:
             if not math.isfinite(value):
                 raise EncodeRangeError(f"{msg.name}.{sig.name} = {value} is not finite")
             q = round_half_away((value - sig.offset) / sig.scale)
-            phys = q * sig.scale + sig.offset
             lo, hi = sig.minimum, sig.maximum
             eps = abs(sig.scale) * 1e-6
-            if (lo is not None and phys < lo - eps) or (hi is not None and phys > hi + eps):
-                raise EncodeRangeError(f"{msg.name}.{sig.name} = {value} outside [{lo}, {hi}] {sig.unit or ''}")
+            if _outside(q * sig.scale + sig.offset, lo, hi, eps):
+                if _outside(value, lo, hi, eps):
+                    raise EncodeRangeError(f"{msg.name}.{sig.name} = {value} outside [{lo}, {hi}] {sig.unit or ''}")
+                q = _nearest_unit_inside(q, sig.scale, sig.offset, lo, hi)
             raw[sig.name] = q
         data = msg.encode(raw, scaling=False, strict=False)
         if dlc is not None:
