@@ -154,6 +154,13 @@ def _bad_arguments(tmp_path) -> list[tuple[list[str], str]]:
         (["sim", "snapshot", "--out", str(tmp_path / "s"), "--target", "tower"], "unknown target 'tower'"),
         (["sim", "world", "--target", "tower"], "unknown target 'tower'"),
         (["sim", "world", "--set", "sim.world.nope=1"], "config field sim.world.nope: unknown key"),
+        # found in review: the flag was assigned past validation (0 divided by zero at the first
+        # frame), and Infinity passed the bounds, switching a limit off
+        (["run", "base_driver", "--driver", "sim", "--camera-hz", "0"],
+         "sim.node.camera_hz: Input should be greater than 0 (given by --camera-hz)"),
+        (["run", "base_driver", "--driver", "sim", "--max-sim-time", "nan"], "sim.node.max_sim_time_s"),
+        (["run", "base_driver", "--driver", "sim", "--set", "sim.robot.max_linear_mps=Infinity"],
+         "config field sim.robot.max_linear_mps: Input should be a finite number"),
         (["up", "--profile", "nosuch"], "deploy profile 'nosuch' not found"),
         (["up", "--target", "tower"], "--target 'tower'"),
         (["router", "--profile", "nosuch"], "zenoh profile 'nosuch'"),

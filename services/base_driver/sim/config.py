@@ -19,7 +19,9 @@ Range = tuple[float, float]
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    # Infinity parses from JSON5 and passes gt/ge bounds: an infinite speed limit, acceleration or
+    # stall guard would switch the limit off, so it is refused with the field named.
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
 class WorldConfig(_Strict):

@@ -35,14 +35,17 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from pydantic import ValidationError
+
 from services.base_driver.config import FailsafeConfig, load_failsafe_config
 from services.base_driver.failsafe import CommandGate, Event, StopCause
-from services.base_driver.sim.config import SimConfig, load_sim_config
+from services.base_driver.sim.config import NodeConfig, SimConfig, load_sim_config
 from services.base_driver.sim.scenarios import SCENARIOS
 from services.base_driver.sim.targets import CLASS_NAMES, TARGET_KINDS
 from services.base_driver.sim.wall import SubStep, WallDrive
 from services.base_driver.watch import BusWatch
 from shared import messages as m
+from shared.config import ConfigError, config_error
 from shared.runner import Node, NodeContext
 
 
@@ -317,11 +320,23 @@ class SimDriverNode(Node):
                                              target_kind=sim.spec.target_kind)))
 
 
+# Flags that set a sim.node field: validated with the section, like the same value given by --set.
+_NODE_FLAGS = {"camera_hz": ("--camera-hz", "camera_hz"), "max_sim_time": ("--max-sim-time", "max_sim_time_s")}
+
+
 def build_node(args: argparse.Namespace, cfg: dict) -> Node:
     sim_cfg = load_sim_config(cfg)
-    if args.camera_hz is not None:
-        sim_cfg.node.camera_hz = float(args.camera_hz)
-    max_t = sim_cfg.node.max_sim_time_s if args.max_sim_time is None else float(args.max_sim_time)
+    given = {arg: getattr(args, arg) for arg in _NODE_FLAGS if getattr(args, arg) is not None}
+    if given:
+        # Why not assign to the validated model: pydantic does not check an assignment, and
+        # --camera-hz 0 then divided by zero at the first frame.
+        node = {**sim_cfg.node.model_dump(), **{_NODE_FLAGS[a][1]: v for a, v in given.items()}}
+        try:
+            sim_cfg = sim_cfg.model_copy(update={"node": NodeConfig.model_validate(node)})
+        except ValidationError as exc:
+            flags = ", ".join(_NODE_FLAGS[a][0] for a in given)
+            raise ConfigError(f"{config_error('sim.node', exc)} (given by {flags})") from None
     return SimDriverNode(sim_cfg, seed=args.seed, scenario=args.scenario, target=args.target,
                          lockstep=args.lockstep, publish_segmentation=args.publish_segmentation,
-                         max_sim_time=max_t, goal_prompt=args.goal_prompt, failsafe=load_failsafe_config(cfg))
+                         max_sim_time=sim_cfg.node.max_sim_time_s, goal_prompt=args.goal_prompt,
+                         failsafe=load_failsafe_config(cfg))
