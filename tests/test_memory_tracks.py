@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 import pytest
-from test_memory_support import D_FAKE, D_TRUE, TARGET, hidden, obs, reid_req, same_heading, seen
+from test_memory_support import D_FAKE, D_TRUE, TARGET, hidden, obs, reid_req, same_heading, seen, unit_desc
 
 from services.memory import tracks
 from services.memory.config import MemoryConfig, TrackParams
@@ -312,6 +312,23 @@ def test_a_rejected_track_stays_rejected_when_a_later_settle_would_accept_it(how
     for k in range(seq + 5, seq + 25):
         assert not core.observe(seen(k, 0.1 * k, 0.1 * k, target=other)).admitted
     assert [k.seq for k in core.window] == before
+
+
+def test_after_an_encoder_swap_a_new_sighting_is_trusted_as_the_first_of_its_encoder():
+    """`ezreal swap perception` mid-episode: the window holds only the old encoder's descriptors,
+    which a new encoder's cannot be compared with. Every new track was provisional and could never
+    be verified, so the window, heading and fallback pose froze on the pre-swap sightings (found in
+    review). With nothing of its own encoder to verify against, the track is trusted as the
+    episode's first sighting is, and re-ID then scores against the new encoder's keyframes."""
+    core = FusedMemory(MemoryConfig())
+    seq = track1(core)
+    n0 = len(core.window)
+    new = unit_desc(5, 64)  # the swapped-in encoder: another size and another space
+    hs = [core.observe(seen(k, 0.1 * k, 0.1 * k).model_copy(update={"encoder": "hf:clip", "descriptor": new})).heading
+          for k in range(seq, seq + 40)]
+    assert not hs[-1].track_provisional and hs[-1].provisional_count == 0
+    assert len(core.window) > n0 and core.window.newest.encoder == "hf:clip"
+    assert core.reid(reid_req(new, None)).verdicts[0].is_target  # scored against its own encoder's keyframes
 
 
 def test_self_verification_uses_its_stricter_per_encoder_threshold():

@@ -229,8 +229,11 @@ class MemoryCore(ABC):
         if (self.track is not None and self.track.status == "provisional"
                 and self.cfg.tracks.drop_unverified_on_new_track):
             dropped = self._drop(self.track.start)
-        # Nothing committed to verify against (the episode's first sighting): trust it.
-        status = "provisional" if self.verifies and self._index.dim > 0 else "committed"
+        # Nothing committed to verify against (the episode's first sighting, or only another
+        # encoder's descriptors after `ezreal swap perception`, which this one's cannot be compared
+        # with): trust it, as the first sighting of its encoder.
+        verifiable = self._index.dim > 0 and self._index.encoder == obs.encoder
+        status = "provisional" if self.verifies and verifiable else "committed"
         self.track = tracks.start(obs.stamp, obs.bearing_world, status)
         return True, dropped
 

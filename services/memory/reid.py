@@ -59,7 +59,8 @@ class ReidIndex:
 
     @staticmethod
     def from_keyframes(keyframes: list[Keyframe], saliency: np.ndarray | None = None) -> ReidIndex:
-        """Descriptors of the newest keyframe's size (an encoder change resets the window anyway)."""
+        """Descriptors of the newest keyframe's size (memory passes one encoder's keyframes: after a
+        swap, the new encoder's first sighting is trusted, and its keyframes become the reference)."""
         units = [(i, k.unit_descriptor) for i, k in enumerate(keyframes) if k.unit_descriptor is not None]
         if not units:
             return ReidIndex(np.zeros((0, 0), np.float32), np.zeros(0), len(keyframes))
