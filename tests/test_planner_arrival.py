@@ -285,6 +285,26 @@ def test_a_target_lost_close_up_is_arrived_at_where_the_last_close_reading_put_i
     assert "by odometry" in f.reason
 
 
+def test_a_rejected_arrival_takes_its_handover_point_with_it():
+    """A failed arrival check must send the robot back to MAINTAIN, not let the handover point
+    recorded on the frames just before the rejected reading end the episode one frame later at the
+    spot just rejected (found in review: geometry rejected 3.9 m, then ARRIVED "lost from view")."""
+    f = BehaviourFSM(FsmParams())
+    tx = 41.0  # memory's triangulated target; the thing approached is at x = 30
+
+    def heading(x: float, sigma: float) -> HeadingView:
+        return HeadingView(bearing=0.0, source="live", track_start=0.0, track_provisional=False,
+                           target_xy=(tx, 0.0), target_range_m=tx - x, target_range_sigma_m=sigma)
+
+    for t, x, d, sig in [(0.0, 0.0, 30.0, 0.5), (1.0, 10.0, 20.0, 0.5), (2.0, 20.0, 10.0, 0.5),
+                         (3.0, 24.6, 5.4, 0.5), (4.0, 24.8, 5.2, 0.5), (5.0, 26.1, 3.9, 0.1)]:
+        f.update(FsmInput(now=t, pose=SE2(x=x), target=TargetView("visible", 0.0, depth=d), heading=heading(x, sig)))
+    assert f.state == "MAINTAIN" and f.transitions[-1].rejected_by == "geometry"
+    for t, x in [(6.0, 26.4), (7.0, 26.7), (8.0, 27.0)]:  # the rejected spot, suppressed: not visible
+        f.update(FsmInput(now=t, pose=SE2(x=x), target=TargetView("visible", 0.0, depth=3.6), heading=heading(x, 0.1)))
+        assert f.state != "ARRIVED", f.reason
+
+
 def test_the_handover_needs_a_verified_sighting_and_the_robot_closing_in_soon():
     assert _close_in_then_lose(FsmParams(arrival_handover_max_m=0.0)).state != "ARRIVED"  # 0: off
     assert _close_in_then_lose(HANDOVER, provisional=True).state != "ARRIVED"  # unverified: re-ID must speak

@@ -6,6 +6,7 @@ import itertools
 import math
 
 import numpy as np
+import pytest
 
 from services.planner.astar import astar, plan
 from services.planner.config import PathParams
@@ -66,6 +67,23 @@ def test_plan_goal_in_obstacle_moved_and_escape_from_inflation():
     assert res.reached and len(res.path) > 1 and res.goal != (4.5, 0.0)
     res = plan(win, (3.7, 0.0), (-5.0, 0.0), PathParams())  # start inside the inflation
     assert res.reached and math.isclose(res.path[-1][0], -5.0)
+
+
+@pytest.mark.parametrize("start", [(-1.7, 0.1), (1.9, -5.9)])  # beside a rock; beside the wall, 6 m from the hole
+def test_escape_from_inflation_never_squeezes_through_a_gap_narrower_than_the_robot(start):
+    """Escape mode made every inflated cell of the window passable, so a robot that stood inside
+    some inflation was planned through a 0.2 m hole in a wall (found in review)."""
+    occ = np.zeros((100, 100), bool)
+    occ[:, 60] = True  # a wall across the window at x = 2.1 m ...
+    occ[50, 60] = False  # ... with one free cell, far narrower than the robot
+    occ[50, 40] = True  # a rock at x = -1.9 m
+    win = _win(occ)
+    s = win.to_cell(np.array([start]))[0]
+    assert win.lethal[s[0], s[1]]  # the robot stands inside the inflation
+    res = plan(win, start, (5.0, 0.1), PathParams())
+    rc = win.to_cell(res.path) if len(res.path) else np.zeros((0, 2), int)
+    assert not (rc[:, 1] >= 60).any()  # (the goal beyond the wall is redirected to the nearest reachable cell)
+    assert len(res.path) > 1 and not win.lethal[rc[-1, 0], rc[-1, 1]]  # it still leaves the inflation
 
 
 def test_plan_goal_outside_window_pulled_in():

@@ -39,6 +39,18 @@ def test_bad_value_names_the_field():
         load(load_config(overrides=["planner.grid.max_obstacle_height_m=0.1"]))
 
 
+@pytest.mark.parametrize(("overrides", "says"), [
+    (["planner.grid.min_ray_m=5", "planner.grid.max_ray_m=4.5"], "min_ray_m=5.0 must be below max_ray_m"),
+    (["planner.frontier.min_distance_m=30"], "min_distance_m=30.0 must not exceed max_distance_m"),
+    (["planner.fsm.arrival_margin_m=5"], "arrival_margin_m=5.0 must be below success_radius_m"),
+])
+def test_pairs_that_would_switch_a_function_off_are_refused(overrides, says):
+    """Each value passed its own bounds, and the pair silently mapped no obstacle, dropped every
+    frontier or made arrival by depth impossible (found in review)."""
+    with pytest.raises(ConfigError, match=says):
+        load(load_config(overrides=overrides))
+
+
 def test_cli_ablation_switches():
     parser = argparse.ArgumentParser()
     cli.add_arguments(parser)

@@ -198,6 +198,27 @@ def test_lockstep_stale_odom_gives_zero(graph):
     assert node.stats["seq_restarts"] == 1
 
 
+def test_a_restarted_episode_publishes_its_grid_again_at_once(graph):
+    """The grid and state rate clocks run on the stamps in lockstep, which start again at 0 with a
+    new episode: the old episode's last grid time held planner/grid back for as long as that episode
+    had lasted (found in review)."""
+    node = PlannerNode(config())
+    graph.start(node, robot="test", clock_kind="sim")
+    d = Driver(graph)
+    assert wait_for(d.connected)
+    d.info()
+    time.sleep(0.2)
+    for k in range(1, 4):
+        d.frame(k, 100.0 * k)  # an episode 300 s long
+        d.wait_cmd(k, resend_s=1.0)
+    assert wait_for(lambda: any(g.stamp >= 300.0 for g in d.grids.drain()))
+    for k, stamp in enumerate([0.05, 1.1, 2.2]):  # the driver restarts: seq and sim time from 0
+        d.frame(k, stamp)
+        d.wait_cmd(k, resend_s=1.0)
+    assert node.stats["seq_restarts"] == 1
+    assert wait_for(lambda: any(g.stamp < 3.0 for g in d.grids.drain()), 5.0)
+
+
 def test_wall_clock_stale_odom_zero_then_drives(graph):
     node, d = wall_clock_planner(graph, control_rate_hz=20.0)
     now = time.time()

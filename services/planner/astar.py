@@ -125,8 +125,13 @@ def _pool(mask: np.ndarray, k: int, how: str) -> np.ndarray:
     return blocks.any(axis=(1, 3)) if how == "any" else blocks.mean(axis=(1, 3)) > 0.5
 
 
-def cost_map(win: GridWindow, p: PathParams, escape: bool = False) -> tuple[np.ndarray, float]:
-    """Per-cell traversal cost at the planning resolution (inf = blocked) and that resolution."""
+def cost_map(win: GridWindow, p: PathParams, escape_from: tuple[int, int] | None = None) -> tuple[np.ndarray, float]:
+    """Per-cell traversal cost at the planning resolution (inf = blocked) and that resolution.
+
+    escape_from: the robot's cell when it stands inside the inflation. Then the inflated, unoccupied
+    cells connected to it within escape_radius_m cost escape_cost, so the robot can leave the zone
+    it is in. Only those: the whole window's inflation passable let a path through a gap narrower
+    than the robot (found in review)."""
     k = p.downsample
     res = win.resolution * k
     lethal = _pool(win.lethal, k, "any")
@@ -136,10 +141,18 @@ def cost_map(win: GridWindow, p: PathParams, escape: bool = False) -> tuple[np.n
         dist = cv2.distanceTransform((~lethal).astype(np.uint8), cv2.DIST_L2, 5) * res
         cost += p.proximity_weight * np.clip(1.0 - dist / p.proximity_margin_m, 0.0, 1.0)
     cost += p.unknown_cost * unknown
-    if escape:
+    if escape_from is not None:
         occupied = _pool(win.occupied, k, "any")
-        cost[lethal & ~occupied] = p.escape_cost
-        cost[occupied] = np.inf
+        zone = lethal & ~occupied
+        zone[escape_from] = True
+        _, labels = cv2.connectedComponents(zone.astype(np.uint8), connectivity=8)
+        rr, cc = np.ogrid[:zone.shape[0], :zone.shape[1]]
+        near = (rr - escape_from[0]) ** 2 + (cc - escape_from[1]) ** 2 <= (p.escape_radius_m / res) ** 2
+        own = (labels == labels[escape_from]) & near
+        own[escape_from] = True
+        cost[lethal & ~own] = np.inf
+        cost[own] = p.escape_cost
+        cost[occupied & ~own] = np.inf
     else:
         cost[lethal] = np.inf
     return cost, res
@@ -176,8 +189,7 @@ def plan(win: GridWindow, start_xy: tuple[float, float], goal_xy: tuple[float, f
     cost, _ = cost_map(win, p)
     escape = not math.isfinite(float(cost[s]))
     if escape:
-        cost, _ = cost_map(win, p, escape=True)
-        cost[s] = max(float(cost[s]), 1.0) if math.isfinite(float(cost[s])) else p.escape_cost
+        cost, _ = cost_map(win, p, escape_from=s)
     # Goal: pulled into the window along the line from the robot, then moved off blocked cells.
     gx, gy = goal_xy
     lo_x, hi_x = win.origin[0] + 0.5 * res, win.origin[0] + (W - 0.5) * res

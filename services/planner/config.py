@@ -52,6 +52,8 @@ class GridParams(_Strict):
             raise ValueError(f"need p_min < p_occ < p_max, got {self.p_min}, {self.p_occ}, {self.p_max}")
         if self.window_m > self.size_m:
             raise ValueError(f"window_m={self.window_m} larger than size_m={self.size_m}")
+        if self.min_ray_m >= self.max_ray_m:  # no depth would be mapped at all
+            raise ValueError(f"min_ray_m={self.min_ray_m} must be below max_ray_m={self.max_ray_m}")
         return self
 
     @property
@@ -84,6 +86,13 @@ class FrontierParams(_Strict):
     min_distance_m: float = Field(3.0, ge=0.0)
     max_distance_m: float = Field(24.0, gt=0.0)
     require_reachable: bool = True
+
+    @model_validator(mode="after")
+    def _band(self) -> FrontierParams:
+        if self.min_distance_m > self.max_distance_m:  # every frontier would be dropped
+            raise ValueError(f"min_distance_m={self.min_distance_m} must not exceed "
+                             f"max_distance_m={self.max_distance_m}")
+        return self
 
 
 class SelectionParams(_Strict):
@@ -151,6 +160,13 @@ class FsmParams(_Strict):
     visibility_detection: bool = True
     active_search: bool = True
 
+    @model_validator(mode="after")
+    def _arrival_band(self) -> FsmParams:
+        if self.arrival_margin_m >= self.success_radius_m:  # no depth could ever end an approach
+            raise ValueError(f"arrival_margin_m={self.arrival_margin_m} must be below "
+                             f"success_radius_m={self.success_radius_m}")
+        return self
+
 
 class TargetDepthParams(_Strict):
     """The arrival depth from the target's own pixels in the planner's depth frame (target_depth.py)."""
@@ -175,6 +191,7 @@ class PathParams(_Strict):
     max_expansions: int = Field(12000, ge=100)
     replan_period_s: float = Field(0.0, ge=0.0)
     escape_cost: float = Field(20.0, ge=1.0)
+    escape_radius_m: float = Field(1.0, gt=0.0)
     goal_search_radius_m: float = Field(3.0, ge=0.0)
 
 

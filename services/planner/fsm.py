@@ -537,6 +537,9 @@ class BehaviourFSM:
         self._rejected.append(_Rejected(candidate_point((pose.x, pose.y), t.bearing, d), now))
         self.rejections[kind] = self.rejections.get(kind, 0) + 1
         self._depth_track = []
+        # The handover point came from the readings that led to the rejected one: left in place,
+        # the next frame without the target (the spot is suppressed) arrived at what was rejected.
+        self._handover, self._handover_streak = None, 0
         self._go("MAINTAIN", reason, now, rejected_by=kind)
 
     def _arrival_reason(self, check: ArrivalCheck, reid: bool | None) -> str:

@@ -184,10 +184,18 @@ class PlannerNode(Node):
             key = g.episode_id or g.prompt
             if self._episode is not None and key != self._episode:
                 self.ctx.log.info("new goal %r (episode %s): resetting map and behaviour", g.prompt, g.episode_id)
-                self.core.reset()
-                self._outage = outage.OutageState()
+                self._reset_episode()
             self._episode = key
             self.ctx.health.extra["goal"] = key  # the episode runner starts the simulator once all hold it
+
+    def _reset_episode(self) -> None:
+        """A new episode: the map, the behaviour, the outage policy, and the publish clocks. Why the
+        clocks: in lockstep they run on the stamps, which start again at 0, so the old episode's
+        last grid time held planner/grid back for as long as that episode had lasted (found in review)."""
+        self.core.reset()
+        self._outage = outage.OutageState()
+        self._last_grid = self._last_state = -math.inf
+        self._last_state_key = None
 
     def _step_lockstep(self) -> None:
         with self._lock:
@@ -195,8 +203,7 @@ class PlannerNode(Node):
             restart, self._restart = self._restart, False
         if restart:
             self.ctx.log.info("camera sequence restarted: new episode, resetting map and behaviour")
-            self.core.reset()
-            self._outage = outage.OutageState()
+            self._reset_episode()
         if resend and self._last_cmd is not None:
             self.stats["resent_commands"] += 1
             self.pub_cmd.put(self._last_cmd)
