@@ -26,7 +26,7 @@ def key_chunk(value: str) -> str:
     """argparse type of a robot or role name: one key chunk (letters, digits, '_' or '-')."""
     from shared.keys import _CHUNK
 
-    if not _CHUNK.match(value):
+    if not _CHUNK.fullmatch(value):
         raise argparse.ArgumentTypeError(f"{value!r} must be letters, digits, '_' or '-'")
     return value
 

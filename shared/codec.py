@@ -20,6 +20,7 @@ from shared.arrays import MAX_ARRAY_BYTES, WIRE_DTYPES
 M = TypeVar("M", bound=BaseModel)
 
 MAX_PAYLOAD_BYTES = 64 * 1024 * 1024
+MAX_EMPTY_DIM = 65536  # a side of an array with no elements (larger than any image side)
 _ND = "__nd__"
 
 
@@ -71,6 +72,10 @@ def _unpack_array(d: dict) -> np.ndarray:
         n *= s
         if n * dtype.itemsize > MAX_ARRAY_BYTES:
             raise DecodeError(f"array claims {n * dtype.itemsize} bytes, limit {MAX_ARRAY_BYTES}", kind="array size")
+    if n == 0 and max(shape, default=0) > MAX_EMPTY_DIM:
+        # A zero anywhere made the product 0, so the other sides went unbounded: (2**28, 0) is 70
+        # bytes on the wire and 2**28 empty rows to whatever walks them (found in review).
+        raise DecodeError(f"empty array of shape {shape} claims a side above {MAX_EMPTY_DIM}", kind="array shape")
     if not isinstance(data, bytes) or len(data) != n * dtype.itemsize:
         got = len(data) if isinstance(data, bytes) else type(data).__name__
         raise DecodeError(f"array data is {got} bytes, shape {shape} needs {n * dtype.itemsize}", kind="array data")
@@ -112,8 +117,9 @@ def _field_kind(loc: tuple, err_type: str) -> str:
 def decode(data: bytes | bytearray | memoryview, model: type[M]) -> M:
     """bytes -> validated message of `model`, or DecodeError with the reason."""
     name = type_name(model)
-    if len(data) > MAX_PAYLOAD_BYTES:
-        raise DecodeError(f"payload is {len(data)} bytes, limit {MAX_PAYLOAD_BYTES}", name, "payload too large")
+    limit = min(int(getattr(model, "MAX_WIRE_BYTES", MAX_PAYLOAD_BYTES)), MAX_PAYLOAD_BYTES)
+    if len(data) > limit:
+        raise DecodeError(f"payload is {len(data)} bytes, limit {limit} for {name}", name, "payload too large")
     try:
         obj = msgpack.unpackb(
             data,
@@ -135,7 +141,7 @@ def decode(data: bytes | bytearray | memoryview, model: type[M]) -> M:
     if got_type != name:
         raise DecodeError(f"payload is a {got_type[:64]}, expected {name}", name, "wrong type")
     want = getattr(model, "SCHEMA_VERSION", 1)
-    if version != want:
+    if type(version) is not int or version != want:  # an array here made `!=` raise (found in review)
         raise DecodeError(f"schema version {version!r:.32}, this build speaks {want}", name, "schema version")
     try:
         return model.model_validate(fields)

@@ -12,11 +12,13 @@ from __future__ import annotations
 import re
 
 PREFIX = "ezreal"
-_CHUNK = re.compile(r"^[A-Za-z0-9_\-]+$")
+# fullmatch, not match with "$": "$" also matches before a final newline, so "scout\n" passed and
+# put a node on a namespace of its own instead of failing (found in review).
+_CHUNK = re.compile(r"[A-Za-z0-9_\-]+")
 
 
 def _check(kind: str, value: str) -> str:
-    if not _CHUNK.match(value):
+    if not _CHUNK.fullmatch(value):
         raise ValueError(f"{kind} {value!r} must be letters, digits, '_' or '-'")
     return value
 

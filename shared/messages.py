@@ -18,6 +18,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from pydantic_core import PydanticCustomError
 
 from shared.arrays import ndarray_field
+from shared.codec import MAX_PAYLOAD_BYTES
 from shared.geometry import SE3
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
@@ -26,12 +27,14 @@ Seq = Annotated[int, Field(ge=0, le=2**62)]
 MAX_IMAGE_SIDE = 8192
 MAX_KEYFRAME_RAYS = 2048  # above memory's largest window (1000) with its provisional keyframes
 MAX_FRONTIERS = 1024
+MAX_PATH_POINTS = 10000  # planner.node.publish_path_points' bound
+WIRE_BYTES_FRAME = MAX_PAYLOAD_BYTES  # an image, depth, label or saliency frame, a grid: the codec's limit
 
 
 def check_rows(name: str, a: np.ndarray, cols: int, max_rows: int) -> None:
     """A table field (one row per item) must have `cols` columns and at most `max_rows` rows: a
     viewer or a converter indexes columns, and an unbounded table is a memory attack."""
-    if (a.size and a.shape[1] != cols) or a.shape[0] > max_rows:
+    if a.shape[1] != cols or a.shape[0] > max_rows:  # also when empty: (3, 0) is 3 rows of nothing
         raise ValueError(f"{name} must be (N <= {max_rows}, {cols}), got {a.shape}")
 
 
@@ -40,6 +43,11 @@ class Message(BaseModel):
 
     model_config = ConfigDict(extra="forbid", arbitrary_types_allowed=True, validate_assignment=False)
     SCHEMA_VERSION: ClassVar[int] = 1
+    # Largest payload the codec decodes for this type, checked before msgpack builds anything. Why:
+    # lists and maps are built in Python before validation, ~74x their wire size (a 4 MB Twist of
+    # empty lists took 283 MB and 1.6 s of the subscriber thread, found in review). Messages that
+    # carry pixels or grids raise it to the codec's MAX_PAYLOAD_BYTES.
+    MAX_WIRE_BYTES: ClassVar[int] = 1024 * 1024
 
     stamp: NonNegFinite = 0.0
     frame_id: str = Field(default="", max_length=128)
@@ -126,6 +134,8 @@ class Image(Message):
     here, with the decoder never run on it). The entropy-coded data is only checked by to_array(),
     which raises ImageDecodeError with a reason."""
 
+    MAX_WIRE_BYTES: ClassVar[int] = WIRE_BYTES_FRAME
+
     STREAM: ClassVar[str] = "camera/rgb"
     seq: Seq
     width: int = Field(ge=1, le=MAX_IMAGE_SIDE)
@@ -183,6 +193,8 @@ class Image(Message):
 class DepthImage(Message):
     """camera/depth: metric depth along the optical axis (m); inf where nothing returned."""
 
+    MAX_WIRE_BYTES: ClassVar[int] = WIRE_BYTES_FRAME
+
     STREAM: ClassVar[str] = "camera/depth"
     seq: Seq
     depth: ndarray_field("float32", ndim=2)
@@ -200,6 +212,8 @@ class DepthImage(Message):
 class Segmentation(Message):
     """camera/segmentation: simulator ground-truth class per pixel (sim only; the oracle encoder's
     input and the training labels of the compact encoder). `classes[label]` names each label."""
+
+    MAX_WIRE_BYTES: ClassVar[int] = WIRE_BYTES_FRAME
 
     STREAM: ClassVar[str] = "camera/segmentation"
     seq: Seq
@@ -334,6 +348,8 @@ class LevelSaliency(BaseModel):
 class Saliency(Message):
     """perception/saliency: every pyramid level's tile scores, raw and fused, finest first."""
 
+    MAX_WIRE_BYTES: ClassVar[int] = WIRE_BYTES_FRAME
+
     STREAM: ClassVar[str] = "perception/saliency"
     seq: Seq
     prompt: str = Field(max_length=200)
@@ -391,7 +407,7 @@ class TargetObservation(Message):
         if self.descriptor.size > 4096:
             raise ValueError("descriptor longer than 4096")
         b = self.target_boxes
-        if b.shape[0] > 256 or (b.size and b.shape[1] != 4):
+        if b.shape[0] > 256 or b.shape[1] != 4:  # also when empty: (3, 0) passed, and crashed the planner
             raise ValueError(f"target_boxes must be (N <= 256, 4), got {b.shape}")
         if b.shape[0] != self.target_box_scores.size:
             raise ValueError(f"{b.shape[0]} target_boxes but {self.target_box_scores.size} scores")
@@ -495,6 +511,8 @@ class ReidReply(BaseModel):
 class OccupancyGrid(Message):
     """planner/grid: a window of the occupancy map; cells -1 unknown, 0 free, 100 occupied."""
 
+    MAX_WIRE_BYTES: ClassVar[int] = WIRE_BYTES_FRAME
+
     STREAM: ClassVar[str] = "planner/grid"
     seq: Seq
     resolution: Annotated[float, Field(gt=0.0, le=10.0, allow_inf_nan=False)]
@@ -530,6 +548,8 @@ class PlannerState(Message):
     @model_validator(mode="after")
     def _frontiers(self) -> PlannerState:
         check_rows("frontiers", self.frontiers, 2, MAX_FRONTIERS)
+        if self.path is not None:  # a viewer draws it point by point: (x, y) rows, bounded
+            check_rows("path", self.path, 2, MAX_PATH_POINTS)
         return self
 
 

@@ -211,3 +211,63 @@ def test_a_rejected_payload_does_not_keep_the_callers_frame_alive():
         assert ref() is None
     finally:
         gc.enable()
+
+
+# --- found in review: payloads that passed validation or cost far more than their size ---------------
+
+
+def _nd(a: np.ndarray) -> dict:
+    return {"__nd__": 1, "dtype": a.dtype.str, "shape": list(a.shape), "data": a.tobytes()}
+
+
+_POSE = {"position": [0, 0, 0], "orientation": [0, 0, 0, 1]}
+_OBS = dict(seq=1, prompt="a tower", visibility="visible", direction_world=[1, 0, 0], bearing_world=0.0,
+            bearing_camera=0.0, anchor=[0, 0], anchor_pixel=[1.0, 1.0], anchor_score=1.0, level_stats=[],
+            descriptor=_nd(np.zeros(8, np.float32)), encoder="x", robot_pose=_POSE, image_size=[64, 48])
+
+
+@pytest.mark.parametrize(("name", "model", "fields", "says"), [
+    ("TargetObservation", m.TargetObservation,
+     {**_OBS, "target_boxes": _nd(np.zeros((3, 0), np.int32)), "target_box_scores": _nd(np.ones(3, np.float32))},
+     "target_boxes must be"),
+    ("Heading", m.Heading, {"seq": 1, "source": "live", "keyframe_rays": _nd(np.zeros((5, 0), np.float32))},
+     "keyframe_rays must be"),
+    ("PlannerState", m.PlannerState, {"seq": 1, "state": "PURSUE", "path": _nd(np.zeros((3, 1), np.float32))},
+     "path must be"),
+])
+def test_tables_with_rows_of_nothing_are_rejected(name, model, fields, says):
+    """A (3, 0) table has no elements, so its columns went unchecked: the planner then indexed
+    column 0 of target_boxes, or unpacked four values from a keyframe ray, inside its step."""
+    with pytest.raises(DecodeError, match=says):
+        decode(_envelope(name, 1, fields), model)
+
+
+def test_an_empty_array_cannot_claim_a_huge_side():
+    """A zero side made the size product 0, so the others went unbounded: 70 bytes for 2**28 empty
+    rows, each a Python list to whatever walks them (ezreal topic echo calls tolist())."""
+    claim = {"__nd__": 1, "dtype": "<u1", "shape": [2**28, 0], "data": b""}
+    with pytest.raises(DecodeError, match="empty array"):
+        decode(_envelope("Segmentation", 1, {"seq": 0, "labels": claim, "classes": ["a"]}), m.Segmentation)
+    ok = {"__nd__": 1, "dtype": "<f4", "shape": [0, 2], "data": b""}
+    assert decode(_envelope("PlannerState", 1, {"seq": 0, "state": "PURSUE", "frontiers": ok}),
+                  m.PlannerState).frontiers.shape == (0, 2)
+
+
+@pytest.mark.parametrize("version", [_nd(np.array([1, 1])), _nd(np.array([1])), 1.0, True, "1"])
+def test_a_schema_version_that_is_not_a_plain_int_is_a_decode_error(version):
+    """An array there made `version != want` raise a plain ValueError past every `except DecodeError`."""
+    with pytest.raises(DecodeError, match="schema version"):
+        decode(_envelope("Twist", version, {}), m.Twist)
+
+
+def test_a_small_message_is_bounded_before_msgpack_builds_it():
+    """Lists and maps are built in Python before validation, ~74x their wire size: a Twist of empty
+    lists just under the 64 MB payload limit cost gigabytes. A small type has a small limit; a frame
+    type keeps the codec's."""
+    bomb = msgpack.packb(["Twist", 1, {"source": [[[]] * 1000] * 1600}], use_bin_type=True)
+    assert m.Twist.MAX_WIRE_BYTES < len(bomb) < 1024 * 1024 * 2
+    with pytest.raises(DecodeError, match="limit") as exc:
+        decode(bomb, m.Twist)
+    assert exc.value.kind == "payload too large"
+    rgb = np.random.default_rng(0).integers(0, 255, (720, 1280, 3), dtype=np.uint8)  # 2.8 MB of rgb8
+    assert decode(encode(m.Image.from_array(rgb, seq=1, stamp=0.0)), m.Image).width == 1280

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import argparse
 import math
 
 import numpy as np
 import pytest
 
+from ezreal.common import key_chunk
 from shared import keys
 from shared.config import ConfigError, load_config, section
 from shared.geometry import (
@@ -32,6 +34,15 @@ def test_keys():
             keys.alive("scout", bad, "impl")
     with pytest.raises(ValueError):
         keys.stream("scout", "camera/**")
+    # "$" matched before a final newline: "scout\n" passed and put a node on a namespace of its
+    # own instead of failing (found in review)
+    for bad in ("scout\n", "scout\r\n"):
+        with pytest.raises(ValueError):
+            keys.stream(bad, "camera/rgb")
+        with pytest.raises(ValueError):
+            keys.health("scout", bad, "default")
+    with pytest.raises(argparse.ArgumentTypeError):
+        key_chunk("scout\n")
 
 
 def test_wrap_angle():
