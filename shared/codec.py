@@ -4,8 +4,8 @@ A payload is a msgpack array `[type_name, schema_version, fields]`; numpy arrays
 travel as maps `{"__nd__": 1, "dtype": str, "shape": [..], "data": bytes}` so any msgpack reader
 can rebuild them. Decoding never trusts the sender: sizes are checked before anything is allocated
 (the payload against its type's MAX_WIRE_BYTES before msgpack builds a list or map, each array's
-header before its buffer is read), and every failure (truncated, malformed, wrong type or version, out-of-range value) raises the one
-`DecodeError`, which node code logs, counts and drops.
+header before its buffer is read), and every failure (truncated, malformed, wrong type or version,
+out-of-range value) raises the one `DecodeError`, which node code logs, counts and drops.
 """
 
 from __future__ import annotations

@@ -102,13 +102,19 @@ def wall_clock_planner(graph, **node) -> tuple[PlannerNode, Driver]:
     return planner, d
 
 
-def test_lockstep_one_command_per_frame(graph):
-    node = PlannerNode(config())
-    graph.start(node, robot="test", clock_kind="sim")
+def lockstep_planner(graph, **node) -> tuple[PlannerNode, Driver]:
+    """A planner in lockstep (sim clock) with these node settings, and its connected driver (camera info sent)."""
+    planner = PlannerNode(config(**node))
+    graph.start(planner, robot="test", clock_kind="sim")
     d = Driver(graph)
     assert wait_for(d.connected)
     d.info()
     time.sleep(0.2)
+    return planner, d
+
+
+def test_lockstep_one_command_per_frame(graph):
+    node, d = lockstep_planner(graph)
     seen: list[int] = []
     for k in range(1, 6):
         d.frame(k, 0.1 * k)
@@ -202,12 +208,7 @@ def test_a_restarted_episode_publishes_its_grid_again_at_once(graph):
     """The grid and state rate clocks run on the stamps in lockstep, which start again at 0 with a
     new episode: the old episode's last grid time held planner/grid back for as long as that episode
     had lasted (found in review)."""
-    node = PlannerNode(config())
-    graph.start(node, robot="test", clock_kind="sim")
-    d = Driver(graph)
-    assert wait_for(d.connected)
-    d.info()
-    time.sleep(0.2)
+    node, d = lockstep_planner(graph)
     for k in range(1, 4):
         d.frame(k, 100.0 * k)  # an episode 300 s long
         d.wait_cmd(k, resend_s=1.0)
