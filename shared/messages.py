@@ -407,8 +407,7 @@ class TargetObservation(Message):
         if self.descriptor.size > 4096:
             raise ValueError("descriptor longer than 4096")
         b = self.target_boxes
-        if b.shape[0] > 256 or b.shape[1] != 4:  # also when empty: (3, 0) passed, and crashed the planner
-            raise ValueError(f"target_boxes must be (N <= 256, 4), got {b.shape}")
+        check_rows("target_boxes", b, 4, 256)
         if b.shape[0] != self.target_box_scores.size:
             raise ValueError(f"{b.shape[0]} target_boxes but {self.target_box_scores.size} scores")
         if b.size and ((b[:, 2] <= b[:, 0]).any() or (b[:, 3] <= b[:, 1]).any() or (b < 0).any()):

@@ -148,8 +148,7 @@ def cost_map(win: GridWindow, p: PathParams, escape_from: tuple[int, int] | None
         _, labels = cv2.connectedComponents(zone.astype(np.uint8), connectivity=8)
         rr, cc = np.ogrid[:zone.shape[0], :zone.shape[1]]
         near = (rr - escape_from[0]) ** 2 + (cc - escape_from[1]) ** 2 <= (p.escape_radius_m / res) ** 2
-        own = (labels == labels[escape_from]) & near
-        own[escape_from] = True
+        own = (labels == labels[escape_from]) & near  # the start is in it: in the zone, at distance 0
         cost[lethal & ~own] = np.inf
         cost[own] = p.escape_cost
         cost[occupied & ~own] = np.inf

@@ -153,7 +153,6 @@ class ScoutDriverCore:
         self._base_speed = 0.0  # the base's own linear speed (0x221)
 
         self._sys: p.SystemState | None = None
-        self._last_link_rx: float | None = None  # any 0x211 or 0x221: the base is alive
         self._last_sys_rx: float | None = None  # 0x211: the vehicle state and mode motion rests on
         self._last_motion_rx: float | None = None  # 0x221: the base's own speed (braking check, odometry)
         self._silent_streams: tuple[str, ...] = ()
@@ -348,10 +347,10 @@ class ScoutDriverCore:
 
     def _dispatch(self, frame: p.Frame, now: float, stamp: float) -> None:
         if isinstance(frame, p.SystemState):
-            self._last_link_rx = self._last_sys_rx = now
+            self._last_sys_rx = now
             self._on_system_state(frame, now)
         elif isinstance(frame, p.MotionState):
-            self._last_link_rx = self._last_motion_rx = now
+            self._last_motion_rx = now
             self._base_speed = frame.linear
             self.odom.on_motion_state(frame.linear, frame.angular, stamp)
         elif isinstance(frame, p.WheelOdometry):
@@ -405,7 +404,8 @@ class ScoutDriverCore:
         self._set_state(LinkState.REFUSED, self._now)
 
     def _check_link(self, now: float) -> None:
-        since = self._last_link_rx if self._last_link_rx is not None else self._state_since
+        heard = [t for t in (self._last_sys_rx, self._last_motion_rx) if t is not None]  # the base is alive
+        since = max(heard) if heard else self._state_since
         lost = now - since > self.cfg.control.link_timeout_s
         if lost and not self._link_lost:
             log.warning("no 0x211/0x221 from the base for %.1f s: link lost", now - since)
@@ -451,7 +451,7 @@ class ScoutDriverCore:
         log.info("CAN bus open (%s %s)", self.cfg.can.interface, self.cfg.can.channel)
         self._transient.pop("can_open_failed", None)
         self._consecutive_send_errors = 0
-        self._last_link_rx = self._last_sys_rx = self._last_motion_rx = None
+        self._last_sys_rx = self._last_motion_rx = None
         self._silent_streams = ()
         self._link_lost = False
         self._sys = None

@@ -107,17 +107,6 @@ def _outside(x: float, lo: float | None, hi: float | None, eps: float) -> bool:
     return (lo is not None and x < lo - eps) or (hi is not None and x > hi + eps)
 
 
-def _nearest_unit_inside(q: int, scale: float, offset: float, lo: float | None, hi: float | None) -> int:
-    """The raw value nearest q whose physical value lies in [lo, hi]. Why: a DBC limit need not be
-    a whole number of units (the Scout's 2.5235 rad/s at 0.001), and rounding a value inside the
-    range to the nearest unit may then step outside it; the base must still get a frame."""
-    bounds = sorted((x - offset) / scale for x in (lo, hi) if x is not None)
-    if lo is not None and hi is not None:
-        return min(max(q, math.ceil(bounds[0] - 1e-9)), math.floor(bounds[1] + 1e-9))
-    b = bounds[0]
-    return max(q, math.ceil(b - 1e-9)) if (lo is not None) == (scale > 0) else min(q, math.floor(b + 1e-9))
-
-
 # --- decoded frames -----------------------------------------------------------------------------
 
 
@@ -253,7 +242,11 @@ class ScoutProtocol:
             if _outside(q * sig.scale + sig.offset, lo, hi, eps):
                 if _outside(value, lo, hi, eps):
                     raise EncodeRangeError(f"{msg.name}.{sig.name} = {value} outside [{lo}, {hi}] {sig.unit or ''}")
-                q = _nearest_unit_inside(q, sig.scale, sig.offset, lo, hi)
+                # A DBC limit need not be a whole number of units (the Scout's 2.5235 rad/s at
+                # 0.001): rounding a value inside the range then stepped outside it, and the base
+                # must still get a frame. The unit on the value's other side is inside, as it is.
+                exact = (value - sig.offset) / sig.scale
+                q = math.floor(exact) if q > exact else math.ceil(exact)
             raw[sig.name] = q
         data = msg.encode(raw, scaling=False, strict=False)
         if dlc is not None:
