@@ -14,7 +14,7 @@ from typing import Annotated, Any, ClassVar, Literal
 
 import cv2
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 from pydantic_core import PydanticCustomError
 
 from shared.arrays import ndarray_field
@@ -571,6 +571,29 @@ class Health(Message):
     latency_ms: NonNegFinite = 0.0
     rates_hz: dict[str, NonNegFinite] = Field(default_factory=dict)
     extra: dict[str, Any] = Field(default_factory=dict)
+
+    @field_validator("extra")
+    @classmethod
+    def _extra_is_json(cls, v: dict[str, Any]) -> dict[str, Any]:
+        """`ezreal status` prints this as JSON: an array or bytes from the wire passed validation
+        and then made the dump raise outside status' `except DecodeError` (found in review)."""
+        return _json_like(v, "extra")
+
+
+def _json_like(value: Any, path: str) -> Any:
+    """`value` with numpy scalars made Python numbers and tuples lists, or ValueError naming the
+    first part that has no JSON form."""
+    if value is None or isinstance(value, (str, bool, int, float)):
+        return value
+    if isinstance(value, np.generic) and isinstance(value.item(), (bool, int, float)):
+        return value.item()
+    if isinstance(value, (list, tuple)):
+        return [_json_like(v, f"{path}[{i}]") for i, v in enumerate(value)]
+    if isinstance(value, dict):
+        if not all(isinstance(k, str) for k in value):
+            raise ValueError(f"{path} has a key that is not a string")
+        return {k: _json_like(v, f"{path}.{k}") for k, v in value.items()}
+    raise ValueError(f"{path} is a {type(value).__name__}, which has no JSON form")
 
 
 ALL_MODELS: tuple[type[BaseModel], ...] = (

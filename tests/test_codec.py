@@ -107,7 +107,7 @@ def test_object_dtype_rejected_both_ways():
     with pytest.raises(DecodeError, match="dtype"):
         decode(_envelope("DepthImage", 1, {"seq": 0, "depth": claim}), m.DepthImage)
     with pytest.raises(EncodeError):
-        encode(m.Health(role="a", impl="b", extra={"x": np.array([object()])}))
+        encode(m.Health.model_construct(role="a", impl="b", extra={"x": np.array([object()])}))
 
 
 def test_nan_depth_rejected():
@@ -271,3 +271,28 @@ def test_a_small_message_is_bounded_before_msgpack_builds_it():
     assert exc.value.kind == "payload too large"
     rgb = np.random.default_rng(0).integers(0, 255, (720, 1280, 3), dtype=np.uint8)  # 2.8 MB of rgb8
     assert decode(encode(m.Image.from_array(rgb, seq=1, stamp=0.0)), m.Image).width == 1280
+
+
+@pytest.mark.parametrize("value, says", [
+    (np.zeros(3, dtype=np.float32), "ndarray"),
+    ({"nested": [1, np.ones(2, dtype=np.uint8)]}, "extra.x.nested[1]"),
+    (b"\x00\x01", "bytes"),
+    ({b"raw": 1}, "not a string"),
+])
+def test_health_extra_that_has_no_json_form_is_a_decode_error(value, says):
+    """`ezreal status` prints Health as JSON: an array in `extra` passed decode and then made
+    `model_dump(mode="json")` raise outside status' `except DecodeError` (found in review)."""
+    wire = m.Health.model_construct(role="planner", impl="ezreal", extra={"x": value})
+    with pytest.raises(DecodeError) as err:
+        decode(encode(wire), m.Health)
+    assert "extra" in err.value.reason and says in err.value.reason
+
+
+def test_health_extra_keeps_what_services_put_there():
+    """Counters, nested maps and lists, numpy scalars (a mean of a float32 array) and None."""
+    extra = {"counts": {"visible": 3, "lost": 0}, "state": "PURSUE", "mean": np.float32(0.25),
+             "frames": np.int64(7), "ok": True, "last": None, "hz": [1.5, 2.0], "pair": (1, 2)}
+    h = decode(encode(m.Health(role="memory", impl="ezreal", extra=extra)), m.Health)
+    dumped = h.model_dump(mode="json")["extra"]
+    assert dumped == {"counts": {"visible": 3, "lost": 0}, "state": "PURSUE", "mean": 0.25, "frames": 7,
+                      "ok": True, "last": None, "hz": [1.5, 2.0], "pair": [1, 2]}
