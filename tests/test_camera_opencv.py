@@ -108,16 +108,15 @@ def test_calibrated_video_is_undistorted_with_the_new_camera_matrix(graph, tmp_p
     assert np.array_equal(first, cv2.cvtColor(und(bgr), cv2.COLOR_BGR2RGB))
 
 
-def test_end_of_file_is_a_source_error_and_loop_starts_again(tmp_path):
+def test_end_of_file_ends_the_source_and_loop_starts_again(tmp_path):
     frames = _frames()[:3]
     _write_video(tmp_path / "short.mkv", frames)
     src = OpenCVSource(OpenCVSettings(fps=300.0), str(tmp_path / "short.mkv"))
     src.open()
     try:
         got = [src.read(1.0) for _ in range(3)]
-        assert all(f is not None for f in got)
-        with pytest.raises(SourceError, match="end of video file"):
-            src.read(1.0)
+        assert all(f is not None for f in got) and not src.ended()
+        assert src.read(1.0) is None and src.ended()  # not a fault: Capture stops (test_camera_review_faults)
     finally:
         src.close()
     src = OpenCVSource(OpenCVSettings(fps=300.0, loop=True), str(tmp_path / "short.mkv"))

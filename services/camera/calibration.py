@@ -2,7 +2,8 @@
 
 - `load_calibration(path)`: the YAML or JSON that `cv2.FileStorage` writes around `cv2.calibrateCamera`'s
   output (camera_matrix / distortion_coefficients as !!opencv-matrix, image_width / image_height),
-  and the ROS camera_calibration YAML (the same names with {rows, cols, data} maps). Read through
+  and the ROS camera_calibration YAML (the same names with {rows, cols, data} maps; its
+  distortion_model must be plumb_bob or rational_polynomial, a fisheye is refused). Read through
   cv2.FileStorage, so whatever OpenCV writes, OpenCV reads; a file that lacks a field names it.
 - `Calibration.scaled_to(w, h)`: a calibration made at 1280x720 used at 640x360 (same aspect) scales K;
   another aspect is refused (the crop is unknown).
@@ -27,6 +28,7 @@ from shared.geometry import CameraIntrinsics
 
 _K_NAMES = ("camera_matrix", "cameraMatrix", "K", "intrinsics")
 _D_NAMES = ("distortion_coefficients", "dist_coeffs", "distCoeffs", "D", "distortion")
+_ROS_MODELS = {"plumb_bob": 5, "rational_polynomial": 8}  # ROS distortion_model: OpenCV's order, this many
 
 
 @dataclass(frozen=True)
@@ -63,6 +65,9 @@ def _read_matrix(fs: cv2.FileStorage, names: tuple[str, ...], what: str, path: P
                 raise SourceError(f"calibration {path}: {name} has no data list", "bad_config")
             values = [data.at(i).real() for i in range(data.size())]
             rows = int(node.getNode("rows").real()) if not node.getNode("rows").empty() else 1
+            if rows < 1 or len(values) % rows:  # reshape's ValueError ended the capture thread (found in review)
+                raise SourceError(f"calibration {path}: {name} says rows: {rows} for {len(values)} values",
+                                  "bad_config")
             return np.asarray(values, np.float64).reshape(rows, -1)
         if node.isSeq():  # plain JSON/YAML lists, flat or nested
             flat = []
@@ -104,8 +109,16 @@ def load_calibration(path: str | Path) -> Calibration:
         D = _read_matrix(fs, _D_NAMES, "distortion coefficients", p).ravel()
         w = _read_int(fs, ("image_width", "width"))
         h = _read_int(fs, ("image_height", "height"))
+        model_node = fs.getNode("distortion_model")
+        model = model_node.string() if not model_node.empty() and model_node.isString() else None
     finally:
         fs.release()
+    if model is not None and _ROS_MODELS.get(model) != D.size:
+        # ROS's equidistant (fisheye) k1..k4 read as OpenCV's k1, k2, p1, p2 undistorted wrongly and
+        # silently (found in review): only the models OpenCV's pinhole undistortion implements pass.
+        raise SourceError(f"calibration {p}: distortion_model {model!r} with {D.size} coefficients is not "
+                          f"supported (the pinhole models: plumb_bob with 5, rational_polynomial with 8)",
+                          "bad_config")
     if K.size != 9:
         raise SourceError(f"calibration {p}: camera matrix has {K.size} values, not 9", "bad_config")
     K = K.reshape(3, 3)

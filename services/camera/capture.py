@@ -7,13 +7,17 @@ one thread) and hands each new frame to `on_frame`; nothing else crosses.
 
 States: "opening" (waiting for the next attempt), "streaming", "hung" (a read that has not returned
 for longer than the stall limit: a driver blocking in the kernel, which no thread can interrupt;
-shown, and the source re-opened once the read returns), "stopped". Faults, each logged
+shown, and the source re-opened once the read returns), "ended" (a recording played to its end
+with looping off: the thread stops reading, nothing is re-opened), "stopped". Faults, each logged
 (rate-limited), counted in `stats` and followed by close + re-open after a backoff that doubles from
 `backoff_initial_s` to `backoff_max_s` and resets once a frame arrives again:
 - open failed (no device, no permission, bad mode): `open_failures`, `last_error`;
-- a read raised (unplugged, end of a file, a folder that vanished): `read_errors`;
-- no frame for `stall_s` while streaming (`first_frame_s` after an open, which takes longer):
-  `stalls`.
+- a read raised (unplugged, a folder that vanished, a file cut short): `read_errors`;
+- no frame for `stall_s` while streaming (`first_frame_s` after an open, which takes longer), plus
+  the source's own pacing (`Source.frame_gap_s`: a recording played at its rate): `stalls`.
+Any exception a source raises counts as its SourceError of kind "io": one unexpected error type
+(np.load's EOFError on a cut depth file) used to end the thread for good while the node stayed
+alive and published nothing (found in review). A failing `on_frame` is logged and the thread goes on.
 With a `gate` (lockstep, services/camera/lockstep.py) each read first takes the gate's permit;
 time spent waiting for it is the consumers' answer, not the device, so it is never a stall, and a
 read that hands out no frame gives the permit back.
@@ -112,9 +116,11 @@ class Capture:
                     try:
                         src = self.make_source()
                         src.open()
-                    except SourceError as exc:
+                    except Exception as raised:
+                        exc = _as_source_error(raised)
                         if src is not None:
-                            src.close()
+                            self.source = src
+                            self._close()
                         self._count("open_failures", exc)
                         self._rlog.warning("open", "camera source cannot open (%s): %s; retrying in %.1f s",
                                            exc.kind, exc.reason, backoff)
@@ -127,7 +133,7 @@ class Capture:
                     self.log.info("camera source open: %s", self.described)
                     last_frame, first = time.monotonic(), True
                     continue
-                limit = self.first_frame_s if first else self.stall_s
+                limit = (self.first_frame_s if first else self.stall_s) + self.source.frame_gap_s()
                 if self.gate is not None and not self.gate.take(0.05):
                     last_frame = time.monotonic()  # waiting for the answer, not for the device
                     continue
@@ -135,7 +141,8 @@ class Capture:
                     self._read_since, self._limit = time.monotonic(), limit + 0.2
                 try:
                     frame = self.source.read(min(0.1, self.stall_s / 2))
-                except SourceError as exc:
+                except Exception as raised:
+                    exc = _as_source_error(raised)
                     with self._lock:
                         self._read_since = None
                     self._count("read_errors", exc)
@@ -159,9 +166,16 @@ class Capture:
                     last_frame, first = now, False
                     backoff = self.backoff_initial_s
                     self._count("frames")
-                    self.on_frame(frame)
+                    try:
+                        self.on_frame(frame)
+                    except Exception as exc:  # the node's bug: log it, keep capturing
+                        self._rlog.warning("publish", "handing out camera frame %d failed: %r", frame.index, exc)
                     continue
                 self._give_back()
+                if self.source.ended():
+                    self.log.info("camera source ended after its last frame (looping is off)")
+                    self._set(state="ended")
+                    return
                 if now - last_frame > limit:
                     err = SourceError(f"no frame for {1000 * (now - last_frame):.0f} ms", "stall")
                     self._count("stalls", err)
@@ -170,7 +184,9 @@ class Capture:
                     next_open, backoff = time.monotonic() + backoff, min(backoff * 2, self.backoff_max_s)
         finally:
             self._close()
-            self._set(state="stopped")
+            with self._lock:
+                if self.stats["state"] != "ended":
+                    self.stats["state"] = "stopped"
 
     def _give_back(self) -> None:
         """No frame came of this read: the next read may go ahead without a new answer."""
@@ -180,3 +196,8 @@ class Capture:
     def _fault(self) -> None:
         self._close()
         self._set(state="opening")
+
+
+def _as_source_error(exc: Exception) -> SourceError:
+    """A source's error as the SourceError it should have raised: counted, re-opened, never fatal."""
+    return exc if isinstance(exc, SourceError) else SourceError(f"{type(exc).__name__}: {exc}", "io")

@@ -53,7 +53,7 @@ class RealSenseSettings(_Strict):
     width: Side = 640
     height: Side = 480
     fps: Annotated[int, Field(ge=1, le=300)] = 30
-    exposure: Literal["auto"] | Annotated[float, Field(gt=0.0, le=200000.0)] = "auto"   # "auto" or µs
+    exposure: Literal["auto"] | Annotated[float, Field(gt=0.0, le=1000000.0)] = "auto"  # "auto" or µs (sent in 100 µs)
     filters: Filters = Filters()
     max_depth_m: Pos = 20.0                     # beyond it depth is inf ("no return"), like the sim sky
 

@@ -90,3 +90,15 @@ class Source(ABC):
     def describe(self) -> dict:
         """What `ezreal camera check` and health show about the opened source."""
         return {"source": self.name}
+
+    def frame_gap_s(self) -> float:
+        """The longest wait between two frames that is the source's own pacing, not a fault: a
+        folder or a video file played at its rate waits one period. Capture adds it to the stall
+        limit; without it a recording slower than the limit re-opened at every frame and played
+        frame 0 forever (found in review). 0 for a live device, which is paced by its sensor."""
+        return 0.0
+
+    def ended(self) -> bool:
+        """A recording played to its last frame with looping off: not a stall and nothing to
+        re-open (re-opening played it again from the start with fresh stamps)."""
+        return False

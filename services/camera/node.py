@@ -10,7 +10,11 @@ Out: camera/rgb (rgb8), camera/depth (float32 m, inf = no return; not for RGB-on
   consumers match depth and odometry to images by seq and must never see one twice.
 - Latest frame only: a frame that arrives while the previous one waits is replaced (counted as
   `frames_skipped`); one whose stamp is not newer than the last published is dropped as stale
-  (`stale_dropped`): after a re-open a driver may hand out an old buffered frame.
+  (`stale_dropped`): after a re-open a driver may hand out an old buffered frame. A frame more
+  than CLOCK_STEP_S older than the last is the host clock stepped back (NTP or chrony after boot),
+  not an old buffer: it is published and counted as `clock_steps`, since dropping every frame until
+  the clock caught up again blacked the camera out for as long as the step (found in review). Not
+  in lockstep, where stamps are the recording's own.
 - camera/info on the first frame, every node.info_period_s, and at once when the model changes
   (a re-open at another size, a new calibration fit); rgb_jpeg only while someone subscribes
   (Publisher.has_subscribers, as the simulator does), at node.jpeg_quality.
@@ -39,6 +43,8 @@ from services.camera.frames import CameraModel, Frame, Source
 from services.camera.lockstep import Action, Gate, Pacer
 from shared import messages as m
 from shared.runner import Node, NodeContext
+
+CLOCK_STEP_S = 1.0  # well above a driver's buffered frames (a few frame periods), far below an NTP step
 
 
 class CameraNode(Node):
@@ -79,7 +85,7 @@ class CameraNode(Node):
         self.pub = {s: ctx.bus.publisher(s, lossless=self.lockstep)
                     for s in ("camera/rgb", "camera/rgb_jpeg", "camera/depth", "camera/info")}
         ctx.health.extra.update(source=self.cfg.source, state="opening", frames_published=0, frames_skipped=0,
-                                stale_dropped=0, stalls=0, open_failures=0, read_errors=0, reopens=0,
+                                stale_dropped=0, clock_steps=0, stalls=0, open_failures=0, read_errors=0, reopens=0,
                                 last_error="", frame_age_s=None, fps=0.0)
         if self.pacer is not None:
             ctx.health.extra.update(lockstep_timeouts=0, lockstep_resends=0)
@@ -135,7 +141,11 @@ class CameraNode(Node):
 
     def _publish(self, frame: Frame, arrived: float) -> None:
         h = self.ctx.health.extra
-        if frame.stamp <= self.last_stamp:
+        if frame.stamp <= self.last_stamp - CLOCK_STEP_S and self.gate is None:
+            h["clock_steps"] += 1
+            self.ctx.log.warning("camera frame %.1f s older than the last one: the host clock stepped back; "
+                                 "publishing on the new clock", self.last_stamp - frame.stamp)
+        elif frame.stamp <= self.last_stamp:
             h["stale_dropped"] += 1
             if self.gate is not None:  # nothing went out: nothing to answer
                 self.gate.grant()

@@ -101,10 +101,12 @@ def read_depth(path: Path, shape: tuple[int, int]) -> np.ndarray:
                 raise SourceError(f"{path}: depth PNG must be one 16-bit channel (mm)", "bad_config")
             d = raw.astype(np.float32) * np.float32(0.001)
             d[raw == 0] = np.inf
+    except SourceError:
+        raise
     except OSError as exc:
         raise SourceError(f"cannot read {path}: {exc.strerror or exc}", "io") from None
-    except ValueError as exc:
-        raise SourceError(f"{path}: {exc}", "bad_config") from None
+    except Exception as exc:  # np.load of a cut file: EOFError; of a cut header: tokenize.TokenError
+        raise SourceError(f"{path}: {type(exc).__name__}: {exc}", "bad_config") from None
     if d.shape != shape:
         raise SourceError(f"{path}: depth is {d.shape}, the frame is {shape}", "bad_config")
     return d
@@ -134,8 +136,7 @@ class FolderSource(Source):
             raise SourceError("folder source is not open", "io")
         if self._i >= len(self._frames):
             if not self.settings.loop:
-                self._sleep(timeout_s)
-                return None
+                return None  # ended(): Capture stops reading
             self._i = 0
         wait = self._next - self._now()
         if wait > timeout_s:
@@ -172,6 +173,12 @@ class FolderSource(Source):
 
     def close(self) -> None:
         self._frames = []
+
+    def frame_gap_s(self) -> float:
+        return 1.0 / self.settings.rate_hz
+
+    def ended(self) -> bool:
+        return bool(self._frames) and not self.settings.loop and self._i >= len(self._frames)
 
     def describe(self) -> dict:
         return {"source": self.name, "folder": str(self.folder), "frames": len(self._frames),

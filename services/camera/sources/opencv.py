@@ -71,6 +71,7 @@ class OpenCVSource(Source):
         self._period = 0.0
         self._next = 0.0
         self._index = 0
+        self._ended = False
 
     def open(self) -> None:
         s = self.settings
@@ -91,6 +92,7 @@ class OpenCVSource(Source):
         self._model = None
         self._undistort = None
         self._index = 0
+        self._ended = False
         fps = s.fps or (cap.get(cv2.CAP_PROP_FPS) if self.is_file else 0.0)
         self._period = 1.0 / fps if self.is_file and fps and fps > 0 else 0.0
         self._next = self._now()
@@ -121,6 +123,9 @@ class OpenCVSource(Source):
             self._next = max(self._next + self._period, self._now() - self._period)
         ok, bgr = self._cap.read()
         if not ok or bgr is None:
+            if self.is_file and self._index > 0 and not self.settings.loop:
+                self._ended = True  # played to its end: ended(), not a fault
+                return None
             if self.is_file and self.settings.loop and self._index > 0:
                 self._cap.set(cv2.CAP_PROP_POS_FRAMES, 0)
                 ok, bgr = self._cap.read()
@@ -143,6 +148,12 @@ class OpenCVSource(Source):
         if self._cap is not None:
             self._cap.release()
             self._cap = None
+
+    def frame_gap_s(self) -> float:
+        return self._period
+
+    def ended(self) -> bool:
+        return self._ended
 
     def describe(self) -> dict:
         d: dict = {"source": self.name, "device": str(self.device), "file": self.is_file,

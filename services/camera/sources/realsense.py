@@ -169,7 +169,14 @@ class RealSenseSource(Source):
             if not sensor.supports(rs.option.exposure):
                 raise SourceError("the colour sensor has no manual exposure: set camera.realsense.exposure "
                                   "to \"auto\"", "bad_config")
-            sensor.set_option(rs.option.exposure, float(exp))
+            # The colour sensor takes UVC's exposure unit, 100 µs (a D4xx: 1..10000), not the µs the
+            # setting is in: sent as given, 33000 µs was refused and 330 µs gave 100x (found in review).
+            units = max(1.0, round(float(exp) / 100.0))
+            r = sensor.get_option_range(rs.option.exposure)
+            if not r.min <= units <= r.max:
+                raise SourceError(f"camera.realsense.exposure {exp:g} µs is outside this colour sensor's "
+                                  f"{100 * r.min:g}..{100 * r.max:g} µs", "bad_config")
+            sensor.set_option(rs.option.exposure, units)
 
     def _stamp(self, frame: Any) -> float:
         rs = self.rs
