@@ -3,12 +3,18 @@ ROS 2 node (tests/ros2_peer.py) discovers the bridge through `@ros2_lv` tokens, 
 the rmw_zenoh keys and decodes them with rosbags into the values we published (a TRANSIENT_LOCAL
 map and tf_static included, for a late joiner); a cmd_vel it publishes reaches our cmd_vel only
 with teleop enabled and never while a planner token exists; malformed samples are counted, never
-fatal."""
+fatal. At the end, setup/step on a mocked context (no network): which streams the node subscribes
+for which routes (odometry for the heading arrow with the odom and tf routes off) and the namespace
+it derives from a robot name ROS refuses."""
 
 from __future__ import annotations
 
+import inspect
 import json
+import logging
 import math
+import threading
+from unittest.mock import MagicMock
 
 import numpy as np
 import pytest
@@ -17,11 +23,14 @@ import zenoh
 from services.ros2_bridge.config import Ros2BridgeConfig
 from services.ros2_bridge.node import Ros2BridgeNode
 from services.ros2_bridge.peer import Ros2Peer
+from services.ros2_bridge.table import OUTBOUND, ROUTE_NAMES
 from shared import keys
 from shared import messages as m
-from shared.bus import Bus
+from shared.bus import Bus, Inbox
 from shared.codec import decode
 from shared.health import HealthCounters
+from shared.runner import NodeContext
+from shared.streams import get as get_stream
 from shared.testing import NodeThread, session_config, wait_for
 
 pytestmark = pytest.mark.timeout(60)
@@ -285,3 +294,138 @@ def test_a_ros2_goal_becomes_our_goal_only_when_enabled(graph):
         assert wait_for(lambda: node.ctx.health.errors_by_reason.get("ros2/goal: blank prompt") == 1, 10)
     finally:
         stop(t, session, peer)
+
+
+# --- setup/step on a mocked context (no network) -------------------------------------------------
+
+
+class _FakeBus:
+    """What Ros2BridgeNode.setup/step touch on ctx.bus, without a network: real inboxes (so take and
+    drain behave as in a run), a mocked session that hands out a new recording publisher per key,
+    and `feed`, which delivers a message the way the subscriber callback would, and only to a
+    stream the node actually subscribed (a stream it did not subscribe is lost, as on a real bus)."""
+
+    def __init__(self, robot: str) -> None:
+        self.robot = robot
+        self.health = HealthCounters("ros2_bridge", "rmw_zenoh")
+        self.session = MagicMock()
+        self.session.info.zid.return_value = "0123456789abcdef0123456789abcdef"
+        self.session.declare_publisher.side_effect = lambda *a, **k: MagicMock()
+        self.inboxes: dict[str, Inbox] = {}
+
+    def subscribe(self, stream: str, *, depth: int = 1, on_message: object = None) -> Inbox:
+        inbox: Inbox = Inbox(self, get_stream(stream), depth)  # type: ignore[arg-type]
+        self.inboxes[stream] = inbox
+        return inbox
+
+    def feed(self, stream: str, msg: object) -> None:
+        if stream in self.inboxes:
+            self.inboxes[stream]._push(msg)
+
+    def publisher(self, stream: str, *, lossless: bool = False) -> MagicMock:
+        return MagicMock()
+
+    def count_errors_of(self, stream: str) -> None:
+        pass
+
+    def reject(self, stream: str, kind: str, detail: str = "") -> None:
+        pass
+
+    def wake(self) -> None:
+        pass
+
+
+def _setup_offline(cfg: Ros2BridgeConfig, robot: str = ROBOT,
+                   log: logging.Logger | None = None) -> tuple[Ros2BridgeNode, _FakeBus]:
+    bus = _FakeBus(robot)
+    ctx = NodeContext(bus=bus, clock=MagicMock(), health=bus.health,  # type: ignore[arg-type]
+                      log=log or logging.getLogger("test.ros2_bridge"), robot=robot, stop=threading.Event())
+    node = Ros2BridgeNode(cfg)
+    node.setup(ctx)
+    return node, bus
+
+
+def _only(*routes: str) -> Ros2BridgeConfig:
+    return Ros2BridgeConfig.model_validate({"routes": {r: r in routes for r in ROUTE_NAMES}})
+
+
+def _odom(x: float, y: float, seq: int = 0) -> m.Odometry:
+    return m.Odometry(stamp=10.0 + seq, frame_id="odom", seq=seq, pose=m.Pose(position=(x, y, 0.0)))
+
+
+def _heading_sent(node: Ros2BridgeNode) -> list:
+    (out,) = node.outs["memory/heading"]
+    return [node.ts.from_cdr(c.args[0], "geometry_msgs/msg/PoseStamped") for c in out.pub.put.call_args_list]
+
+
+@pytest.mark.timeout(20)
+def test_heading_arrow_stands_at_the_robot_with_odom_and_tf_routes_off():
+    """The robot's own ROS driver publishes odom and /tf (routes.odom and routes.tf off): the
+    heading arrow still needs the pose, so the bridge reads odometry without republishing it."""
+    node, bus = _setup_offline(_only("heading"))
+    try:
+        bus.feed("odom", _odom(3.0, -2.0, seq=1))
+        bus.feed("memory/heading", m.Heading(stamp=11.5, frame_id="odom", seq=1, source="fused", bearing_world=0.5))
+        node.step()
+        (h,) = _heading_sent(node)
+        assert (h.pose.position.x, h.pose.position.y) == (3.0, -2.0)
+        assert 2 * math.atan2(h.pose.orientation.z, h.pose.orientation.w) == pytest.approx(0.5)
+        # Read, not republished: no odom or tf topic, nothing counted for them.
+        assert "odom" not in node.stats["published"] and "tf" not in node.stats["published"]
+        assert [r.route.name for rs in node.outs.values() for r in rs] == ["heading"]
+        # The newest pose wins, also when several arrived between two steps.
+        bus.feed("odom", _odom(4.0, 1.0, seq=2))
+        bus.feed("odom", _odom(5.0, 1.5, seq=3))
+        bus.feed("memory/heading", m.Heading(stamp=13.5, frame_id="odom", seq=2, source="live", bearing_world=0.0))
+        node.step()
+        assert (_heading_sent(node)[-1].pose.position.x, _heading_sent(node)[-1].pose.position.y) == (5.0, 1.5)
+    finally:
+        node.teardown()
+
+
+def test_every_converter_that_reads_the_pose_is_marked_in_the_table():
+    """reads_odom is what makes the node subscribe odom for a route: a converter reading ctx.odom
+    without it would place its output at the odom origin whenever the odom and tf routes are off."""
+    for route in OUTBOUND:
+        assert ("ctx.odom" in inspect.getsource(route.convert)) == route.reads_odom, route.name
+
+
+@pytest.mark.timeout(20)
+def test_no_route_reading_the_pose_means_no_odometry_subscription():
+    node, bus = _setup_offline(_only("state", "path"))
+    try:
+        assert set(bus.inboxes) == {"planner/state"}
+    finally:
+        node.teardown()
+
+
+@pytest.mark.timeout(20)
+def test_odom_route_on_still_publishes_every_odometry_and_places_the_arrow():
+    node, bus = _setup_offline(_only("odom", "heading"))
+    try:
+        for i in range(3):
+            bus.feed("odom", _odom(float(i), 0.0, seq=i))
+        bus.feed("memory/heading", m.Heading(stamp=20.0, frame_id="odom", seq=1, source="fused", bearing_world=0.1))
+        node.step()
+        assert node.stats["published"]["odom"] == 3
+        assert _heading_sent(node)[-1].pose.position.x == 2.0
+    finally:
+        node.teardown()
+
+
+@pytest.mark.timeout(20)
+@pytest.mark.parametrize(("robot", "namespace"), [("scout-2", "/scout_2"), ("3dog", "/r3dog"), ("scout", "/scout")])
+def test_a_robot_name_ros_refuses_gets_a_derived_namespace_not_a_crash(robot, namespace, caplog):
+    """keys accepts '-' and a leading digit in robot names, ROS does not: with the default namespace
+    the bridge derives one (and says which) instead of failing in setup over a field nobody set."""
+    log = logging.getLogger("test.ros2_bridge.ns")
+    with caplog.at_level(logging.INFO, logger=log.name):
+        node, _ = _setup_offline(_only("heading"), robot=robot, log=log)
+    try:
+        assert node.namespace == namespace
+        assert node.outs["memory/heading"][0].fq == f"{namespace}/memory/heading"
+        assert namespace in caplog.text
+        if robot != namespace[1:]:
+            assert "ros2_bridge.namespace" in caplog.text  # how to choose another one
+    finally:
+        node.teardown()

@@ -41,7 +41,7 @@ class GoalParams(_Strict):
 class Ros2BridgeConfig(_Strict):
     domain: Annotated[int, Field(ge=0, le=232)] = 0
     distro: Literal["humble", "jazzy", "kilted"] = "jazzy"
-    namespace: str = ""            # "" = /<robot>
+    namespace: str = ""            # "" = /<robot>, made a ROS token (resolved_namespace)
     node_name: str = "ezreal_bridge"
     frame_prefix: str = ""
     image_stream: Literal["camera/rgb_jpeg", "camera/rgb"] = "camera/rgb_jpeg"
@@ -54,7 +54,14 @@ class Ros2BridgeConfig(_Strict):
     @field_validator("namespace")
     @classmethod
     def _namespace(cls, v: str) -> str:
-        return names.namespace(v) if v.strip() else ""
+        """One the user set is used as written or refused here (the error names the field): only
+        the default, "", is derived from the robot's name (resolved_namespace)."""
+        if not v.strip():
+            return ""
+        try:
+            return names.namespace(v)
+        except names.RosNameError as exc:
+            raise ValueError(f"{exc}; leave it \"\" for one derived from the robot's name") from None
 
     @field_validator("node_name")
     @classmethod
@@ -64,8 +71,13 @@ class Ros2BridgeConfig(_Strict):
     @field_validator("frame_prefix")
     @classmethod
     def _prefix(cls, v: str) -> str:
+        """tf2 refuses frame ids starting with '/' (a ROS 1 habit): with such a prefix every frame
+        the bridge sends would be dropped by tf2 listeners and RViz, without an error here."""
         if v and not all(c.isalnum() or c in "_/" for c in v):
             raise ValueError(f"frame_prefix {v!r} must be letters, digits, '_' or '/'")
+        if v.startswith("/"):
+            raise ValueError(f"frame_prefix {v!r} must not start with '/': tf2 refuses frame ids that do "
+                             f"(e.g. {v.lstrip('/') or 'scout/'!r})")
         return v
 
     @field_validator("routes")
@@ -85,7 +97,10 @@ class Ros2BridgeConfig(_Strict):
         return self
 
     def resolved_namespace(self, robot: str) -> str:
-        return self.namespace or names.namespace(robot)
+        """The namespace the bridge uses: the configured one, else /<robot> with the robot's name
+        made a ROS token (names.ros_token: 'scout-2' -> /scout_2), since EZREAL accepts robot names
+        ROS refuses and a default must never stop the bridge."""
+        return self.namespace or names.namespace(names.ros_token(robot))
 
 
 def ros2_bridge_config(cfg: dict[str, Any]) -> Ros2BridgeConfig:

@@ -10,7 +10,8 @@ from __future__ import annotations
 import re
 
 # A ROS name token: letters, digits and '_', not starting with a digit (design.ros2.org topic names).
-_TOKEN = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+# Always fullmatch: "$" also matches before a final newline, so "odom\n" would pass as a token.
+_TOKEN = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 
 
 class RosNameError(ValueError):
@@ -19,7 +20,7 @@ class RosNameError(ValueError):
 
 def _check_tokens(kind: str, name: str, parts: list[str]) -> None:
     for part in parts:
-        if not _TOKEN.match(part):
+        if not _TOKEN.fullmatch(part):
             raise RosNameError(f"{kind} {name!r}: {part!r} is not a ROS name token (letters, digits, '_')")
 
 
@@ -30,8 +31,26 @@ def namespace(ns: str) -> str:
     return "/" + "/".join(parts)
 
 
+def ros_token(name: str) -> str:
+    """A ROS name token for `name` (a robot name): itself when ROS accepts it, else derived from it.
+
+    EZREAL names may hold '-' and start with a digit (shared/keys), ROS tokens may not, and the
+    default namespace is the robot's name: without this, `scout-2` stopped the bridge at start
+    over a namespace nobody set. Each run of characters ROS refuses becomes one '_' and '_' runs
+    collapse (ROS names reserve '__'); leading and trailing '_' so made are dropped, because ROS
+    tools hide every topic with a token starting with '_' (`ros2 topic list` would show nothing);
+    a leading digit gets an 'r' ('3dog' -> 'r3dog'). Two robots can derive the same token
+    ('scout-2', 'scout_2'): give one of them `ros2_bridge.namespace`."""
+    if _TOKEN.fullmatch(name):
+        return name
+    token = re.sub(r"_{2,}", "_", re.sub(r"[^A-Za-z0-9_]+", "_", name)).strip("_")
+    if not token:
+        return "robot"
+    return "r" + token if token[0].isdigit() else token
+
+
 def node_name(name: str) -> str:
-    if not _TOKEN.match(name):
+    if not _TOKEN.fullmatch(name):
         raise RosNameError(f"node name {name!r} must be letters, digits and '_'")
     return name
 

@@ -4,6 +4,8 @@ Out: each enabled route subscribes our stream (frames latest-only, the rest ever
 converts (convert.py), serializes CDR (typestore.py) and puts it on the rmw_zenoh key with the
 33-byte attachment (rmw.py); its MP token is declared beside the publisher, and the node's NN token
 first, so `ros2 node list / topic list` and RViz see the bridge for exactly as long as it publishes.
+A route that reads the robot's pose (heading: its arrow stands at the robot) gets odom subscribed
+even with the odom and tf routes off, read into Context.odom and republished nowhere.
 TRANSIENT_LOCAL routes (map, tf_static) use zenoh-ext's AdvancedPublisher with a cache of the QoS
 depth and publisher detection, which is what rmw_zenoh's TRANSIENT_LOCAL subscriptions query for a
 late joiner; it needs timestamping on the session (`ezreal bridge ros2` turns it on). Without it the
@@ -42,6 +44,7 @@ from shared.runner import Node, NodeContext, RoleTaken, claim_role
 TELEOP_LEASE_ROLE = "teleop"
 MAX_PENDING = 256          # raw inbound samples waiting for the loop; older ones are dropped
 MAX_PUBLISHERS_TRACKED = 64
+POSE_STREAM = "odom"       # the stream whose newest message is Context.odom (routes with reads_odom)
 
 
 @dataclass
@@ -91,6 +94,9 @@ class Ros2BridgeNode(Node):
         session = ctx.bus.session
         self.ts = TypeStore(cfg.distro)
         self.namespace = cfg.resolved_namespace(ctx.robot)
+        if not cfg.namespace and names.ros_token(ctx.robot) != ctx.robot:
+            ctx.log.info("robot name %r is not a ROS name; ROS 2 namespace %s (set ros2_bridge.namespace to "
+                         "choose another)", ctx.robot, self.namespace)
         self.identity = rmw.NodeIdentity(domain=cfg.domain, zid=str(session.info.zid()),
                                          namespace=self.namespace, name=cfg.node_name)
         self.conv = Context(frame_prefix=cfg.frame_prefix, jpeg_quality=cfg.jpeg_quality)
@@ -115,7 +121,12 @@ class Ros2BridgeNode(Node):
             self.stats["published"][name] = 0
             self.stats["convert_errors"][name] = 0
         self.inboxes = {}
-        for stream, routes in self.outs.items():
+        if any(o.route.reads_odom for rs in self.outs.values() for o in rs) and POSE_STREAM not in self.outs:
+            # The pose only, republished nowhere: with routes odom and tf off the heading arrow would
+            # otherwise stand at the odom origin. Latest-only: only the newest pose is read.
+            self.inboxes[POSE_STREAM] = ctx.bus.subscribe(POSE_STREAM, depth=1)
+        # The pose stream first: a step then applies a pose before the routes that read it.
+        for stream, routes in sorted(self.outs.items(), key=lambda kv: kv[0] != POSE_STREAM):
             latest = all(o.route.latest_only for o in routes)
             self.inboxes[stream] = ctx.bus.subscribe(stream, depth=1 if latest else 64)
 
@@ -210,12 +221,12 @@ class Ros2BridgeNode(Node):
 
     def step(self) -> None:
         for stream, inbox in self.inboxes.items():
-            routes = self.outs[stream]
+            routes = self.outs.get(stream, [])  # none: odometry read only for the pose (setup)
             msgs = inbox.drain() if not all(o.route.latest_only for o in routes) else [inbox.take()]
             for msg in msgs:
                 if msg is None:
                     continue
-                if stream == "odom":
+                if stream == POSE_STREAM:
                     self.conv.odom = msg
                 for out in routes:
                     self._publish(out, msg)

@@ -32,6 +32,9 @@ class Outbound:
     convert: Callable[..., Any]    # (TypeStore, our message, Context) -> ROS message | None
     latest_only: bool = False      # frames: only the newest is worth sending; the rest: every one
     change_key: Callable[[Any], Any] | None = None  # publish only when this key of the input changes
+    # Its converter reads Context.odom (the robot's newest pose): the node then subscribes odom even
+    # with the odom and tf routes off (a robot whose own driver already publishes them).
+    reads_odom: bool = False
 
 
 @dataclass(frozen=True)
@@ -64,7 +67,7 @@ OUTBOUND: tuple[Outbound, ...] = (
     Outbound("path", "planner/state", "planner/path", "nav_msgs/msg/Path", RELIABLE_10, cv.path),
     Outbound("state", "planner/state", "planner/state", "std_msgs/msg/String", RELIABLE_10, cv.behaviour_state),
     Outbound("heading", "memory/heading", "memory/heading", "geometry_msgs/msg/PoseStamped", RELIABLE_10,
-             cv.heading_pose),
+             cv.heading_pose, reads_odom=True),
     Outbound("saliency", "perception/saliency", "perception/saliency", "sensor_msgs/msg/Image", SENSOR,
              cv.saliency_image, latest_only=True),
     Outbound("clock", "clock", "/clock", "rosgraph_msgs/msg/Clock", RELIABLE_10, cv.clock),
