@@ -20,6 +20,7 @@ import threading
 import time
 from pathlib import Path
 
+from ezreal.argtypes import seconds
 from ezreal.common import UsageError, add_bus_arguments, client_session
 from shared.streams import STREAMS
 
@@ -35,16 +36,6 @@ def stream_list(value: str) -> list[str]:
     return names
 
 
-def positive(value: str) -> float:
-    try:
-        x = float(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{value!r} is not a number") from None
-    if not x > 0:
-        raise argparse.ArgumentTypeError(f"{value!r} must be > 0")
-    return x
-
-
 def default_out(robot: str) -> Path:
     return Path("out/recordings") / f"{robot}-{time.strftime('%Y%m%d-%H%M%S')}.mcap"
 
@@ -57,11 +48,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="record only these streams (comma-separated, repeatable; default: every stream)")
     p.add_argument("--out", type=Path, default=None, metavar="FILE",
                    help="the MCAP file (default out/recordings/<robot>-<date>-<time>.mcap)")
-    p.add_argument("--duration", type=positive, default=None, metavar="S",
+    p.add_argument("--duration", type=seconds, default=None, metavar="S",
                    help="stop after S seconds (default: until Ctrl-C or SIGTERM)")
     p.add_argument("--compression", choices=["lz4", "zstd", "none"], default="lz4",
                    help="chunk compression (default %(default)s: the cheapest on CPU)")
-    p.add_argument("--flush", type=positive, default=1.0, metavar="S",
+    p.add_argument("--flush", type=seconds, default=1.0, metavar="S",
                    help="write the open chunk at least every S seconds: what a killed recorder can lose "
                         "(default %(default)s)")
     p.set_defaults(func=_record)

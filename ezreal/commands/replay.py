@@ -8,6 +8,10 @@ planner exactly as the simulator did; e.g.
 
   ezreal replay run.mcap --lockstep --only camera/rgb,camera/depth,camera/info,odom,clock,goal
 
+In lockstep the answer stream (--answer-stream, cmd_vel) is never replayed: the answers must come
+from the live system, and recorded velocity commands must not reach a live base. It is left out
+of every stream by itself, and naming it in --only is an error.
+
 The payloads are the recorded bytes, in recorded order, every stream at one priority with blocking
 congestion control (so nothing recorded is dropped or overtaken). --only / --exclude pick streams.
 """
@@ -20,7 +24,8 @@ import sys
 import threading
 from pathlib import Path
 
-from ezreal.commands.record import positive, stream_list
+from ezreal.argtypes import positive, seconds, seconds_or_zero
+from ezreal.commands.record import stream_list
 from ezreal.common import UsageError, add_bus_arguments, client_session
 
 
@@ -41,10 +46,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="lockstep: the stream whose messages start a frame (default %(default)s)")
     p.add_argument("--answer-stream", default="cmd_vel", type=lambda v: stream_list(v)[0],
                    help="lockstep: the live stream that answers a frame by its seq (default %(default)s)")
-    p.add_argument("--answer-timeout", type=positive, default=20.0, metavar="S",
+    p.add_argument("--answer-timeout", type=seconds, default=20.0, metavar="S",
                    help="lockstep: go on after S seconds without an answer (default %(default)s)")
-    p.add_argument("--subscriber-wait", type=float, default=10.0, metavar="S",
-                   help="wait up to S seconds for a subscriber of each replayed stream first (default %(default)s)")
+    p.add_argument("--subscriber-wait", type=seconds_or_zero, default=10.0, metavar="S",
+                   help="wait up to S seconds for a subscriber of each replayed stream first (0: do not wait; "
+                        "default %(default)s)")
     p.set_defaults(func=_replay)
 
 
@@ -55,6 +61,9 @@ def _replay(args: argparse.Namespace) -> int:
 
     if args.loop and args.lockstep:
         raise UsageError("--loop and --lockstep do not go together (a lockstep replay ends with its last frame)")
+    if args.lockstep and args.only and args.answer_stream in args.only:
+        raise UsageError(f"--lockstep: --only {args.answer_stream} names the answer stream; its answers must come "
+                         f"from the live system (a replayed one would answer every frame itself)")
     if not args.file.is_file():
         raise UsageError(f"{args.file}: no such file")
     try:
@@ -62,6 +71,12 @@ def _replay(args: argparse.Namespace) -> int:
     except RecordingError as exc:
         raise UsageError(str(exc)) from None
     chosen = select(messages, args.only, args.exclude)
+    if args.lockstep:
+        kept = [m for m in chosen if m.stream != args.answer_stream]
+        if len(kept) < len(chosen):
+            print(f"ezreal replay: --lockstep: leaving out the {len(chosen) - len(kept)} recorded "
+                  f"{args.answer_stream} messages (the answers come from the live system)", file=sys.stderr)
+        chosen = kept
     if not chosen:
         raise UsageError(f"{args.file}: no message of the chosen streams (it holds "
                          f"{', '.join(sorted({m.stream for m in messages})) or 'none'})")

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 
+from ezreal.argtypes import seconds
 from ezreal.common import add_bus_arguments, client_session, key_chunk
 from shared import keys
 from shared.codec import DecodeError, decode
@@ -23,7 +24,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                             formatter_class=argparse.RawDescriptionHelpFormatter)
     add_bus_arguments(parser)
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
-    parser.add_argument("--timeout", type=float, default=1.5, help="seconds to wait for replies (default %(default)s)")
+    parser.add_argument("--timeout", type=seconds, default=1.5,
+                        help="seconds to wait for replies (default %(default)s)")
     parser.add_argument("--role", default=None, metavar="ROLE", dest="check_role", type=key_chunk,
                         help="only this role; exit code 0 if it is alive and answers its health query, else 1")
     parser.set_defaults(func=_run)

@@ -15,6 +15,7 @@ from collections import deque
 
 from pydantic import ValidationError
 
+from ezreal.argtypes import hertz_or_zero, seconds, seconds_or_zero
 from ezreal.common import add_bus_arguments, client_session
 from ezreal.ops.introspect import summarised
 from shared import keys
@@ -37,7 +38,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     p = tsub.add_parser("list", help="list the streams, their message models and QoS")
     add_bus_arguments(p)
-    p.add_argument("--active", type=float, default=0.0, metavar="SECONDS",
+    p.add_argument("--active", type=seconds_or_zero, default=0.0, metavar="SECONDS",
                    help="also listen this long and show which streams carry data, with their rates")
     p.set_defaults(func=_list)
 
@@ -45,7 +46,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_bus_arguments(p)
     p.add_argument("stream", type=_stream_arg, help="stream name, e.g. odom or camera/rgb")
     p.add_argument("--count", type=int, default=0, help="stop after N messages (0 = until Ctrl-C)")
-    p.add_argument("--timeout", type=float, default=0.0,
+    p.add_argument("--timeout", type=seconds_or_zero, default=0.0,
                    help="give up after this many seconds (0 = never); exit code 1 if nothing arrived")
     p.add_argument("--json", action="store_true", help="one JSON object per line")
     p.set_defaults(func=_echo)
@@ -53,8 +54,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = tsub.add_parser("hz", help="print the message rate of a stream once a second")
     add_bus_arguments(p)
     p.add_argument("stream", type=_stream_arg, help="stream name")
-    p.add_argument("--window", type=float, default=5.0, help="averaging window in seconds (default %(default)s)")
-    p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0 = until Ctrl-C)")
+    p.add_argument("--window", type=seconds, default=5.0, help="averaging window in seconds (default %(default)s)")
+    p.add_argument("--duration", type=seconds_or_zero, default=0.0,
+                   help="stop after this many seconds (0 = until Ctrl-C)")
     p.set_defaults(func=_hz)
 
     p = tsub.add_parser("pub", help="publish a message given as JSON, validated by the stream's model",
@@ -65,8 +67,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_bus_arguments(p)
     p.add_argument("stream", type=_stream_arg, help="stream name, e.g. cmd_vel")
     p.add_argument("message", help='JSON object, e.g. \'{"linear": 0.5, "angular": 0.0}\'')
-    p.add_argument("--rate", type=float, default=0.0, help="repeat at this rate in Hz (0 = publish once)")
-    p.add_argument("--duration", type=float, default=0.0,
+    p.add_argument("--rate", type=hertz_or_zero, default=0.0, help="repeat at this rate in Hz (0 = publish once)")
+    p.add_argument("--duration", type=seconds_or_zero, default=0.0,
                    help="with --rate: stop after this many seconds (0 = until Ctrl-C)")
     p.set_defaults(func=_pub)
 

@@ -32,7 +32,8 @@ import sys
 import threading
 from pathlib import Path
 
-from ezreal.commands.record import positive, stream_list
+from ezreal.argtypes import positive
+from ezreal.commands.record import stream_list
 from ezreal.common import UsageError, add_bus_arguments, client_session
 
 EXTRA = "view"

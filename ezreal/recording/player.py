@@ -8,7 +8,11 @@ images on a busy link). The bytes are the recorded ones, never re-encoded.
 Lockstep: publish a frame, then wait for the live answer on `answer_stream` (cmd_vel) whose seq is
 the frame's; while waiting, re-send the frame every `resend_s` together with the newest message of
 each state stream sent so far (the goal, the camera model: a subscriber that joined late gets
-them); after `timeout_s` count a timeout and go on.
+them); after `timeout_s` count a timeout and go on. Only a remote session's sample is an answer:
+a plan that carries the answer stream (a recording's own cmd_vel) would otherwise answer every
+frame with the player's own publication, and lockstep would be lost without a word. A seq is
+forgotten as answered when its frame goes out, so a seq restart (a second episode in one file)
+waits for the live system again.
 """
 
 from __future__ import annotations
@@ -25,6 +29,8 @@ from ezreal.recording.reader import Recorded
 from ezreal.recording.schedule import LockstepPlan, Planned
 from shared import keys
 from shared.streams import STREAMS, QoS
+
+WAIT_SLICE_S = 3600.0  # the longest single wait of a timed replay (see Player.play_timed)
 
 
 @dataclass
@@ -72,11 +78,13 @@ class Player:
         self.stats.published += 1
 
     def play_timed(self, plan: list[Planned], stop: threading.Event) -> None:
+        """Each message at its planned offset. The wait goes in slices of at most WAIT_SLICE_S: a
+        gap of a slow --rate can exceed what threading's waits take (OverflowError)."""
         start = time.monotonic()
         for p in plan:
-            delay = start + p.at_s - time.monotonic()
-            if delay > 0 and stop.wait(delay):
-                return
+            while (delay := start + p.at_s - time.monotonic()) > 0:
+                if stop.wait(min(delay, WAIT_SLICE_S)):
+                    return
             if stop.is_set():
                 return
             self.put(p.message)
@@ -94,7 +102,9 @@ class Player:
                     answered.add(seq)
                     cond.notify_all()
 
-        sub = self.session.declare_subscriber(keys.stream(self.robot, answer_stream), on_answer)
+        # REMOTE: never this session's own publications (see the module's docstring)
+        sub = self.session.declare_subscriber(keys.stream(self.robot, answer_stream), on_answer,
+                                              allowed_origin=zenoh.Locality.REMOTE)
         latched: dict[str, Recorded] = {}
 
         def send(msgs: list[Recorded]) -> None:
@@ -111,6 +121,9 @@ class Player:
             for i, frame in enumerate(plan.frames):
                 if stop.is_set():
                     return
+                if frame.seq is not None:
+                    with cond:  # an answer to the same seq of an earlier episode is not this frame's
+                        answered.discard(frame.seq)
                 send(frame.messages)
                 self.stats.frames += 1
                 if frame.seq is None:
