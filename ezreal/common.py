@@ -24,11 +24,12 @@ class UsageError(Exception):
 
 def key_chunk(value: str) -> str:
     """argparse type of a robot or role name: one key chunk (letters, digits, '_' or '-')."""
-    from shared.keys import _CHUNK
+    from shared.keys import chunk
 
-    if not _CHUNK.fullmatch(value):
-        raise argparse.ArgumentTypeError(f"{value!r} must be letters, digits, '_' or '-'")
-    return value
+    try:
+        return chunk("name", value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{value!r} must be letters, digits, '_' or '-'") from None
 
 
 def add_wait_argument(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:

@@ -17,8 +17,10 @@ PREFIX = "ezreal"
 _CHUNK = re.compile(r"[A-Za-z0-9_\-]+")
 
 
-def _check(kind: str, value: str) -> str:
-    if not _CHUNK.fullmatch(value):
+def chunk(kind: str, value: str) -> str:
+    """`value` if it is one key chunk (no wildcard, no '/'), else ValueError naming `kind`: every
+    name that goes into a key (robot, role, impl) passes here or through a function below."""
+    if not isinstance(value, str) or not _CHUNK.fullmatch(value):
         raise ValueError(f"{kind} {value!r} must be letters, digits, '_' or '-'")
     return value
 
@@ -26,17 +28,17 @@ def _check(kind: str, value: str) -> str:
 def stream(robot: str, name: str) -> str:
     """Key of a data stream; `name` may hold '/' (camera/rgb) but no wildcards."""
     for part in name.split("/"):
-        _check("stream part", part)
-    return f"{PREFIX}/{_check('robot', robot)}/{name}"
+        chunk("stream part", part)
+    return f"{PREFIX}/{chunk('robot', robot)}/{name}"
 
 
 def alive(robot: str, role: str, impl: str) -> str:
-    return f"{PREFIX}/{_check('robot', robot)}/alive/{_check('role', role)}/{_check('impl', impl)}"
+    return f"{PREFIX}/{chunk('robot', robot)}/alive/{chunk('role', role)}/{chunk('impl', impl)}"
 
 
 def alive_pattern(robot: str, role: str = "*") -> str:
-    role_part = "*" if role == "*" else _check("role", role)
-    return f"{PREFIX}/{_check('robot', robot)}/alive/{role_part}/*"
+    role_part = "*" if role == "*" else chunk("role", role)
+    return f"{PREFIX}/{chunk('robot', robot)}/alive/{role_part}/*"
 
 
 def parse_alive(key: str) -> tuple[str, str, str]:
@@ -48,23 +50,23 @@ def parse_alive(key: str) -> tuple[str, str, str]:
 
 
 def health(robot: str, role: str, impl: str) -> str:
-    return f"{PREFIX}/{_check('robot', robot)}/health/{_check('role', role)}/{_check('impl', impl)}"
+    return f"{PREFIX}/{chunk('robot', robot)}/health/{chunk('role', role)}/{chunk('impl', impl)}"
 
 
 def health_pattern(robot: str) -> str:
-    return f"{PREFIX}/{_check('robot', robot)}/health/*/*"
+    return f"{PREFIX}/{chunk('robot', robot)}/health/*/*"
 
 
 def reid(robot: str) -> str:
-    return f"{PREFIX}/{_check('robot', robot)}/memory/reid"
+    return f"{PREFIX}/{chunk('robot', robot)}/memory/reid"
 
 
 def lease(robot: str, role: str) -> str:
-    return f"{PREFIX}/{_check('robot', robot)}/lease/{_check('role', role)}"
+    return f"{PREFIX}/{chunk('robot', robot)}/lease/{chunk('role', role)}"
 
 
 def all_streams(robot: str) -> str:
-    return f"{PREFIX}/{_check('robot', robot)}/**"
+    return f"{PREFIX}/{chunk('robot', robot)}/**"
 
 
 def stream_of(robot: str, key: str) -> str:

@@ -2,7 +2,11 @@
 
 up        start the supervisor in the background (router + services from a deploy profile,
           config/deploy/<profile>.json5), wait until every service is alive, print the status.
-down      stop the supervisor: it SIGTERMs every service (SIGKILL after the grace period).
+          Every enabled service's role, arguments and configuration (--config) are checked first:
+          one that could not start fails `up` at once, naming services.<name>.
+down      stop the supervisor: it SIGTERMs every service (SIGKILL after the grace period). A pid
+          file whose process is not this robot's `ezreal supervise` / `ezreal record` (a stale
+          file, e.g. after a power cut) is removed, and nothing is signalled.
 swap      replace the running implementation of a role (e.g. `ezreal swap memory fixed-heading`)
           while the rest keep running; the old one is stopped before the new one starts. An unknown
           implementation is refused before anything stops (exit 2); one that does not report alive
@@ -14,15 +18,31 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-from ezreal.common import UsageError, add_wait_argument
+from ezreal.argtypes import seconds
+from ezreal.common import UsageError, add_wait_argument, key_chunk
 from ezreal.ops.launch import service_env
+from ezreal.ops.processes import kill_leftovers, our_pid, send, wait_gone
+
+
+def _endpoint(value: str) -> str:
+    """argparse type of --router-endpoint: PROTOCOL/HOST:PORT (the deploy profile checks the same),
+    so `127.0.0.1:7447` fails here instead of crashing after the supervisor was spawned."""
+    from ezreal.ops.supervisor import parse_endpoint
+
+    try:
+        parse_endpoint(value)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return value
+
+
+ROBOT_HELP = "override the profile's robot name (letters, digits, '_' or '-')"
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -34,8 +54,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                        help="deploy profile: config/deploy/<profile>.json5 or a .json5 path (default %(default)s)")
         p.add_argument("--config", default=None, metavar="FILE",
                        help="service configuration file passed to every service (see --config of ezreal run)")
-        p.add_argument("--robot", default=None, help="override the profile's robot name")
-        p.add_argument("--router-endpoint", default=None, help="override the profile's router endpoint")
+        p.add_argument("--robot", default=None, type=key_chunk, help=ROBOT_HELP)
+        p.add_argument("--router-endpoint", default=None, type=_endpoint, metavar="PROTO/HOST:PORT",
+                       help="override the profile's router endpoint, e.g. tcp/127.0.0.1:7447")
         p.add_argument("--run-dir", default=None, help="override the folder for pid file, status and logs")
         p.add_argument("--prompt", default=None, metavar="TEXT",
                        help="simulated profiles: the goal prompt the simulator publishes (default: one of the "
@@ -44,27 +65,29 @@ def register(sub: argparse._SubParsersAction) -> None:
                        help="simulated profiles: the world's target kind (water_tower, library, radio_mast, "
                             "statue; default: drawn from the seed)")
         if name == "up":
-            p.add_argument("--timeout", type=float, default=120.0,
+            p.add_argument("--timeout", type=seconds, default=120.0,
                            help="seconds to wait for every service to be alive (default %(default)s)")
             p.add_argument("--record", type=Path, default=None, metavar="FILE",
                            help="also record every stream into this MCAP file (an `ezreal record` process, "
-                                "started with the router, stopped and finished by `ezreal down`)")
+                                "started with the router, stopped and finished by `ezreal down`; `up` "
+                                "fails if it does not start recording)")
         p.set_defaults(func=func)
 
     p = sub.add_parser("down", help="stop the supervisor and every service it started")
     p.add_argument("--profile", default="sim", help="deploy profile used with `up` (default %(default)s)")
-    p.add_argument("--robot", default=None, help="override the profile's robot name")
+    p.add_argument("--robot", default=None, type=key_chunk, help=ROBOT_HELP)
     p.add_argument("--run-dir", default=None, help="override the run folder")
-    p.add_argument("--timeout", type=float, default=20.0, help="seconds before SIGKILL (default %(default)s)")
+    p.add_argument("--timeout", type=seconds, default=20.0, help="seconds before SIGKILL (default %(default)s)")
     p.set_defaults(func=_down)
 
     p = sub.add_parser("swap", help="hot-swap the implementation of a role, e.g. memory fixed-heading")
     p.add_argument("role", choices=["perception", "memory", "planner", "base_driver"], help="role to swap")
     p.add_argument("impl", help="implementation to run instead (e.g. fixed-heading, latest, fused, whole-image)")
     p.add_argument("--profile", default="sim", help="deploy profile used with `up` (default %(default)s)")
-    p.add_argument("--robot", default=None, help="override the profile's robot name")
-    p.add_argument("--router-endpoint", default=None, help="override the profile's router endpoint")
-    p.add_argument("--timeout", type=float, default=None, metavar="S",
+    p.add_argument("--robot", default=None, type=key_chunk, help=ROBOT_HELP)
+    p.add_argument("--router-endpoint", default=None, type=_endpoint, metavar="PROTO/HOST:PORT",
+                   help="override the profile's router endpoint")
+    p.add_argument("--timeout", type=seconds, default=None, metavar="S",
                    help="seconds the new implementation has to report alive before the old one is restored "
                         "(default: the profile's restart.alive_timeout_s, 30)")
     add_wait_argument(p)
@@ -117,32 +140,31 @@ def _set_arg(args: list[str], flag: str, value: str) -> list[str]:
     return [*args, flag, value]
 
 
-def _supervisor_pid(prof) -> int | None:
+def _supervisor_pid(prof, who: str = "ezreal up") -> int | None:
     from ezreal.ops.supervisor import run_dir
 
-    pidfile = run_dir(prof) / "supervisor.pid"
-    try:
-        pid = int(pidfile.read_text())
-        os.kill(pid, 0)
-        return pid
-    except (OSError, ValueError):
-        return None
+    return our_pid(run_dir(prof) / "supervisor.pid", {"supervise"}, prof, "supervisor", who)
 
 
 def _supervise(args: argparse.Namespace) -> int:
-    from ezreal.ops.supervisor import supervise
+    from ezreal.ops.supervisor import check_services, supervise
     from shared.log import setup_logging
 
+    prof = _profile(args)
+    check_services(prof)  # a service that cannot start is named now, not crash-looped
     setup_logging("ezreal.ops.supervisor")
-    return supervise(_profile(args))
+    return supervise(prof)
 
 
 def _up(args: argparse.Namespace) -> int:
     from ezreal.commands.status import collect
-    from ezreal.ops.supervisor import run_dir
+    from ezreal.ops.supervisor import check_services, run_dir
     from shared.testing import session_config
 
     prof = _profile(args)
+    if args.record is not None and args.record.is_dir():
+        raise UsageError(f"--record {args.record}: is a folder, give a file name")
+    check_services(prof)  # a missing --config or a misspelt role: named now, before anything starts
     if (pid := _supervisor_pid(prof)) is not None:
         print(f"ezreal up: a supervisor for robot {prof.robot!r} is already running (pid {pid}); "
               f"use `ezreal down` first", file=sys.stderr)
@@ -168,8 +190,10 @@ def _up(args: argparse.Namespace) -> int:
         print(f"ezreal up: router at {prof.router_endpoint} not reachable; see {d / 'supervisor.log'}",
               file=sys.stderr)
         return 1
-    if args.record is not None:
-        _start_recorder(prof, d, args.record)
+    if args.record is not None and not _start_recorder(prof, d, args.record):
+        print(f"ezreal up: not recording; the supervisor (pid {proc.pid}) runs on without it: "
+              f"`ezreal down` stops it", file=sys.stderr)
+        return 1
     with zenoh.open(session_config("client", [], [prof.router_endpoint])) as session:
         while time.monotonic() < deadline:
             if proc.poll() is not None:
@@ -191,38 +215,81 @@ def _up(args: argparse.Namespace) -> int:
     return 0
 
 
-def _start_recorder(prof, d: Path, out: Path) -> None:
+def _file_state(path: Path) -> tuple[int, int, int] | None:
+    """(inode, mtime, size) of `path`: a change since the recorder started means it began the file."""
+    try:
+        st = path.stat()
+    except OSError:
+        return None
+    return st.st_ino, st.st_mtime_ns, st.st_size
+
+
+def _start_recorder(prof, d: Path, out: Path, timeout: float = 40.0) -> bool:
     """`ezreal record` beside the supervisor (its own session and process group), before the
     services start, so the recording begins with their first message; its pid goes to the run
-    folder for `down`."""
+    folder for `down`. True once it records: its log says "recording ... to <out>" (printed once
+    the file is begun and the subscriber declared), or the file changed since it started. An
+    existing file is no sign (an old recording satisfied the old check at once). False, with the
+    log's tail on stderr, if it exits or stays silent for `timeout` s (it waits up to 30 s for the
+    router itself); then it is stopped."""
+    out = out.resolve()
+    log_path = d / "recorder.log"
     argv = [sys.executable, "-m", "ezreal.cli", "record", "--robot", prof.robot, "--profile", "test",
-            "--connect", prof.router_endpoint, "--out", str(out.resolve()), "--wait", "30"]
-    with open(d / "recorder.log", "ab") as logf:
+            "--connect", prof.router_endpoint, "--out", str(out), "--wait", "30"]
+    before = _file_state(out)
+    with open(log_path, "ab") as logf:
+        offset = logf.tell()
         proc = subprocess.Popen(argv, stdout=logf, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                 env=service_env(), start_new_session=True)
     (d / "recorder.pid").write_text(str(proc.pid))
-    deadline = time.monotonic() + 30.0
-    while not (out.exists() and out.stat().st_size > 0) and proc.poll() is None and time.monotonic() < deadline:
+
+    def said() -> str:
+        try:
+            with open(log_path, "rb") as f:
+                f.seek(offset)
+                return f.read().decode(errors="replace")
+        except OSError:
+            return ""
+
+    def recording() -> bool:
+        return any(line.startswith("recording ") and line.endswith(f" to {out}") for line in said().splitlines())
+
+    def begun() -> bool:
+        now = _file_state(out)
+        return now is not None and now != before and now[2] > 0
+
+    deadline = time.monotonic() + timeout
+    ready = False
+    while not ready and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.1)
-    print(f"recording to {out} (pid {proc.pid}; log {d / 'recorder.log'})")
+        ready = recording() or begun()
+    if ready and not recording():
+        time.sleep(0.3)  # the file is begun; its subscriber is declared right after
+    if proc.poll() is None and not ready:
+        send(proc.pid, signal.SIGKILL, group=True)
+        proc.wait()
+        why = f"did not start recording within {timeout:.0f} s"
+    else:
+        why = f"exited with code {proc.returncode}"
+    if proc.poll() is not None:
+        tail = "\n".join("  " + line for line in said().splitlines()[-10:]) or "  (empty)"
+        print(f"ezreal up: the recorder {why}; {log_path}:\n{tail}", file=sys.stderr)
+        (d / "recorder.pid").unlink(missing_ok=True)
+        return False
+    print(f"recording to {out} (pid {proc.pid}; log {log_path})")
+    return True
 
 
-def _stop_recorder(d: Path, timeout: float) -> None:
-    """SIGTERM the recorder `up --record` started and wait for it: it writes the file's summary."""
+def _stop_recorder(prof, d: Path, timeout: float) -> None:
+    """SIGTERM the recorder `up --record` started and wait for it: it writes the file's summary.
+    Only if recorder.pid still names our recorder (a stale file is removed, _our_pid)."""
     pidfile = d / "recorder.pid"
-    try:
-        pid = int(pidfile.read_text())
-    except (OSError, ValueError):
+    pid = our_pid(pidfile, {"record"}, prof, "recorder", "ezreal down")
+    if pid is None:
         return
-    try:
-        os.kill(pid, signal.SIGTERM)
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            os.kill(pid, 0)
-            time.sleep(0.1)
-        os.killpg(pid, signal.SIGKILL)
-    except OSError:  # gone: finished its file and exited
-        pass
+    send(pid, signal.SIGTERM)
+    if not wait_gone(pid, timeout):
+        send(pid, signal.SIGKILL, group=True)
     pidfile.unlink(missing_ok=True)
 
 
@@ -230,34 +297,17 @@ def _down(args: argparse.Namespace) -> int:
     from ezreal.ops.supervisor import run_dir
 
     prof = _profile(args)
-    _stop_recorder(run_dir(prof), args.timeout)
-    pid = _supervisor_pid(prof)
+    _stop_recorder(prof, run_dir(prof), args.timeout)
+    pid = _supervisor_pid(prof, "ezreal down")
     if pid is None:
-        print(f"ezreal down: no supervisor running for robot {prof.robot!r}")
+        leftovers = kill_leftovers(prof)  # the supervisor died (SIGKILL, OOM) and left its services
+        print(f"ezreal down: no supervisor running for robot {prof.robot!r}"
+              + (f" (killed leftovers: {', '.join(leftovers)})" if leftovers else ""))
         return 0
-    os.kill(pid, signal.SIGTERM)
-    deadline = time.monotonic() + args.timeout
-    while time.monotonic() < deadline:
-        try:
-            os.kill(pid, 0)
-        except OSError:
-            break
-        time.sleep(0.1)
-    else:
-        os.killpg(pid, signal.SIGKILL)
-    # Belt and braces: anything the status file still lists as ours and alive gets SIGKILL.
-    status_file = run_dir(prof) / "supervisor.json"
-    leftovers = []
-    if status_file.exists():
-        for name, s in json.loads(status_file.read_text()).get("services", {}).items():
-            if not isinstance(s.get("pid"), int):
-                continue  # never started
-            try:
-                os.kill(s["pid"], 0)
-                os.killpg(s["pid"], signal.SIGKILL)
-                leftovers.append(name)
-            except OSError:
-                pass
+    send(pid, signal.SIGTERM)
+    if not wait_gone(pid, args.timeout):
+        send(pid, signal.SIGKILL, group=True)
+    leftovers = kill_leftovers(prof)
     print("stopped" + (f" (killed leftovers: {', '.join(leftovers)})" if leftovers else ""))
     return 0
 

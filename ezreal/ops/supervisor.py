@@ -1,7 +1,10 @@
 """Process supervisor behind `ezreal up / down / swap`.
 
 A deploy profile (config/deploy/<profile>.json5) lists the router and the services with their
-arguments. The supervisor starts each as its own OS process (router first), restarts a process
+arguments; reading it checks `robot` (one key chunk: a wildcard would address every robot's
+supervisor) and `router_endpoint` (PROTOCOL/HOST:PORT), and check_services parses every enabled
+service's command line and loads its configuration, so `ezreal up` names a service that could not
+start before starting anything. The supervisor starts each as its own OS process (router first), restarts a process
 that dies with exponential backoff (reset once it has run long enough), keeps per-service logs,
 and answers control queries on ezreal/<robot>/supervisor (status, swap). SIGTERM stops every child:
 SIGTERM first, SIGKILL after the grace period, the router last.
@@ -26,13 +29,14 @@ import functools
 import json
 import logging
 import os
+import re
 import signal
 import threading
 import time
 from pathlib import Path
 
 import zenoh
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from ezreal.ops.launch import Launcher
 from shared import keys
@@ -61,6 +65,32 @@ class RestartPolicy(BaseModel):
     alive_timeout_s: float = Field(30.0, gt=0)   # a swapped-in implementation must report alive by then
 
 
+def robot_name(name: str) -> str:
+    """`name` if it is one key chunk, else ValueError. The robot name goes into every key the stack
+    uses and into the control key `swap` queries: `*` reached every robot's supervisor on the router
+    (`ezreal swap memory fixed-heading --robot '*'` swapped them all), `a/b` another namespace."""
+    return keys.chunk("robot", name)
+
+
+# PROTOCOL/HOST:PORT, then Zenoh's optional ?metadata and #configuration; an IPv6 host in brackets.
+_ENDPOINT = re.compile(r"(?P<proto>tcp|tls|quic|udp)/(?P<host>\[[0-9A-Za-z:.%]+\]|[^/\[\]:?#\s]+):(?P<port>[0-9]+)"
+                       r"(?:[?#].*)?", re.S)
+
+
+def parse_endpoint(endpoint: str) -> tuple[str, str, int]:
+    """(protocol, host, port) of a router endpoint such as tcp/127.0.0.1:7447 or tls/[::1]:7448,
+    else ValueError. Checked when the profile is read: `127.0.0.1:7447` (no protocol) used to pass
+    and crash wait_for_port with an IndexError after the supervisor had been spawned."""
+    m = _ENDPOINT.fullmatch(endpoint) if isinstance(endpoint, str) else None
+    if m is None:
+        raise ValueError(f"{endpoint!r} is not PROTOCOL/HOST:PORT with protocol tcp, tls, quic or udp "
+                         f"(e.g. tcp/127.0.0.1:7447)")
+    port = int(m["port"])
+    if not 0 < port < 65536:
+        raise ValueError(f"{endpoint!r}: port {port} is not in 1-65535")
+    return m["proto"], m["host"].strip("[]"), port
+
+
 class DeployProfile(BaseModel):
     model_config = ConfigDict(extra="forbid")
     robot: str = "scout"
@@ -73,6 +103,17 @@ class DeployProfile(BaseModel):
     restart: RestartPolicy = RestartPolicy()
     run_dir: str = "runs"
 
+    @field_validator("robot")
+    @classmethod
+    def _robot_is_a_key_chunk(cls, v: str) -> str:
+        return robot_name(v)
+
+    @field_validator("router_endpoint")
+    @classmethod
+    def _endpoint_has_protocol_host_and_port(cls, v: str) -> str:
+        parse_endpoint(v)
+        return v
+
 
 def load_profile(name_or_path: str, overrides: dict | None = None) -> DeployProfile:
     p = Path(name_or_path)
@@ -84,8 +125,9 @@ def load_profile(name_or_path: str, overrides: dict | None = None) -> DeployProf
     data.update({k: v for k, v in (overrides or {}).items() if v is not None})
     try:
         return DeployProfile.model_validate(data)
-    except Exception as exc:
-        raise ConfigError(f"deploy profile {path}: {exc}") from None
+    except ValidationError as exc:  # one line per field, named as in the profile: robot, router_endpoint
+        problems = "; ".join(f"{'.'.join(str(p) for p in e['loc']) or 'profile'}: {e['msg']}" for e in exc.errors())
+        raise ConfigError(f"deploy profile {path}: {problems}") from None
 
 
 def run_dir(profile: DeployProfile) -> Path:
@@ -98,6 +140,38 @@ def service_argv(profile: DeployProfile, name: str, entry: ServiceEntry) -> list
     if entry.impl:
         argv += ["--impl", entry.impl]
     return argv
+
+
+def check_argv(argv: list[str], configs: dict | None = None) -> None:
+    """Parse a service's command line as `ezreal` will and load its configuration: the UsageError or
+    ConfigError it would exit with at start, here, before any process runs. `configs` caches the
+    loaded configurations by (file, overrides) across the services of one profile."""
+    args = _cli_parser().parse_args(argv)
+    key = (getattr(args, "config", None), tuple(getattr(args, "overrides", None) or ()))
+    if configs is None or key not in configs:
+        cfg = load_config(key[0], key[1])
+        if configs is not None:
+            configs[key] = cfg
+
+
+def check_services(profile: DeployProfile) -> None:
+    """ConfigError naming `services.<name>` for every enabled service whose role, arguments or
+    configuration would make it exit at start. Without it a missing --config or a misspelt role
+    crash-looped every service and `ezreal up` only said "not alive after 120 s". Disabled services
+    are not started, so not checked."""
+    from ezreal.common import UsageError
+
+    configs: dict = {}
+    problems: dict[str, list[str]] = {}  # message -> the services it applies to (a bad --config: all)
+    for name, entry in profile.services.items():
+        if not entry.enabled:
+            continue
+        try:
+            check_argv(service_argv(profile, name, entry), configs)
+        except (UsageError, ConfigError) as exc:
+            problems.setdefault(str(exc), []).append(f"services.{name}")
+    if problems:
+        raise ConfigError("; ".join(f"{', '.join(names)}: {msg}" for msg, names in problems.items()))
 
 
 class SwapRejected(ValueError):
@@ -272,8 +346,7 @@ class Supervisor:
         from ezreal.common import UsageError
 
         try:
-            args = _cli_parser().parse_args(argv)
-            load_config(getattr(args, "config", None), getattr(args, "overrides", []))
+            check_argv(argv)
         except (UsageError, ConfigError) as exc:
             raise SwapRejected(f"{role} {impl}: {exc}") from None
         return name
@@ -340,7 +413,9 @@ class Supervisor:
 
 
 def control_key(robot: str) -> str:
-    return f"{keys.PREFIX}/{robot}/supervisor"
+    """The supervisor's queryable; ValueError for a robot name that is no key chunk (a wildcard
+    would address every robot's supervisor)."""
+    return f"{keys.PREFIX}/{robot_name(robot)}/supervisor"
 
 
 def write_status(path: Path, status: dict) -> None:
@@ -396,11 +471,11 @@ def wait_for_port(endpoint: str, timeout: float = 30.0, stop: threading.Event | 
     """Until the router accepts TCP: a Zenoh client opened before that fails at once."""
     import socket
 
-    host, port = endpoint.split("/", 1)[1].split("#")[0].rsplit(":", 1)
+    _, host, port = parse_endpoint(endpoint)
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline and not (stop is not None and stop.is_set()):
         try:
-            with socket.create_connection((host.strip("[]"), int(port)), timeout=0.5):
+            with socket.create_connection((host, port), timeout=0.5):
                 return True
         except OSError:
             time.sleep(0.1)
