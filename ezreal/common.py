@@ -33,7 +33,9 @@ def key_chunk(value: str) -> str:
 
 
 def add_wait_argument(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
-    parser.add_argument("--wait", type=float, default=None, metavar="S",
+    from ezreal.argtypes import seconds_or_zero
+
+    parser.add_argument("--wait", type=seconds_or_zero, default=None, metavar="S",
                         help="seconds to wait for the Zenoh router before giving up (default "
                              "$EZREAL_ROUTER_WAIT or 5)")
 

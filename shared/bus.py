@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import os
 import re
 import threading
@@ -44,6 +45,7 @@ ZENOH_DIR = CONFIG_DIR / "zenoh"
 # a moment earlier (`ezreal router &` then a command), short enough that a typo'd endpoint fails soon.
 # `--wait` on the command line, EZREAL_ROUTER_WAIT in the environment.
 ROUTER_WAIT_S = 5.0
+MAX_ROUTER_WAIT_S = 1e6  # the argparse --wait bound too (ezreal.argtypes.MAX_SECONDS)
 # Retry period while waiting (ms): Zenoh's own default starts at 1 s, too coarse for a 5 s budget.
 _RETRY = {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 2}
 
@@ -61,9 +63,12 @@ def router_wait_s(value: float | None = None) -> float:
     if not raw:
         return ROUTER_WAIT_S
     try:
-        return max(0.0, float(raw))
+        wait = float(raw)
     except ValueError:
-        raise ConfigError(f"EZREAL_ROUTER_WAIT={raw!r} is not a number of seconds") from None
+        wait = math.nan
+    if not 0.0 <= wait <= MAX_ROUTER_WAIT_S:  # inf waited for ever, nan and -1 meant 0 (found in review)
+        raise ConfigError(f"EZREAL_ROUTER_WAIT={raw!r} is not a number of seconds in 0..{MAX_ROUTER_WAIT_S:g}")
+    return wait
 
 
 def zenoh_reason(exc: BaseException) -> str:

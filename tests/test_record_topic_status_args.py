@@ -47,6 +47,8 @@ OTHERS = [
     (["replay", "x.mcap", "--answer-timeout", "inf"], "--answer-timeout"),
     (["replay", "x.mcap", "--subscriber-wait", "nan"], "--subscriber-wait"),
     (["replay", "x.mcap", "--rate", "inf"], "--rate"),
+    (["topic", "echo", "odom", "--wait", "inf"], "--wait"),  # the router wait: inf waited for ever
+    (["topic", "echo", "odom", "--wait", "nan"], "--wait"),
 ]
 
 
@@ -87,3 +89,15 @@ def test_sane_values_still_parse_and_zero_still_means_off():
     assert (pub.rate, pub.duration) == (0.0, 0.0)
     assert p.parse_args(["record", "--duration", str(MAX_SECONDS)]).duration == MAX_SECONDS
     assert p.parse_args(["replay", "x.mcap", "--subscriber-wait", "0"]).subscriber_wait == 0.0
+
+
+@pytest.mark.parametrize("raw", ["inf", "nan", "-1", "1e20"])
+def test_the_router_wait_from_the_environment_is_a_finite_number_of_seconds(monkeypatch, raw):
+    from shared.bus import router_wait_s
+    from shared.config import ConfigError
+
+    monkeypatch.setenv("EZREAL_ROUTER_WAIT", raw)
+    with pytest.raises(ConfigError, match="EZREAL_ROUTER_WAIT"):
+        router_wait_s()
+    monkeypatch.setenv("EZREAL_ROUTER_WAIT", "2.5")
+    assert router_wait_s() == 2.5
