@@ -31,6 +31,7 @@ from pathlib import Path
 from ezreal import progress
 from ezreal.common import add_config_arguments
 from ezreal.eval.determinism import compare_runs, describe
+from ezreal.eval.episode import SCORING_VERSION, rescored
 from ezreal.eval.figures import save_figure
 from ezreal.eval.nav_report import aggregate, by_duration, event_details, paired, plot, write_outputs
 from ezreal.eval.provenance import git_commit, settings_digest
@@ -65,6 +66,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--report-only", action="store_true",
                    help="write the tables from the episodes already in OUT/episodes.jsonl, run none "
                         "(a long run's interim figures, while it goes on or after it was stopped)")
+    p.add_argument("--rescore", action="store_true",
+                   help="re-derive the stored rows' events, RSR and RPL from their episodes' result.json "
+                        "under today's scoring rules (ezreal.eval.episode.SCORING_VERSION), run no episode, "
+                        "and write the tables (rows scored before the rules carry no scoring_version)")
     p.add_argument("--repeat", type=int, default=1, metavar="N",
                    help="run every episode N times in all and report whether the runs agree bit for bit "
                         "(lockstep determinism; the extra runs are not part of the table; default 1)")
@@ -76,17 +81,21 @@ def _key(method: str, scenario: str, seed: int) -> str:
     return f"{method}/{scenario}/{seed}"
 
 
-def _load(path: Path, with_repeat: bool = False) -> dict[str, dict]:
-    """Stored rows by method/scenario/seed (and /repeat for OUT/repeats.jsonl)."""
+def _load(path: Path, with_repeat: bool = False, settings: dict | None = None) -> dict[str, dict]:
+    """Stored rows by method/scenario/seed (and /repeat for OUT/repeats.jsonl): the last one of each,
+    or, with `settings`, the last one run with them. Filtering after keeping the last row of any
+    settings dropped a stored result whenever a row of another setting followed it in the file, so
+    switching a setting back and forth re-ran episodes already stored (found in review)."""
     done = {}
     if path.exists():
         for line in path.read_text().splitlines():
             try:
                 row = json.loads(line)
                 key = _key(row["method"], row["scenario"], row["seed"])
-                done[f"{key}/{row['repeat']}" if with_repeat else key] = row
-            except (ValueError, KeyError):
+            except (ValueError, KeyError, TypeError):
                 continue  # a line cut by a crash: that episode runs again
+            if settings is None or _same_settings(row, settings):
+                done[f"{key}/{row.get('repeat', 1)}" if with_repeat else key] = row
     return done
 
 
@@ -148,20 +157,60 @@ def _one(method: str, scenario: str, seed: int, args: argparse.Namespace, settin
     t0 = time.monotonic()
     try:
         r = run_episode(spec, out, stop=stop)
-        fault = None
+        fault = r.get("error")  # no simulator step recorded: the system failed, not the navigation
     except EpisodeInterrupted:
         return None
     except SystemFault as exc:
         r, fault = {}, str(exc)[:500]
+    return {"method": method, "scenario": scenario, "seed": seed, "fault": fault, **_scored_fields(r),
+            "wall_s": round(time.monotonic() - t0, 1), **settings, "commit": commit, "repeat": repeat}
+
+
+def _scored_fields(r: dict) -> dict:
+    """A row's fields that come from the episode's result.json (what --rescore re-derives)."""
     events = r.get("invisibility_events", [])
-    return {"method": method, "scenario": scenario, "seed": seed, "fault": fault,
-            "success": r.get("success"), "final_distance_m": r.get("final_distance_m"),
+    return {"success": r.get("success"), "final_distance_m": r.get("final_distance_m"),
             "sim_time_s": r.get("sim_time_s"), "path_length_m": r.get("path_length_m"),
             "collisions": r.get("collisions"), "events": len(events),
             "recovered": sum(1 for e in events if e["recovered"]),
             "recovery_paths_m": [e["recovery_path_m"] for e in events if e["recovered"]],
-            "end_reason": r.get("end_reason"), "wall_s": round(time.monotonic() - t0, 1), **event_details(r),
-            **settings, "commit": commit, "repeat": repeat}
+            "end_reason": r.get("end_reason"), **event_details(r), "scoring_version": r.get("scoring_version")}
+
+
+def rescore(out: Path) -> tuple[int, int]:
+    """Rewrite OUT/episodes.jsonl's rows, and their episodes' result.json, under today's scoring
+    rules (ezreal.eval.episode.rescored), running nothing: (rows rescored, rows left as they were
+    because their folder holds no result.json, or another run's). The file is replaced whole,
+    atomically."""
+    path = out / "episodes.jsonl"
+    if not path.exists():
+        return 0, 0
+    lines, changed, missing = [], 0, 0
+    for line in path.read_text().splitlines():
+        try:
+            row = json.loads(line)
+        except ValueError:
+            continue  # a line cut by a crash: dropped, as _load would
+        if not row.get("fault") and row.get("scoring_version") != SCORING_VERSION:
+            folder = _episode_dir(out, row["method"], row["scenario"], row["seed"], row.get("repeat", 1))
+            try:
+                stored = json.loads((folder / "result.json").read_text())
+                result = rescored(stored)
+            except (OSError, ValueError, KeyError):
+                stored = None
+            # The folder holds the latest run of this episode: a row of another setting is not its own.
+            if stored is None or (stored.get("final_distance_m"), stored.get("sim_time_s")) != \
+                    (row.get("final_distance_m"), row.get("sim_time_s")):
+                missing += 1
+            else:
+                (folder / "result.json").write_text(json.dumps(result, indent=2))
+                row = {**row, **_scored_fields(result)}
+                changed += 1
+        lines.append(json.dumps(row))
+    tmp = path.with_suffix(".jsonl.tmp")
+    tmp.write_text("".join(x + "\n" for x in lines))
+    tmp.replace(path)
+    return changed, missing
 
 
 def _episode_dir(out: Path, method: str, scenario: str, seed: int, repeat: int = 1) -> Path:
@@ -248,13 +297,19 @@ def _run(args: argparse.Namespace) -> int:
     path = args.out / "episodes.jsonl"
     seeds = range(args.seed_start, args.seed_start + args.seeds)
     settings = _settings(args)  # once: it resolves the configuration and hashes the weights
-    done, todo = plan_episodes(_load(path), methods, scenarios, seeds, settings)
+    if args.rescore:
+        changed, missing = rescore(args.out)
+        print(f"bench nav: {changed} stored row(s) rescored under scoring version {SCORING_VERSION}"
+              + (f", {missing} without their own result.json left as they were" if missing else ""),
+              file=sys.stderr)
+        args.report_only = True
+    done, todo = plan_episodes(_load(path, settings=settings), methods, scenarios, seeds, settings)
     if args.repeat < 1:
         print("ezreal bench nav: --repeat must be at least 1", file=sys.stderr)
         return 2
     planned = [(m, s, k) for k in seeds for s in scenarios for m in methods]
     repeats_path = args.out / "repeats.jsonl"
-    stored_repeats = _load(repeats_path, with_repeat=True)
+    stored_repeats = _load(repeats_path, with_repeat=True, settings=settings)
     repeat_todo = plan_repeats(stored_repeats, planned, args.repeat, settings)
     pending = len(todo) if args.report_only else 0
     if args.report_only:

@@ -11,18 +11,31 @@ Scoring follows the paper's protocol (method §10b):
   within `recovery_window_s` of the target becoming visible again.
 - RPL: path length from the disappearance to that re-observation.
 These thresholds are parameters of `ScoringConfig`, reported in result.json beside the figures.
+
+Two rules keep an event the navigation's own (SCORING_VERSION 2, found in review; `rescored` applies
+them to a stored result without rerunning it):
+- An event begins before the planner stopped (its first ARRIVED or TIMEOUT): the episode keeps a
+  few seconds of steps past the stop for the final distance, and a target hidden then cannot be
+  recovered by a robot that has stopped, so it was counted as a failed recovery of a success.
+- A re-observation belongs to the event it ends only if it comes before the next event begins: one
+  sighting after a second occlusion was credited to both, although the brief window between them,
+  where the robot missed the target, is what the paper calls a failure.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 import threading
 from dataclasses import asdict, dataclass, field
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from services.planner.fsm import TERMINAL
 from shared import messages as m
 from shared.geometry import angle_diff
+
+SCORING_VERSION = 2  # the rules above; rows and results scored before them carry no version
 
 
 class ScoringConfig(BaseModel):
@@ -129,12 +142,19 @@ def _state_at(states: dict[int, str], seq: int) -> str | None:
     return best[1] if best else None
 
 
-def invisibility_events(log: EpisodeLog, cfg: ScoringConfig) -> list[dict]:
-    steps = log.steps
-    events: list[dict] = []
+def stop_time(transitions: list[dict]) -> float | None:
+    """When the planner entered its first terminal state (ARRIVED, TIMEOUT), None if it never did."""
+    return next((t["t"] for t in transitions if t.get("to") in TERMINAL), None)
+
+
+def _hidden_runs(log: EpisodeLog, cfg: ScoringConfig) -> list[tuple[int, int, float]]:
+    """(first hidden step, first visible step again or n, duration) of every event: hidden for
+    at least min_event_s after perception had seen the target once, begun before the stop."""
+    steps, n = log.steps, len(log.steps)
+    t_stop = stop_time(log.transitions)
+    runs: list[tuple[int, int, float]] = []
     seen_once = False
     i = 0
-    n = len(steps)
     while i < n:
         if log.perception.get(steps[i].seq, ("", 0.0))[0] == "visible":
             seen_once = True
@@ -145,25 +165,56 @@ def invisibility_events(log: EpisodeLog, cfg: ScoringConfig) -> list[dict]:
         start = i
         while i < n and steps[i].visible_px < cfg.min_visible_px:
             i += 1
-        end = i  # first visible step again, or n
-        duration = (steps[end - 1].t if end == n else steps[end].t) - steps[start].t
-        if duration < cfg.min_event_s:
-            continue
+        duration = (steps[i - 1].t if i == n else steps[i].t) - steps[start].t
+        if duration >= cfg.min_event_s and (t_stop is None or steps[start].t < t_stop):
+            runs.append((start, i, duration))
+    return runs
+
+
+def invisibility_events(log: EpisodeLog, cfg: ScoringConfig) -> list[dict]:
+    steps, n = log.steps, len(log.steps)
+    runs = _hidden_runs(log, cfg)
+    events: list[dict] = []
+    for k, (start, end, duration) in enumerate(runs):
         event = {"start_t": steps[start].t, "end_t": steps[end].t if end < n else None,
                  "duration_s": duration, "recovered": False, "recovery_t": None, "recovery_path_m": None}
-        if end < n:
-            for r in range(end, n):
-                if steps[r].t - steps[end].t > cfg.recovery_window_s:
-                    break
-                vis, bearing = log.perception.get(steps[r].seq, ("", 0.0))
-                truth = math.atan2(steps[r].target[1] - steps[r].y, steps[r].target[0] - steps[r].x)
-                if (vis == "visible" and abs(math.degrees(angle_diff(bearing, truth))) <= cfg.bearing_tol_deg
-                        and _state_at(log.states, steps[r].seq) == "PURSUE"):
-                    event.update(recovered=True, recovery_t=steps[r].t,
-                                 recovery_path_m=_path_length(steps, start, r))
-                    break
+        next_start = runs[k + 1][0] if k + 1 < len(runs) else n  # a sighting after it is the next event's
+        for r in range(end, next_start):
+            if steps[r].t - steps[end].t > cfg.recovery_window_s:
+                break
+            vis, bearing = log.perception.get(steps[r].seq, ("", 0.0))
+            truth = math.atan2(steps[r].target[1] - steps[r].y, steps[r].target[0] - steps[r].x)
+            if (vis == "visible" and abs(math.degrees(angle_diff(bearing, truth))) <= cfg.bearing_tol_deg
+                    and _state_at(log.states, steps[r].seq) == "PURSUE"):
+                event.update(recovered=True, recovery_t=steps[r].t, recovery_path_m=_path_length(steps, start, r))
+                break
         events.append(event)
     return events
+
+
+def event_summary(events: list[dict]) -> dict:
+    """RSR and RPL of one episode's events (None where there is nothing to average)."""
+    recovered = [e for e in events if e["recovered"]]
+    return {"invisibility_events": events,
+            "rsr": (len(recovered) / len(events)) if events else None,
+            "rpl_m": (sum(e["recovery_path_m"] for e in recovered) / len(recovered)) if recovered else None,
+            "scoring_version": SCORING_VERSION}
+
+
+def rescored(result: dict) -> dict:
+    """A stored result.json under today's event rules (module docstring), without rerunning it:
+    its events and state transitions hold all the rules need. Dropping the events that began
+    after the stop and undoing a recovery that came at or after the next event's start is what
+    invisibility_events computes from the steps: its recovery search is the same first match,
+    only bounded."""
+    if result.get("scoring_version") == SCORING_VERSION or "invisibility_events" not in result:
+        return result
+    t_stop = stop_time(result.get("state_transitions", []))
+    events = [dict(e) for e in result["invisibility_events"] if t_stop is None or e["start_t"] < t_stop]
+    for e, nxt in itertools.pairwise(events):
+        if e["recovered"] and e["recovery_t"] >= nxt["start_t"]:
+            e.update(recovered=False, recovery_t=None, recovery_path_m=None)
+    return {**result, **event_summary(events)}
 
 
 def score(log: EpisodeLog, cfg: ScoringConfig) -> dict:
@@ -172,8 +223,6 @@ def score(log: EpisodeLog, cfg: ScoringConfig) -> dict:
     if not steps:
         return {"success": False, "error": "no simulator steps recorded", "scoring": cfg.model_dump()}
     final = steps[-1]
-    events = invisibility_events(log, cfg)
-    recovered = [e for e in events if e["recovered"]]
 
     def reach(s: Step) -> float:
         return s.surface_distance if s.surface_distance is not None else s.distance
@@ -191,9 +240,7 @@ def score(log: EpisodeLog, cfg: ScoringConfig) -> dict:
         "final_state": _state_at(log.states, final.seq),
         "scenario": log.scenario,
         "seed": log.seed,
-        "invisibility_events": events,
-        "rsr": (len(recovered) / len(events)) if events else None,
-        "rpl_m": (sum(e["recovery_path_m"] for e in recovered) / len(recovered)) if recovered else None,
+        **event_summary(invisibility_events(log, cfg)),
         "state_transitions": log.transitions,
         "keyframe_positions": [list(k) for k in log.keyframes],
         "scoring": cfg.model_dump(),

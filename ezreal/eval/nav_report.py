@@ -48,9 +48,13 @@ def event_details(result: dict) -> dict:
     """Per invisibility event of an episode result (ezreal.eval.episode): its ground-truth length,
     whether it was recovered, whether it was still running when the episode ended (its length is
     then the rest of the episode, not an occluder's: a robot that stopped in front of the wrong
-    thing leaves the target hidden for good), and how many the planner never noticed (no
-    PURSUE -> MAINTAIN while the target was hidden: perception kept reporting the target, i.e. saw
-    something else)."""
+    thing leaves the target hidden for good), and how many the planner saw through: it was in
+    PURSUE as the target went (SEEN_THROUGH_SLACK_S before the ground truth hid it: perception
+    notices a little early) and never went PURSUE -> MAINTAIN while it stayed hidden, i.e.
+    perception kept reporting a target that was not there. An event that began while the planner
+    was already in MAINTAIN or searching was noticed before it began: it used to count as seen
+    through, 17 of the full method's 60 events on the review-fix rerun, none of them real (found
+    in review)."""
     end_of_episode = result.get("sim_time_s") or 0.0
     transitions = result.get("state_transitions", [])
     durations, recovered, still_open, seen_through = [], [], [], 0
@@ -59,11 +63,22 @@ def event_details(result: dict) -> dict:
         durations.append(float(e.get("duration_s") or max(end - e["start_t"], 0.0)))
         recovered.append(bool(e.get("recovered")))
         still_open.append(e.get("end_t") is None)
-        noticed = any(t.get("from") == "PURSUE" and t.get("to") == "MAINTAIN" and e["start_t"] - 0.5 <= t["t"] <= end
+        since = e["start_t"] - SEEN_THROUGH_SLACK_S
+        pursuing = _state_at_time(transitions, since) == "PURSUE"
+        noticed = any(t.get("from") == "PURSUE" and t.get("to") == "MAINTAIN" and since <= t["t"] <= end
                       for t in transitions)
-        seen_through += not noticed
+        seen_through += pursuing and not noticed
     return {"event_durations_s": durations, "event_recovered": recovered, "event_open": still_open,
             "seen_through": seen_through}
+
+
+SEEN_THROUGH_SLACK_S = 0.5
+
+
+def _state_at_time(transitions: list[dict], t: float) -> str | None:
+    """The planner's state at time t: the last transition at or before it (None before the first)."""
+    at = [tr for tr in transitions if tr["t"] <= t]
+    return max(enumerate(at), key=lambda it: (it[1]["t"], it[0]))[1].get("to") if at else None  # ties: the later
 
 
 def by_duration(rows: list[dict], methods: list[str]) -> list[dict]:

@@ -1,0 +1,150 @@
+"""The navigation benchmark's event rules (ezreal.eval.episode, SCORING_VERSION 2), found in review:
+an occlusion that begins after the planner stopped is no failed recovery, one sighting is credited
+to one event only, "seen through" means the planner was pursuing as the target went, a resume
+keeps the rows of its own settings, and a run that recorded nothing is a fault, not a failure."""
+
+from __future__ import annotations
+
+import json
+
+from ezreal.eval.episode import SCORING_VERSION, EpisodeLog, ScoringConfig, Step, rescored, score
+from ezreal.eval.nav_report import event_details
+
+DT = 0.1
+
+
+def _log(hidden: list[tuple[float, float]], seen: list[tuple[float, float]], states: list[tuple[float, str]],
+         until: float) -> EpisodeLog:
+    """A robot at the origin looking at a target 50 m east: ground truth hides it in `hidden`
+    windows, perception reports it "visible" (bearing right) in `seen` windows, the planner's
+    state changes at `states`."""
+    log = EpisodeLog(scenario="short", seed=1)
+    state = None
+    for k in range(round(until / DT) + 1):
+        t = round(k * DT, 6)
+        px = 0 if any(a <= t < b for a, b in hidden) else 100
+        log.steps.append(Step(seq=k, t=t, x=0.1 * k, y=0.0, yaw=0.0, target=(50.0, 0.0, 0.0), distance=50.0,
+                              visible_px=px, collisions=0))
+        log.perception[k] = ("visible" if any(a <= t < b for a, b in seen) else "lost", 0.0)
+        for ts, st in states:
+            if abs(ts - t) < DT / 2 and st != state:
+                log.transitions.append({"seq": k, "t": t, "from": state, "to": st, "reason": ""})
+                state = st
+        log.states[k] = state
+    return log
+
+
+def _events(result: dict) -> list[tuple[float, bool]]:
+    return [(round(e["start_t"], 3), e["recovered"]) for e in result["invisibility_events"]]
+
+
+def test_an_occlusion_after_the_planner_stopped_is_not_an_event():
+    """ARRIVED at 5 s; the episode keeps 2 s of settle, in which the target hides from 5.5 s:
+    before, a successful episode counted that as an unrecovered event (RSR 0)."""
+    log = _log(hidden=[(5.5, 8.0)], seen=[(0.0, 5.5)], states=[(0.0, "PURSUE"), (5.0, "ARRIVED")], until=7.0)
+    r = score(log, ScoringConfig())
+    assert r["invisibility_events"] == [] and r["rsr"] is None and r["scoring_version"] == SCORING_VERSION
+
+
+def test_one_sighting_is_credited_to_one_event_only():
+    """Hidden 2-3 s, visible 3-4 s but missed (perception lost, planner searching), hidden 4-5 s,
+    re-observed at 5 s: before, both events counted as recovered at 5 s."""
+    states = [(0.0, "PURSUE"), (2.1, "MAINTAIN"), (5.0, "PURSUE")]
+    log = _log(hidden=[(2.0, 3.0), (4.0, 5.0)], seen=[(0.0, 2.0), (5.0, 9.0)], states=states, until=9.0)
+    r = score(log, ScoringConfig())
+    assert _events(r) == [(2.0, False), (4.0, True)]
+    assert r["rsr"] == 0.5 and r["invisibility_events"][1]["recovery_t"] == 5.0
+
+
+def test_a_stored_result_rescored_matches_scoring_it_afresh():
+    """The rules applied to what the old scorer stored (both events recovered at the one sighting,
+    and an event in the settle after ARRIVED) give what score() gives now."""
+    states = [(0.0, "PURSUE"), (2.1, "MAINTAIN"), (5.0, "PURSUE"), (9.0, "ARRIVED")]
+    log = _log(hidden=[(2.0, 3.0), (4.0, 5.0), (9.5, 12.0)], seen=[(0.0, 2.0), (5.0, 9.5)], states=states,
+               until=11.0)
+    fresh = score(log, ScoringConfig())
+    old = {**fresh, "scoring_version": None, "invisibility_events": [
+        {"start_t": 2.0, "end_t": 3.0, "duration_s": 1.0, "recovered": True, "recovery_t": 5.0, "recovery_path_m": 0.3},
+        *fresh["invisibility_events"][1:],
+        {"start_t": 9.5, "end_t": None, "duration_s": 1.5, "recovered": False, "recovery_t": None,
+         "recovery_path_m": None}]}
+    again = rescored(old)
+    assert again["invisibility_events"] == fresh["invisibility_events"]
+    assert (again["rsr"], again["rpl_m"], again["scoring_version"]) == (fresh["rsr"], fresh["rpl_m"], SCORING_VERSION)
+    assert rescored(again) is again  # already under today's rules: left alone
+
+
+def test_seen_through_needs_the_planner_pursuing_as_the_target_went():
+    result = {"sim_time_s": 60.0,
+              "invisibility_events": [
+                  {"start_t": 10.0, "end_t": 14.0, "duration_s": 4.0, "recovered": True},   # began in MAINTAIN
+                  {"start_t": 30.0, "end_t": 35.0, "duration_s": 5.0, "recovered": True},   # pursued throughout
+                  {"start_t": 40.0, "end_t": 44.0, "duration_s": 4.0, "recovered": True}],  # noticed at 40.2
+              "state_transitions": [
+                  {"t": 0.0, "from": None, "to": "PURSUE"}, {"t": 8.0, "from": "PURSUE", "to": "MAINTAIN"},
+                  {"t": 15.0, "from": "MAINTAIN", "to": "PURSUE"}, {"t": 40.2, "from": "PURSUE", "to": "MAINTAIN"},
+                  {"t": 44.5, "from": "MAINTAIN", "to": "PURSUE"}]}
+    assert event_details(result)["seen_through"] == 1  # before: 2 (the one begun in MAINTAIN too)
+
+
+def test_a_resume_keeps_the_rows_of_its_own_settings(tmp_path):
+    from ezreal.bench.nav import _load, plan_episodes
+
+    a = {"method": "full", "scenario": "short", "seed": 1, "encoder": "compact", "max_sim_time_s": 180.0,
+         "repeat": 1}
+    b = {**a, "max_sim_time_s": 240.0}
+    path = tmp_path / "episodes.jsonl"
+    path.write_text(json.dumps(a) + "\n" + json.dumps(b) + "\n")
+    settings = {"encoder": "compact", "max_sim_time_s": 180.0}
+    done, todo = plan_episodes(_load(path, settings=settings), ["full"], ["short"], range(1, 2), settings)
+    assert list(done) == ["full/short/1"] and todo == []  # before: b hid a, and a ran again
+
+
+def test_an_episode_that_recorded_no_step_is_a_fault(monkeypatch, tmp_path):
+    """A wall-clock timeout or a simulator that never stepped is the system's failure: it must stay
+    out of SR, as faults do, and run again on a resume."""
+    import argparse
+
+    import ezreal.eval.episode_runner as runner
+    from ezreal.bench.nav import _one
+
+    monkeypatch.setattr(runner, "run_episode", lambda spec, out, stop=None: {
+        "success": False, "error": "no simulator steps recorded"})
+    args = argparse.Namespace(encoder="compact", max_sim_time=180.0, config=None, overrides=[], out=tmp_path)
+    row = _one("full", "short", 1, args, {}, "abc")
+    assert row["fault"] == "no simulator steps recorded" and row["events"] == 0
+
+
+def test_rescore_rewrites_the_stored_rows_and_results(tmp_path, capsys):
+    from ezreal.cli import main
+
+    states = [(0.0, "PURSUE"), (2.1, "MAINTAIN"), (5.0, "PURSUE"), (9.0, "ARRIVED")]
+    log = _log(hidden=[(2.0, 3.0), (9.5, 12.0)], seen=[(0.0, 2.0), (5.0, 9.5)], states=states, until=11.0)
+    fresh = score(log, ScoringConfig())
+    old = {**fresh, "scoring_version": None,
+           "invisibility_events": [*fresh["invisibility_events"],
+                                   {"start_t": 9.5, "end_t": None, "duration_s": 1.5, "recovered": False,
+                                    "recovery_t": None, "recovery_path_m": None}]}
+    folder = tmp_path / "episodes" / "full" / "short-1"
+    folder.mkdir(parents=True)
+    (folder / "result.json").write_text(json.dumps(old))
+    from ezreal.bench.nav import _scored_fields, _settings
+
+    settings = _settings(argparse_ns())
+    row = {"method": "full", "scenario": "short", "seed": 1, "fault": None, **_scored_fields(old), **settings,
+           "commit": "abc", "repeat": 1}
+    assert row["events"] == 2
+    (tmp_path / "episodes.jsonl").write_text(json.dumps(row) + "\n")
+    rc = main(["bench", "nav", "--rescore", "--json", "--seeds", "1", "--scenarios", "short", "--methods", "full",
+               "--out", str(tmp_path)])
+    assert rc == 0
+    stored = json.loads((tmp_path / "episodes.jsonl").read_text())
+    assert (stored["events"], stored["recovered"], stored["scoring_version"]) == (1, 1, SCORING_VERSION)
+    assert json.loads((folder / "result.json").read_text())["scoring_version"] == SCORING_VERSION
+    assert "1 stored row(s) rescored" in capsys.readouterr().err
+
+
+def argparse_ns():
+    import argparse
+
+    return argparse.Namespace(encoder="compact", max_sim_time=180.0, config=None, overrides=[])
