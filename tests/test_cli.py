@@ -135,7 +135,7 @@ def _bad_arguments(tmp_path) -> list[tuple[list[str], str]]:
         (["topic", "pub", "cmd_vel", "{not json"], "not JSON"),
         (["topic", "pub", "cmd_vel", '{"linear": "fast"}'], "field linear"),
         (["status", "--robot", "a/b"], "must be letters"),
-        (["status", "--wait", "soon"], "invalid float"),
+        (["status", "--wait", "soon"], "is not a number"),
         (["swap", "memory", "nosuch"], "'nosuch' for memory (known: fixed-heading, fused, latest)"),
         (["swap", "planner", "fused"], "unknown implementation 'fused' for planner (known: default)"),
         (["swap", "memory", "latest", "--profile", "nosuch"], "deploy profile 'nosuch' not found"),
