@@ -6,6 +6,7 @@ import json
 
 import pytest
 
+from ezreal.eval.episode import SCORING_VERSION, log_from_files, rescored
 from ezreal.eval.episode_runner import EpisodeSpec, run_episode
 
 
@@ -25,6 +26,12 @@ def test_open_episode_arrives(tmp_path):
     assert {"perception/pyramid", "memory/fused", "planner/default"} <= set(health)
     assert health["planner/default"]["extra"]["lockstep_timeouts"] == 0
     assert health["perception/pyramid"]["extra"]["counts"]["frames_without_goal"] == 0  # goal before frame 0
+    # the folder holds the whole log: scoring it again from its files gives what the run gave
+    log = log_from_files(json.loads((tmp_path / "steps.json").read_text()),
+                         json.loads((tmp_path / "trace.json").read_text()), saved)
+    assert len(log.perception) >= len(log.steps) > 100
+    again = rescored({**saved, "scoring_version": None}, log)
+    assert (again["invisibility_events"], again["scoring_version"]) == (saved["invisibility_events"], SCORING_VERSION)
 
 
 @pytest.mark.slow

@@ -1,22 +1,34 @@
-"""The navigation benchmark's event rules (ezreal.eval.episode, SCORING_VERSION 2), found in review:
-an occlusion that begins after the planner stopped is no failed recovery, one sighting is credited
-to one event only, "seen through" means the planner was pursuing as the target went, a resume
-keeps the rows of its own settings, and a run that recorded nothing is a fault, not a failure."""
+"""The navigation benchmark's event rules (ezreal.eval.episode), found in review: an occlusion that
+begins after the planner stopped is no failed recovery, one sighting is credited to one event only,
+"seen through" means the planner was pursuing as the target went, a resume keeps the rows of its
+own settings, and a run that recorded nothing is a fault, not a failure (version 2); a "partial"
+detection at the true bearing is a re-observation, as in the paper's binary rule, and a stored
+episode's trace lets any of these rules be applied again (version 3)."""
 
 from __future__ import annotations
 
 import json
 
-from ezreal.eval.episode import SCORING_VERSION, EpisodeLog, ScoringConfig, Step, rescored, score
+from ezreal.eval.episode import (
+    SCORING_VERSION,
+    EpisodeLog,
+    ScoringConfig,
+    Step,
+    log_from_files,
+    rescored,
+    score,
+    steps_as_dicts,
+    trace_as_dict,
+)
 from ezreal.eval.nav_report import event_details
 
 DT = 0.1
 
 
 def _log(hidden: list[tuple[float, float]], seen: list[tuple[float, float]], states: list[tuple[float, str]],
-         until: float) -> EpisodeLog:
+         until: float, seen_as: str = "visible") -> EpisodeLog:
     """A robot at the origin looking at a target 50 m east: ground truth hides it in `hidden`
-    windows, perception reports it "visible" (bearing right) in `seen` windows, the planner's
+    windows, perception reports it `seen_as` (bearing right) in `seen` windows, the planner's
     state changes at `states`."""
     log = EpisodeLog(scenario="short", seed=1)
     state = None
@@ -25,7 +37,7 @@ def _log(hidden: list[tuple[float, float]], seen: list[tuple[float, float]], sta
         px = 0 if any(a <= t < b for a, b in hidden) else 100
         log.steps.append(Step(seq=k, t=t, x=0.1 * k, y=0.0, yaw=0.0, target=(50.0, 0.0, 0.0), distance=50.0,
                               visible_px=px, collisions=0))
-        log.perception[k] = ("visible" if any(a <= t < b for a, b in seen) else "lost", 0.0)
+        log.perception[k] = (seen_as if any(a <= t < b for a, b in seen) else "occluded", 0.0)
         for ts, st in states:
             if abs(ts - t) < DT / 2 and st != state:
                 log.transitions.append({"seq": k, "t": t, "from": state, "to": st, "reason": ""})
@@ -68,10 +80,48 @@ def test_a_stored_result_rescored_matches_scoring_it_afresh():
         *fresh["invisibility_events"][1:],
         {"start_t": 9.5, "end_t": None, "duration_s": 1.5, "recovered": False, "recovery_t": None,
          "recovery_path_m": None}]}
-    again = rescored(old)
+    again = rescored(old)  # the result alone: its own events, so version 2 at most
     assert again["invisibility_events"] == fresh["invisibility_events"]
-    assert (again["rsr"], again["rpl_m"], again["scoring_version"]) == (fresh["rsr"], fresh["rpl_m"], SCORING_VERSION)
-    assert rescored(again) is again  # already under today's rules: left alone
+    assert (again["rsr"], again["rpl_m"], again["scoring_version"]) == (fresh["rsr"], fresh["rpl_m"], 2)
+    assert rescored(again) is again  # nothing more a result alone can give
+    with_trace = rescored(again, log)
+    assert with_trace["invisibility_events"] == fresh["invisibility_events"]
+    assert with_trace["scoring_version"] == SCORING_VERSION
+    assert rescored(with_trace, log) is with_trace  # already under today's rules: left alone
+
+
+def test_a_partial_detection_at_the_true_bearing_is_a_re_observation():
+    """Traced in short-8: a radio mast 37 m away came back into view, perception found it only in
+    its fine tiles ("partial", bearing 0.5 deg off) and the planner turned back to PURSUE on it.
+    The paper's binary rule calls that visible; version 2 asked for the coarse level and counted
+    the event as not recovered."""
+    states = [(0.0, "PURSUE"), (2.4, "MAINTAIN"), (4.2, "PURSUE")]
+    log = _log(hidden=[(2.0, 4.0)], seen=[(0.0, 2.0), (4.2, 6.0)], states=states, until=6.0, seen_as="partial")
+    r = score(log, ScoringConfig())
+    assert _events(r) == [(2.0, True)] and r["invisibility_events"][0]["recovery_t"] == 4.2
+
+
+def test_a_partial_detection_at_a_wrong_bearing_is_not_a_re_observation():
+    states = [(0.0, "PURSUE"), (2.4, "MAINTAIN"), (4.2, "PURSUE")]
+    log = _log(hidden=[(2.0, 4.0)], seen=[(0.0, 2.0)], states=states, until=6.0)
+    for k, st in enumerate(log.steps):
+        if st.t >= 4.2:
+            log.perception[k] = ("partial", 0.6)  # 34 deg off: something else
+    assert _events(score(log, ScoringConfig())) == [(2.0, False)]
+
+
+def test_an_episode_folder_holds_the_whole_log():
+    """steps.json + trace.json + result.json give back the log the episode was scored from."""
+    states = [(0.0, "PURSUE"), (2.1, "MAINTAIN"), (5.0, "PURSUE"), (9.0, "ARRIVED")]
+    log = _log(hidden=[(2.0, 3.0), (4.0, 5.0)], seen=[(0.0, 2.0), (5.0, 9.5)], states=states, until=10.0,
+               seen_as="partial")
+    log.heading = {k: ("fused", 3) for k in log.perception}
+    result = score(log, ScoringConfig())
+    again = log_from_files(json.loads(json.dumps(steps_as_dicts(log))), json.loads(json.dumps(trace_as_dict(log))),
+                           json.loads(json.dumps(result)))
+    assert (again.steps, again.perception, again.states, again.heading) == (log.steps, log.perception, log.states,
+                                                                            log.heading)
+    assert score(again, ScoringConfig()) == result
 
 
 def test_seen_through_needs_the_planner_pursuing_as_the_target_went():
@@ -125,23 +175,31 @@ def test_rescore_rewrites_the_stored_rows_and_results(tmp_path, capsys):
            "invisibility_events": [*fresh["invisibility_events"],
                                    {"start_t": 9.5, "end_t": None, "duration_s": 1.5, "recovered": False,
                                     "recovery_t": None, "recovery_path_m": None}]}
-    folder = tmp_path / "episodes" / "full" / "short-1"
-    folder.mkdir(parents=True)
-    (folder / "result.json").write_text(json.dumps(old))
     from ezreal.bench.nav import _scored_fields, _settings
 
     settings = _settings(argparse_ns())
-    row = {"method": "full", "scenario": "short", "seed": 1, "fault": None, **_scored_fields(old), **settings,
-           "commit": "abc", "repeat": 1}
-    assert row["events"] == 2
-    (tmp_path / "episodes.jsonl").write_text(json.dumps(row) + "\n")
-    rc = main(["bench", "nav", "--rescore", "--json", "--seeds", "1", "--scenarios", "short", "--methods", "full",
+    rows = []
+    for seed in (1, 2):  # seed 1's folder has its trace, seed 2's is from before trace.json
+        folder = tmp_path / "episodes" / "full" / f"short-{seed}"
+        folder.mkdir(parents=True)
+        (folder / "result.json").write_text(json.dumps(old))
+        if seed == 1:
+            (folder / "steps.json").write_text(json.dumps(steps_as_dicts(log)))
+            (folder / "trace.json").write_text(json.dumps(trace_as_dict(log)))
+        rows.append({"method": "full", "scenario": "short", "seed": seed, "fault": None, **_scored_fields(old),
+                     **settings, "commit": "abc", "repeat": 1})
+    assert rows[0]["events"] == 2
+    (tmp_path / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    rc = main(["bench", "nav", "--rescore", "--json", "--seeds", "2", "--scenarios", "short", "--methods", "full",
                "--out", str(tmp_path)])
     assert rc == 0
-    stored = json.loads((tmp_path / "episodes.jsonl").read_text())
-    assert (stored["events"], stored["recovered"], stored["scoring_version"]) == (1, 1, SCORING_VERSION)
-    assert json.loads((folder / "result.json").read_text())["scoring_version"] == SCORING_VERSION
-    assert "1 stored row(s) rescored" in capsys.readouterr().err
+    stored = [json.loads(x) for x in (tmp_path / "episodes.jsonl").read_text().splitlines()]
+    assert [(r["events"], r["recovered"], r["scoring_version"]) for r in stored] == [(1, 1, SCORING_VERSION),
+                                                                                     (1, 1, 2)]
+    for seed, version in ((1, SCORING_VERSION), (2, 2)):
+        folder = tmp_path / "episodes" / "full" / f"short-{seed}"
+        assert json.loads((folder / "result.json").read_text())["scoring_version"] == version
+    assert "1 stored row(s) rescored under scoring version 3, 1 from before trace.json" in capsys.readouterr().err
 
 
 def argparse_ns():

@@ -31,7 +31,7 @@ from pathlib import Path
 from ezreal import progress
 from ezreal.common import add_config_arguments
 from ezreal.eval.determinism import compare_runs, describe
-from ezreal.eval.episode import SCORING_VERSION, rescored
+from ezreal.eval.episode import SCORING_VERSION, EpisodeLog, log_from_files, rescored
 from ezreal.eval.figures import save_figure
 from ezreal.eval.nav_report import aggregate, by_duration, event_details, paired, plot, write_outputs
 from ezreal.eval.provenance import git_commit, settings_digest
@@ -177,15 +177,15 @@ def _scored_fields(r: dict) -> dict:
             "end_reason": r.get("end_reason"), **event_details(r), "scoring_version": r.get("scoring_version")}
 
 
-def rescore(out: Path) -> tuple[int, int]:
+def rescore(out: Path) -> tuple[int, int, int]:
     """Rewrite OUT/episodes.jsonl's rows, and their episodes' result.json, under today's scoring
-    rules (ezreal.eval.episode.rescored), running nothing: (rows rescored, rows left as they were
-    because their folder holds no result.json, or another run's). The file is replaced whole,
-    atomically."""
+    rules (ezreal.eval.episode.rescored), running nothing: (rows now at today's version, rows
+    whose folder has no trace and so stay at an older one, rows left as they were because their
+    folder holds no result.json, or another run's). The file is replaced whole, atomically."""
     path = out / "episodes.jsonl"
     if not path.exists():
-        return 0, 0
-    lines, changed, missing = [], 0, 0
+        return 0, 0, 0
+    lines, changed, older, missing = [], 0, 0, 0
     for line in path.read_text().splitlines():
         try:
             row = json.loads(line)
@@ -195,8 +195,8 @@ def rescore(out: Path) -> tuple[int, int]:
             folder = _episode_dir(out, row["method"], row["scenario"], row["seed"], row.get("repeat", 1))
             try:
                 stored = json.loads((folder / "result.json").read_text())
-                result = rescored(stored)
-            except (OSError, ValueError, KeyError):
+                result = rescored(stored, _stored_log(folder, stored))
+            except (OSError, ValueError, KeyError, TypeError):
                 stored = None
             # The folder holds the latest run of this episode: a row of another setting is not its own.
             if stored is None or (stored.get("final_distance_m"), stored.get("sim_time_s")) != \
@@ -205,12 +205,24 @@ def rescore(out: Path) -> tuple[int, int]:
             else:
                 (folder / "result.json").write_text(json.dumps(result, indent=2))
                 row = {**row, **_scored_fields(result)}
-                changed += 1
+                if result.get("scoring_version") == SCORING_VERSION:
+                    changed += 1
+                else:
+                    older += 1
         lines.append(json.dumps(row))
     tmp = path.with_suffix(".jsonl.tmp")
     tmp.write_text("".join(x + "\n" for x in lines))
     tmp.replace(path)
-    return changed, missing
+    return changed, older, missing
+
+
+def _stored_log(folder: Path, result: dict) -> EpisodeLog | None:
+    """The episode's full log where its folder has a trace (runs since scoring version 3), else
+    None: such a result can be rescored only as far as its own events allow."""
+    if not (folder / "trace.json").exists():
+        return None
+    return log_from_files(json.loads((folder / "steps.json").read_text()),
+                          json.loads((folder / "trace.json").read_text()), result)
 
 
 def _episode_dir(out: Path, method: str, scenario: str, seed: int, repeat: int = 1) -> Path:
@@ -298,8 +310,9 @@ def _run(args: argparse.Namespace) -> int:
     seeds = range(args.seed_start, args.seed_start + args.seeds)
     settings = _settings(args)  # once: it resolves the configuration and hashes the weights
     if args.rescore:
-        changed, missing = rescore(args.out)
+        changed, older, missing = rescore(args.out)
         print(f"bench nav: {changed} stored row(s) rescored under scoring version {SCORING_VERSION}"
+              + (f", {older} from before trace.json brought only to an older version" if older else "")
               + (f", {missing} without their own result.json left as they were" if missing else ""),
               file=sys.stderr)
         args.report_only = True

@@ -6,9 +6,10 @@ Scoring follows the paper's protocol (method §10b):
 - Invisibility event: the ground-truth target is hidden (fewer than `min_visible_px` pixels) for at
   least `min_event_s`, after the robot had already observed it. It lasts until the target is
   visible again in ground truth.
-- RSR: share of events after which the robot re-observes the target (perception says "visible"
-  with a bearing within `bearing_tol_deg` of the truth) while the planner is back in PURSUE,
-  within `recovery_window_s` of the target becoming visible again.
+- RSR: share of events after which the robot re-observes the target (perception detects it, in
+  the paper's binary sense: "visible" or "partial", with a bearing within `bearing_tol_deg` of the
+  truth) while the planner is back in PURSUE, within `recovery_window_s` of the target becoming
+  visible again.
 - RPL: path length from the disappearance to that re-observation.
 These thresholds are parameters of `ScoringConfig`, reported in result.json beside the figures.
 
@@ -20,6 +21,15 @@ them to a stored result without rerunning it):
 - A re-observation belongs to the event it ends only if it comes before the next event begins: one
   sighting after a second occlusion was credited to both, although the brief window between them,
   where the robot missed the target, is what the paper calls a failure.
+SCORING_VERSION 3 (found tracing a missed window, short-8): a re-observation is the paper's binary
+"visible" (method §4: some pyramid level passes), i.e. our "visible" or "partial". Version 2 asked
+for the coarse level ("visible"), stricter than the paper: a radio mast 37 m away, detected in its
+fine tiles at the true bearing (0.5 deg) while the planner had turned back to PURSUE on it, counted
+as not re-observed. The bearing test still keeps a false detection from counting.
+
+Every rule reads only the steps and the per-frame trace (perception's state and bearing, the
+planner's state), which an episode folder keeps in trace.json: `rescored` re-derives a stored
+result under today's rules from them. A folder from before the trace can only get version 2.
 """
 
 from __future__ import annotations
@@ -31,11 +41,13 @@ from dataclasses import asdict, dataclass, field
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from services.perception.visibility import PAPER_VISIBLE
 from services.planner.fsm import TERMINAL
 from shared import messages as m
 from shared.geometry import angle_diff
 
-SCORING_VERSION = 2  # the rules above; rows and results scored before them carry no version
+SCORING_VERSION = 3  # the rules above; rows and results scored before them carry no version
+_RESULT_ONLY_VERSION = 2  # what a result.json alone can be brought to: its events, no trace
 
 
 class ScoringConfig(BaseModel):
@@ -156,7 +168,7 @@ def _hidden_runs(log: EpisodeLog, cfg: ScoringConfig) -> list[tuple[int, int, fl
     seen_once = False
     i = 0
     while i < n:
-        if log.perception.get(steps[i].seq, ("", 0.0))[0] == "visible":
+        if log.perception.get(steps[i].seq, ("", 0.0))[0] in PAPER_VISIBLE:
             seen_once = True
         hidden = steps[i].visible_px < cfg.min_visible_px
         if not (hidden and seen_once and i > 0 and steps[i - 1].visible_px >= cfg.min_visible_px):
@@ -184,7 +196,7 @@ def invisibility_events(log: EpisodeLog, cfg: ScoringConfig) -> list[dict]:
                 break
             vis, bearing = log.perception.get(steps[r].seq, ("", 0.0))
             truth = math.atan2(steps[r].target[1] - steps[r].y, steps[r].target[0] - steps[r].x)
-            if (vis == "visible" and abs(math.degrees(angle_diff(bearing, truth))) <= cfg.bearing_tol_deg
+            if (vis in PAPER_VISIBLE and abs(math.degrees(angle_diff(bearing, truth))) <= cfg.bearing_tol_deg
                     and _state_at(log.states, steps[r].seq) == "PURSUE"):
                 event.update(recovered=True, recovery_t=steps[r].t, recovery_path_m=_path_length(steps, start, r))
                 break
@@ -192,29 +204,36 @@ def invisibility_events(log: EpisodeLog, cfg: ScoringConfig) -> list[dict]:
     return events
 
 
-def event_summary(events: list[dict]) -> dict:
+def event_summary(events: list[dict], version: int = SCORING_VERSION) -> dict:
     """RSR and RPL of one episode's events (None where there is nothing to average)."""
     recovered = [e for e in events if e["recovered"]]
     return {"invisibility_events": events,
             "rsr": (len(recovered) / len(events)) if events else None,
             "rpl_m": (sum(e["recovery_path_m"] for e in recovered) / len(recovered)) if recovered else None,
-            "scoring_version": SCORING_VERSION}
+            "scoring_version": version}
 
 
-def rescored(result: dict) -> dict:
-    """A stored result.json under today's event rules (module docstring), without rerunning it:
-    its events and state transitions hold all the rules need. Dropping the events that began
-    after the stop and undoing a recovery that came at or after the next event's start is what
-    invisibility_events computes from the steps: its recovery search is the same first match,
-    only bounded."""
-    if result.get("scoring_version") == SCORING_VERSION or "invisibility_events" not in result:
+def rescored(result: dict, log: EpisodeLog | None = None) -> dict:
+    """A stored result.json under today's event rules (module docstring), without rerunning it.
+
+    With the episode's log (steps.json + trace.json, `log_from_files`) the events are computed
+    again, exactly as at the end of a run. Without it, only what the result itself holds can be
+    used: its events and state transitions give version 2 (dropping the events that began after
+    the stop and undoing a recovery that came at or after the next event's start, which is what
+    invisibility_events' bounded first-match search does), never today's version."""
+    if "invisibility_events" not in result or result.get("scoring_version") == SCORING_VERSION:
+        return result
+    if log is not None:
+        cfg = ScoringConfig(**result.get("scoring", {}))
+        return {**result, **event_summary(invisibility_events(log, cfg))}
+    if (result.get("scoring_version") or 0) >= _RESULT_ONLY_VERSION:
         return result
     t_stop = stop_time(result.get("state_transitions", []))
     events = [dict(e) for e in result["invisibility_events"] if t_stop is None or e["start_t"] < t_stop]
     for e, nxt in itertools.pairwise(events):
         if e["recovered"] and e["recovery_t"] >= nxt["start_t"]:
             e.update(recovered=False, recovery_t=None, recovery_path_m=None)
-    return {**result, **event_summary(events)}
+    return {**result, **event_summary(events, _RESULT_ONLY_VERSION)}
 
 
 def score(log: EpisodeLog, cfg: ScoringConfig) -> dict:
@@ -249,3 +268,24 @@ def score(log: EpisodeLog, cfg: ScoringConfig) -> dict:
 
 def steps_as_dicts(log: EpisodeLog) -> list[dict]:
     return [asdict(s) for s in log.steps]
+
+
+def trace_as_dict(log: EpisodeLog) -> dict:
+    """trace.json: per camera frame, what perception said and what the planner did. With the
+    steps and the result's transitions it is the whole EpisodeLog, so any later scoring rule can
+    be applied to a stored episode (`rescored`), and a missed window can be read frame by frame."""
+    return {"perception": [[seq, vis, bearing] for seq, (vis, bearing) in sorted(log.perception.items())],
+            "states": [[seq, st] for seq, st in sorted(log.states.items())],
+            "heading": [[seq, src, n] for seq, (src, n) in sorted(log.heading.items())]}
+
+
+def log_from_files(steps: list[dict], trace: dict, result: dict) -> EpisodeLog:
+    """The EpisodeLog an episode folder holds (steps.json, trace.json, result.json)."""
+    return EpisodeLog(
+        steps=[Step(**{**s, "target": tuple(s["target"])}) for s in steps],
+        perception={int(seq): (vis, float(b)) for seq, vis, b in trace["perception"]},
+        heading={int(seq): (src, int(n)) for seq, src, n in trace.get("heading", [])},
+        keyframes=[tuple(k) for k in result.get("keyframe_positions", [])],
+        states={int(seq): st for seq, st in trace["states"]},
+        transitions=list(result.get("state_transitions", [])),
+        end_reason=result.get("end_reason", ""), scenario=result.get("scenario", ""), seed=result.get("seed", 0))

@@ -17,7 +17,7 @@ from pathlib import Path
 import zenoh
 
 from ezreal.commands.status import collect as collect_health
-from ezreal.eval.episode import EpisodeRecorder, ScoringConfig, score, steps_as_dicts
+from ezreal.eval.episode import EpisodeRecorder, ScoringConfig, score, steps_as_dicts, trace_as_dict
 from ezreal.eval.world_view import distance_to_polygons, target_polygons
 from ezreal.ops.launch import Launcher
 from ezreal.ops.supervisor import wait_for_port
@@ -91,7 +91,7 @@ def resolve_target(spec: EpisodeSpec):
 
 
 # What an episode writes into its folder. All of it goes before a run: see fresh_episode_dir.
-EPISODE_FILES = ("memory_state", "logs", "result.json", "steps.json")
+EPISODE_FILES = ("memory_state", "logs", "result.json", "steps.json", "trace.json")
 
 
 def fresh_episode_dir(out: Path) -> None:
@@ -194,6 +194,7 @@ def run_episode(spec: EpisodeSpec, out: Path, progress: Callable[[float, str], N
                   services_health=services_health)
     (out / "result.json").write_text(json.dumps(result, indent=2))
     (out / "steps.json").write_text(json.dumps(steps_as_dicts(recorder.log)))
+    (out / "trace.json").write_text(json.dumps(trace_as_dict(recorder.log)))
     return result
 
 

@@ -30,10 +30,11 @@ from dataclasses import dataclass
 from typing import Any
 
 from ezreal.eval.stats import mean_ci, wilson
+from services.perception.visibility import PAPER_VISIBLE
 
 DISTANCES_M: tuple[float, ...] = (10.0, 25.0, 50.0, 100.0, 150.0)
 PENALTY_DEG = 180.0
-DETECTED_STATES = frozenset({"visible", "partial"})
+DETECTED_STATES = PAPER_VISIBLE
 TARGET_ROLE = "target"
 NEGATIVE_ROLES: tuple[str, ...] = ("turned", "other", "distractor")
 TURNED_MIN_DEG = 75.0   # a turned-away view puts the target at least this far off the optical axis

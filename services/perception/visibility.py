@@ -33,6 +33,9 @@ from typing import Literal
 import numpy as np
 
 State = Literal["visible", "partial", "occluded"]
+# The paper's binary "visible" (some level passes): what every benchmark counts as a detection or
+# a re-observation. Only the planner's stopping rule asks for the stricter "visible".
+PAPER_VISIBLE: frozenset[str] = frozenset({"visible", "partial"})
 
 
 @dataclass(frozen=True)
