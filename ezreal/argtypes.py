@@ -30,6 +30,22 @@ def finite(value: str) -> float:
     return x
 
 
+def non_negative(value: str) -> float:
+    """A finite number >= 0: a strength where 0 means off (bench range --lighting)."""
+    x = finite(value)
+    if not x >= 0:
+        raise argparse.ArgumentTypeError(f"{value!r} must be >= 0")
+    return x
+
+
+def fraction(value: str) -> float:
+    """A share or a rate of events: a finite number in [0, 1] (bench range --min-visible-fraction)."""
+    x = finite(value)
+    if not 0 <= x <= 1:
+        raise argparse.ArgumentTypeError(f"{value!r} must be between 0 and 1")
+    return x
+
+
 def positive(value: str) -> float:
     """A finite number > 0: a factor (replay --rate)."""
     x = finite(value)

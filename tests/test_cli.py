@@ -182,6 +182,23 @@ def _bad_arguments(tmp_path) -> list[tuple[list[str], str]]:
         (["bridge", "ros2", "--set", "ros2_bridge.teleop.enabeld=true"], "ros2_bridge.teleop.enabeld: unknown key"),
         (["bridge", "ros2", "--set", "ros2_bridge.routes.mapp=false"], "ros2_bridge.routes.mapp: unknown key"),
         (["bridge", "ros2", "--set", "ros2_bridge.teleop.max_linear=9"], "ros2_bridge.teleop.max_linear"),
+        # found in review: numbers these took with plain float() ran on (a check for ever, a share of
+        # 2 of the frames) or failed later with a traceback; each is now the shared argparse type
+        (["camera", "check", "--duration", "inf"], "--duration: 'inf' is not a finite number"),
+        (["bench", "latency", "--timeout", "-5"], "--timeout: '-5' must be >= 0"),
+        (["bench", "latency", "--camera-hz", "0"], "--camera-hz: '0' must be > 0"),
+        (["demo", "--max-sim-time", "nan"], "--max-sim-time: 'nan' is not a finite number"),
+        (["view", "--since", "inf"], "--since: 'inf' is not a finite number"),
+        (["sim", "snapshot", "--out", str(tmp_path / "s"), "--distance", "-3"], "--distance: '-3' must be > 0"),
+        (["sim", "replay", "--episode", str(tmp_path), "--t", "-1"], "--t: '-1' must be >= 0"),
+        (["perception", "train", "--far-share", "1.5"], "--far-share: '1.5' must be between 0 and 1"),
+        (["perception", "calibrate-reid", "--max-far", "-0.1"], "--max-far: '-0.1' must be between 0 and 1"),
+        (["bench", "range", "--min-visible-fraction", "2"], "--min-visible-fraction: '2' must be between 0 and 1"),
+        (["bench", "range", "--lighting", "-1"], "--lighting: '-1' must be >= 0"),
+        (["bench", "twins", "--twin-rms", "0"], "--twin-rms: '0' must be > 0"),
+        (["bench", "failsafe", "--speed", "inf"], "--speed: 'inf' is not a finite number"),
+        (["bench", "record", "--phase-s", "0"], "--phase-s: '0' must be > 0"),
+        (["bench", "ros2", "--phase-s", "1e9"], "--phase-s: '1e9' must be at most 1e+06 seconds"),
     ]
 
 

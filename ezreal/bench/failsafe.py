@@ -41,6 +41,8 @@ import threading
 import time
 from pathlib import Path
 
+from ezreal.argtypes import positive
+
 FAULTS = {
     "kill_commander": "kill -9 of the commander (it holds the planner's liveliness token)",
     "kill_router": "kill -9 of the Zenoh router",
@@ -63,7 +65,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--drivers", default=",".join(DRIVERS), help="comma-separated: sim, scout (default: both)")
     p.add_argument("--faults", default=",".join(FAULTS),
                    help=f"comma-separated: {', '.join(FAULTS)} (default: all)")
-    p.add_argument("--speed", type=float, default=1.0, help="cruise speed before each fault, m/s (default 1.0)")
+    p.add_argument("--speed", type=positive, default=1.0, help="cruise speed before each fault, m/s (default 1.0)")
     p.add_argument("--topology", choices=["auto", "local", "netns"], default="auto",
                    help="auto: network namespaces when cut_link is asked for and possible, else loopback")
     p.add_argument("--log-dir", default=None, help="keep the processes' logs here (default: a temp dir, removed)")

@@ -32,6 +32,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from ezreal.argtypes import positive, seconds_or_zero
+
 ROBOT = "sim"
 
 
@@ -45,10 +47,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="perception implementation for every encoder (default: perception.impl)")
     p.add_argument("--frames", type=int, default=300, help="timed frames per encoder (default %(default)s)")
     p.add_argument("--warmup", type=int, default=20, help="first frames left out (default %(default)s)")
-    p.add_argument("--camera-hz", type=float, default=10.0, help="simulated camera rate (default %(default)s)")
+    p.add_argument("--camera-hz", type=positive, default=10.0, help="simulated camera rate (default %(default)s)")
     p.add_argument("--seed", type=int, default=1, help="world seed (default %(default)s)")
     p.add_argument("--scenario", default="open", help="world scenario (default %(default)s)")
-    p.add_argument("--timeout", type=float, default=0.0, metavar="S",
+    p.add_argument("--timeout", type=seconds_or_zero, default=0.0, metavar="S",
                    help="wall seconds per encoder before giving up on --frames (default: 60 + 3 frame periods "
                         "per frame)")
     p.add_argument("--out", default=None, help="folder for the services' logs (default: a temporary folder)")

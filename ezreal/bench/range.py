@@ -57,6 +57,7 @@ from typing import Any
 import numpy as np
 
 from ezreal import progress
+from ezreal.argtypes import fraction, non_negative, positive
 from ezreal.eval import range_eval as rev
 from ezreal.eval import threshold_frontier
 from ezreal.eval.figures import save_figure
@@ -82,13 +83,13 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="comma list of compact, oracle, hf:<folder-or-cached-name> (default %(default)s)")
     p.add_argument("--variants", default=",".join(rev.VARIANTS), help="comma list (default %(default)s)")
     p.add_argument("--seed-start", type=int, default=SEED_START, help="first world seed (default %(default)s)")
-    p.add_argument("--lighting", type=float, default=1.0,
+    p.add_argument("--lighting", type=non_negative, default=1.0,
                    help="strength of the per-view lighting draw (sun, ambient, exposure), 0 = the sim's own "
                         "(default %(default)s)")
-    p.add_argument("--corridor-m", type=float, default=DEFAULT_CORRIDOR_M,
+    p.add_argument("--corridor-m", type=positive, default=DEFAULT_CORRIDOR_M,
                    help="half-width of the clear corridor along the line of sight, m; the generator's own "
                         "value keeps occluders out entirely (default %(default)s, min 2)")
-    p.add_argument("--min-visible-fraction", type=float, default=0.25,
+    p.add_argument("--min-visible-fraction", type=fraction, default=0.25,
                    help="redraw a view when less than this share of the target's in-frame part is "
                         "unoccluded (default %(default)s)")
     p.add_argument("--max-redraws", type=int, default=6, help="redraws per view before keeping it anyway")

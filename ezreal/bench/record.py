@@ -27,6 +27,7 @@ import time
 from collections import defaultdict, deque
 from pathlib import Path
 
+from ezreal.argtypes import seconds
 from ezreal.ops.procstat import cpu_seconds, nearest_rank
 
 BIG = {"camera/rgb", "camera/depth", "camera/rgb_jpeg", "camera/segmentation"}
@@ -35,9 +36,9 @@ BIG = {"camera/rgb", "camera/depth", "camera/rgb_jpeg", "camera/segmentation"}
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("record", help="recording overhead: recorder CPU, latency added, MB per minute",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--sim-seconds", type=float, default=3.0,
+    p.add_argument("--sim-seconds", type=seconds, default=3.0,
                    help="sim seconds of the recorded episode (default %(default)s)")
-    p.add_argument("--phase-s", type=float, default=8.0, help="seconds of each phase (default %(default)s)")
+    p.add_argument("--phase-s", type=seconds, default=8.0, help="seconds of each phase (default %(default)s)")
     p.add_argument("--rounds", type=int, default=2, help="off/on phase pairs (default %(default)s)")
     p.add_argument("--compression", choices=["lz4", "zstd", "none"], default="lz4",
                    help="the recorder's chunk compression (default %(default)s)")

@@ -27,6 +27,7 @@ import time
 
 import numpy as np
 
+from ezreal.argtypes import seconds
 from ezreal.ops.procstat import cpu_seconds, nearest_rank
 
 BASE_STAMP = 1000.0
@@ -38,7 +39,7 @@ PHASES = {"odom": ("odom", "/bench/odom", 50.0),
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("ros2", help="ROS 2 bridge: latency added and CPU per message (odom 50 Hz, images 10 Hz)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--phase-s", type=float, default=10.0, help="seconds per phase (default %(default)s)")
+    p.add_argument("--phase-s", type=seconds, default=10.0, help="seconds per phase (default %(default)s)")
     p.add_argument("--json", action="store_true", help="print one JSON object of named figures")
     p.set_defaults(func=_run)
 

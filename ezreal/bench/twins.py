@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from ezreal import progress
+from ezreal.argtypes import fraction, non_negative, positive
 from ezreal.eval.figures import save_figure
 
 
@@ -53,9 +54,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--distances", default="10,25", help="distances of the target-absent views, m (default %(default)s)")
     p.add_argument("--reference-distances", default="10,25,50,100,150",
                    help="distances of the target's own views the references come from (default %(default)s)")
-    p.add_argument("--min-fraction", type=float, default=0.9,
+    p.add_argument("--min-fraction", type=fraction, default=0.9,
                    help="share of a reference tile the target must fill (default %(default)s)")
-    p.add_argument("--twin-rms", type=float, default=None, metavar="RMS",
+    p.add_argument("--twin-rms", type=positive, default=None, metavar="RMS",
                    help="a tile this close to a reference (RMS, 0-255 per channel) is a twin "
                         "(default ezreal/eval/tile_twins.py TWIN_RMS)")
     p.add_argument("--range-csv", type=Path, default=None, metavar="FILE",
@@ -66,9 +67,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--views", type=int, default=8,
                    help="as bench range: views per kind and distance (default %(default)s)")
     p.add_argument("--seed-start", type=int, default=SEED_START, help="as bench range (default %(default)s)")
-    p.add_argument("--lighting", type=float, default=1.0, help="as bench range (default %(default)s)")
-    p.add_argument("--corridor-m", type=float, default=DEFAULT_CORRIDOR_M, help="as bench range (default %(default)s)")
-    p.add_argument("--min-visible-fraction", type=float, default=0.25, help="as bench range (default %(default)s)")
+    p.add_argument("--lighting", type=non_negative, default=1.0, help="as bench range (default %(default)s)")
+    p.add_argument("--corridor-m", type=positive, default=DEFAULT_CORRIDOR_M,
+                   help="as bench range (default %(default)s)")
+    p.add_argument("--min-visible-fraction", type=fraction, default=0.25, help="as bench range (default %(default)s)")
     p.add_argument("--max-redraws", type=int, default=6, help="as bench range (default %(default)s)")
     p.add_argument("--distance-from", choices=("edge", "centre"), default="edge", help="as bench range")
     p.add_argument("--render-cache", type=Path, default=None, metavar="DIR",

@@ -19,6 +19,7 @@ import json
 import time
 from pathlib import Path
 
+from ezreal.argtypes import seconds
 from ezreal.common import UsageError, add_config_arguments
 
 
@@ -33,7 +34,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     lp.set_defaults(func=_list)
     cp = csub.add_parser("check", help="open a source, measure it, save a preview")
     add_source_arguments(cp)
-    cp.add_argument("--duration", type=float, default=3.0, metavar="S", help="seconds to read (default 3)")
+    cp.add_argument("--duration", type=seconds, default=3.0, metavar="S", help="seconds to read (default 3)")
     cp.add_argument("--out", default="out/camera/check.png", metavar="FILE",
                     help="the preview: colour | depth colour-mapped (default %(default)s)")
     cp.add_argument("--json", action="store_true", help="print one JSON object")

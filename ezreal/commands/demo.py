@@ -14,6 +14,7 @@ import json
 import sys
 from pathlib import Path
 
+from ezreal.argtypes import seconds
 from ezreal.common import UsageError, add_config_arguments, nonblank
 
 
@@ -29,7 +30,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--encoder", default="compact", help="perception encoder: compact, oracle or hf:<name-or-folder>")
     p.add_argument("--memory-impl", default="fused", choices=["fused", "fixed-heading", "latest"],
                    help="memory implementation (default %(default)s)")
-    p.add_argument("--max-sim-time", type=float, default=240.0, help="episode time budget in sim seconds")
+    p.add_argument("--max-sim-time", type=seconds, default=240.0, help="episode time budget in sim seconds")
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder (default %(default)s)")
     p.add_argument("--record", nargs="?", type=Path, const=Path("run.mcap"), default=None, metavar="FILE",
                    help="also record every stream into an MCAP file (default name OUT/run.mcap; a relative "

@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ezreal import progress
+from ezreal.argtypes import fraction
 from ezreal.common import add_config_arguments
 
 if TYPE_CHECKING:
@@ -55,12 +56,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--scenario-every", type=int, default=0, metavar="N",
                    help="take every N-th training frame on the approach of a short/long/mixed scenario world "
                         "(gates, close-up walls) instead of an open snapshot; 0 = off, as the shipped weights")
-    t.add_argument("--far-share", type=float, default=0.0,
+    t.add_argument("--far-share", type=fraction, default=0.0,
                    help="share of frames whose distance is redrawn uniformly in 100-150 m (default %(default)s)")
     t.add_argument("--far-share-kind", action="append", default=[], metavar="KIND=SHARE",
                    help="this kind's own far share, at least --far-share (repeatable; e.g. statue=0.7): "
                         "more 100-150 m frames of one kind, the other kinds' frames unchanged")
-    t.add_argument("--near-share", type=float, default=0.0,
+    t.add_argument("--near-share", type=fraction, default=0.0,
                    help="share of frames whose distance is redrawn uniformly between the kind's closest snapshot "
                         "distance and 10 m: the end of an approach (default %(default)s)")
     t.add_argument("--distractor-every", type=int, default=0, metavar="N",
@@ -129,10 +130,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--level-f1-slack", type=float, default=0.05,
                    help="every level keeps its own F1 within this of its own optimum while the combined rule "
                         "is tuned; inf = the unconstrained ascent of the shipped calibration (default %(default)s)")
-    c.add_argument("--far-share", type=float, default=0.0,
+    c.add_argument("--far-share", type=fraction, default=0.0,
                    help="share of the frames redrawn at 100-150 m, as in training (default %(default)s: "
                         "log-uniform 10-150 m only, where a 150 m target is one frame in seven)")
-    c.add_argument("--max-false-rate", type=float, default=None,
+    c.add_argument("--max-false-rate", type=fraction, default=None,
                    help="cap on the combined rule's false-positive rate over the target-absent frames "
                         "(default: none)")
     c.add_argument("--render-cache", default=None, metavar="DIR",
@@ -150,7 +151,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--rule", choices=["youden", "far"], default="youden",
                    help="threshold rule: youden = max TAR - FAR; far = lowest threshold with FAR <= --max-far "
                         "(default %(default)s)")
-    r.add_argument("--max-far", type=float, default=0.05,
+    r.add_argument("--max-far", type=fraction, default=0.05,
                    help="the largest false-accept rate allowed: rule far's bound, or with --rule youden the "
                         "report's other rule (default %(default)s)")
     r.add_argument("--out", default=None, metavar="FILE.json",

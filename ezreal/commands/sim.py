@@ -13,6 +13,7 @@ import json
 import math
 from pathlib import Path
 
+from ezreal.argtypes import finite, non_negative, positive
 from ezreal.common import UsageError, add_config_arguments
 
 # One colour per class label (RGB), for seg.png; the legend on its right names them.
@@ -33,9 +34,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     snap.add_argument("--seed", type=int, default=0, help="world seed (default %(default)s)")
     snap.add_argument("--target", default="water_tower",
                       help="target kind: water_tower, library, radio_mast, statue (default %(default)s)")
-    snap.add_argument("--distance", type=float, default=150.0,
+    snap.add_argument("--distance", type=positive, default=150.0,
                       help="robot (base_link) to target centre in the ground plane, m (default %(default)s)")
-    snap.add_argument("--bearing", type=float, default=0.0,
+    snap.add_argument("--bearing", type=finite, default=0.0,
                       help="target bearing in the camera, degrees, positive = left (default %(default)s)")
     snap.add_argument("--out", required=True, help="output folder (created if missing)")
     add_config_arguments(snap)
@@ -48,7 +49,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "OUT --overlay o.png` then shows what perception made of it. Pass the --config/--set the "
                     "episode ran with (bench nav stores them in episodes.jsonl).")
     replay.add_argument("--episode", required=True, help="episode folder (ezreal demo --out, bench nav episodes/...)")
-    replay.add_argument("--t", type=float, required=True, help="sim time (s); the nearest recorded step is used")
+    replay.add_argument("--t", type=non_negative, required=True, help="sim time (s); the nearest recorded step is used")
     replay.add_argument("--out", required=True, help="output folder (created if missing)")
     add_config_arguments(replay)
     replay.set_defaults(func=_replay)

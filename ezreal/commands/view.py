@@ -32,7 +32,7 @@ import sys
 import threading
 from pathlib import Path
 
-from ezreal.argtypes import positive
+from ezreal.argtypes import finite, positive
 from ezreal.commands.record import stream_list
 from ezreal.common import UsageError, add_bus_arguments, client_session
 
@@ -54,10 +54,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="show only these streams (comma-separated, repeatable)")
     p.add_argument("--exclude", type=stream_list, action="extend", default=None, metavar="S[,S...]",
                    help="leave these streams out, e.g. camera/rgb,camera/depth for a light file of a long run")
-    p.add_argument("--since", type=float, default=None, metavar="T",
+    p.add_argument("--since", type=finite, default=None, metavar="T",
                    help="log only messages stamped at or after T (s; the picture still holds what came before: "
                         "trail, rays, state)")
-    p.add_argument("--until", type=float, default=None, metavar="T", help="log only messages stamped at or before T")
+    p.add_argument("--until", type=finite, default=None, metavar="T", help="log only messages stamped at or before T")
     add_bus_arguments(p)
     p.set_defaults(func=_view)
 
