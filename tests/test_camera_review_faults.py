@@ -249,3 +249,45 @@ def test_a_ros_matrix_whose_rows_do_not_divide_its_data_is_a_source_error(tmp_pa
     with pytest.raises(SourceError, match="rows: 2 for 9 values") as err:
         load_calibration(_ros_yaml(tmp_path, "plumb_bob", [0.1, 0.0, 0.0, 0.0, 0.0], rows_k=2))
     assert err.value.kind == "bad_config"
+
+
+@pytest.mark.timeout(20)
+def test_a_corrupt_frame_is_skipped_and_the_recording_still_ends(tmp_path):
+    """Found in review: every re-open after a read error started again at frame 0, so a recording
+    with one corrupt frame (2 of 5) played frames 0 and 1 for ever and `loop: false` never ended.
+    Through source_factory, as the camera node builds its sources."""
+    from services.camera.sources import source_factory
+
+    folder = _folder(tmp_path, 5)
+    (folder / "f2.png").write_bytes(b"not a png")
+    cfg = CameraConfig(source="folder", folder=FolderSettings(path=str(folder), rate_hz=50.0, loop=False))
+    got: list[int] = []
+    cap = _capture(source_factory(cfg), got)
+    cap.start()
+    try:
+        assert wait_for(lambda: cap.snapshot()["state"] == "ended", 8), (got, cap.snapshot())
+    finally:
+        cap.stop()
+    snap = cap.snapshot()
+    assert got == [0, 1, 3, 4]
+    assert (snap["read_errors"], snap["opens"]) == (1, 2)
+
+
+def test_a_changed_folder_plays_again_from_its_first_frame(tmp_path):
+    """The bookmark holds only for the same frame files: a folder refilled while the camera was
+    away is a new recording."""
+    from services.camera.sources.folder import FolderBookmark
+
+    folder = _folder(tmp_path, 3)
+    bookmark = FolderBookmark()
+    settings = FolderSettings(path=str(folder), rate_hz=1000.0, loop=False)
+    first = FolderSource(settings, bookmark=bookmark)
+    first.open()
+    assert first.read(0.1).index == 0 and first.read(0.1).index == 1
+    again = FolderSource(settings, bookmark=bookmark)
+    again.open()
+    assert again.read(0.1).index == 2  # same files: resumes
+    write_frame(folder, "f3", _rgb(3))
+    changed = FolderSource(settings, bookmark=bookmark)
+    changed.open()
+    assert changed.read(0.1).index == 0

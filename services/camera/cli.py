@@ -53,7 +53,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def build_node(args: argparse.Namespace, cfg: dict) -> Node:
     from services.camera.node import CameraNode
-    from services.camera.sources import make_source
+    from services.camera.sources import source_factory
 
     cc, device = resolve(args, cfg)
-    return CameraNode(cc, lambda: make_source(cc, device=device))
+    return CameraNode(cc, source_factory(cc, device=device))

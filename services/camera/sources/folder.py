@@ -12,7 +12,12 @@ Two layouts (docs/camera.md "Folder format"):
 
 Frames are read from disk when due, one at a time: a folder renamed or deleted while playing shows
 at the next frame as a SourceError (the service's unplugged-camera path), and comes back when the
-folder does. Stamps are the host time a frame is handed out, except in lockstep (folder.lockstep):
+folder does. A frame that cannot be read is skipped, not retried: the capture re-opens the source
+after any error, and a `FolderBookmark` shared by the re-opened sources resumes the same folder
+after the bad frame (found in review: each re-open started again at frame 0, so one corrupt frame k
+played frames 0..k-1 for ever and a `loop: false` recording never ended).
+
+Stamps are the host time a frame is handed out, except in lockstep (folder.lockstep):
 there a recording's frame may carry `<name>.json` ({"stamp": s}), the stamp it was recorded with,
 so a recorded episode's frames keep the time base of its recorded odometry and clock.
 """
@@ -21,6 +26,7 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -112,11 +118,20 @@ def read_depth(path: Path, shape: tuple[int, int]) -> np.ndarray:
     return d
 
 
+@dataclass
+class FolderBookmark:
+    """Where a folder's playback stands, kept across the sources the capture re-opens: the frame
+    files it played (so a changed folder starts again at 0) and the next frame's position."""
+
+    files: tuple[str, ...] = ()
+    next_index: int = 0
+
+
 class FolderSource(Source):
     name = "folder"
 
     def __init__(self, settings: FolderSettings, path: str | Path | None = None,
-                 now=time.time, sleep=time.sleep) -> None:
+                 now=time.time, sleep=time.sleep, bookmark: FolderBookmark | None = None) -> None:
         self.folder = Path(path if path is not None else settings.path)
         if not str(self.folder) or str(self.folder) == ".":
             raise SourceError("camera.folder.path is empty: pass --folder DIR", "bad_config")
@@ -125,10 +140,13 @@ class FolderSource(Source):
         self._frames: list[tuple[Path, Path | None, CameraModel]] = []
         self._i = 0
         self._next = 0.0
+        self.bookmark = bookmark if bookmark is not None else FolderBookmark()
 
     def open(self) -> None:
         self._frames = scan(self.folder)
-        self._i = 0
+        files = tuple(str(rgb) for rgb, _, _ in self._frames)
+        self._i = self.bookmark.next_index if files == self.bookmark.files else 0
+        self.bookmark.files, self.bookmark.next_index = files, self._i
         self._next = self._now()
 
     def read(self, timeout_s: float) -> Frame | None:
@@ -145,6 +163,11 @@ class FolderSource(Source):
         if wait > 0:
             self._sleep(wait)
         rgb_path, depth_path, model = self._frames[self._i]
+        index = self._i
+        # Past this frame before reading it: an unreadable frame is skipped, not played again.
+        self._i += 1
+        self.bookmark.next_index = self._i
+        self._next = max(self._next + 1.0 / self.settings.rate_hz, self._now() - 1.0 / self.settings.rate_hz)
         bgr = cv2.imread(str(rgb_path), cv2.IMREAD_COLOR) if rgb_path.is_file() else None
         if bgr is None:
             raise SourceError(f"cannot read frame {rgb_path}", "io")
@@ -154,9 +177,6 @@ class FolderSource(Source):
                               f"{model.width}x{model.height}", "bad_config")
         depth = read_depth(depth_path, rgb.shape[:2]) if depth_path is not None else None
         stamp = self._recorded_stamp(rgb_path) if self.settings.lockstep else None
-        index = self._i
-        self._i += 1
-        self._next = max(self._next + 1.0 / self.settings.rate_hz, self._now() - 1.0 / self.settings.rate_hz)
         return Frame(rgb=rgb, depth=depth, model=model, stamp=self._now() if stamp is None else stamp, index=index,
                      extra={"file": rgb_path.name})
 
