@@ -138,6 +138,7 @@ def _bad_arguments(tmp_path) -> list[tuple[list[str], str]]:
         (["status", "--wait", "soon"], "is not a number"),
         (["swap", "memory", "nosuch"], "'nosuch' for memory (known: fixed-heading, fused, latest)"),
         (["swap", "planner", "fused"], "unknown implementation 'fused' for planner (known: default)"),
+        (["swap", "base_driver", "sim"], "base_driver cannot be swapped: its driver (--driver sim or scout)"),
         (["swap", "memory", "latest", "--profile", "nosuch"], "deploy profile 'nosuch' not found"),
         (["run", "memory", "--set", "nosection.key=3"], "unknown config section 'nosection'"),
         (["run", "memory", "--set", "planner.max_speed=0.8"], "config field planner.max_speed: unknown key"),

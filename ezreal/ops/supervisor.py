@@ -185,6 +185,12 @@ class SwapFailed(RuntimeError):
 
 # Roles whose parser takes no --impl: their one implementation (the name in their alive token).
 ONLY_IMPL = {"planner": "default"}
+# Roles whose variant is a start-time choice, not an --impl: what `swap` says instead of offering a
+# "default" that does not exist (found in review: `swap base_driver sim` answered "known: default").
+FIXED_AT_START = {
+    "base_driver": "its driver (--driver sim or scout) is chosen when it starts, and swapping it live would "
+                   "leave the motors without a driver; restart it with `ezreal down` / `ezreal up`",
+}
 
 
 @functools.lru_cache(maxsize=1)
@@ -216,6 +222,8 @@ def _subparser(parser, name: str):
 def check_impl(role: str, impl: str) -> None:
     """SwapRejected unless `impl` is an implementation of `role` this build can run."""
     known = known_impls(role)
+    if known is None and role in FIXED_AT_START:
+        raise SwapRejected(f"{role} cannot be swapped: {FIXED_AT_START[role]}")
     if known is None:
         only = ONLY_IMPL.get(role, "default")
         if impl == only:
