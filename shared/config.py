@@ -5,7 +5,8 @@ perception, memory, planner, base_driver, ...), each holding `{ <section>: {...}
 declares the pydantic model of its section beside its code. A user file (--config FILE or
 EZREAL_CONFIG) is deep-merged on top, so it only needs the values it changes. Overrides come from `--set
 section.key=value` arguments or the EZREAL_SET environment variable ("a.b=1;c.d=[1,2]"), values in
-JSON5. A bad value fails at start-up with a ConfigError that names the field, never mid-episode.
+JSON5; an object value (`--set planner.fsm={arrival_jump_m: 3}`) merges into the section like a
+file. A bad value fails at start-up with a ConfigError that names the field, never mid-episode.
 
 Keys are checked wherever the configuration is loaded, whichever service reads it: every override and
 every key of the user file must name a section of the defaults and a key of that section (a typo in
@@ -138,12 +139,18 @@ def _apply_override(cfg: dict[str, Any], item: str, defaults: dict[str, Any] | N
         value = json5.loads(raw)
     except ValueError:
         value = raw  # a bare word is a string: --set perception.encoder=compact
+    if isinstance(value, dict) and defaults is not None:
+        for leaf in _leaf_paths(value):
+            check_key(defaults, [*parts, *leaf], f"--set {item}")
     node = cfg
     for part in parts[:-1]:
         node = node.setdefault(part, {})
         if not isinstance(node, dict):
             raise ConfigError(f"override {item!r}: {part} is not a section")
-    node[parts[-1]] = value
+    # An object merges into the section, as a user file does (found in review: it replaced the
+    # section, silently dropping the file's other values there, and its keys went unchecked).
+    old = node.get(parts[-1])
+    node[parts[-1]] = deep_merge(old, value) if isinstance(value, dict) and isinstance(old, dict) else value
 
 
 def _leaf_paths(data: dict[str, Any], prefix: tuple[str, ...] = ()) -> Iterable[list[str]]:

@@ -155,3 +155,19 @@ def test_config_file_keys_are_checked_too(tmp_path):
     f.write_text("{ planner: { folower: { max_linear: 0.5 } } }")
     with pytest.raises(ConfigError, match=r"config field planner\.folower: unknown key"):
         load_config(f)
+
+
+def test_set_with_an_object_merges_into_the_section_and_checks_its_keys(tmp_path):
+    """Found in review: `--set SECTION={...}` replaced the section, dropping the user file's other
+    values there without a word, and a typo inside the object was not named."""
+    f = tmp_path / "user.json5"
+    f.write_text("{ planner: { follower: { max_linear: 0.5, max_angular: 0.7 } } }")
+    cfg = load_config(f, overrides=["planner.follower={max_linear: 0.4}"])
+    assert cfg["planner"]["follower"]["max_linear"] == 0.4
+    assert cfg["planner"]["follower"]["max_angular"] == 0.7  # the file's, kept
+    with pytest.raises(ConfigError, match=r"config field planner\.follower\.max_liner: unknown key"):
+        load_config(overrides=["planner.follower={max_liner: 0.4}"])
+    # a free map takes new keys inside an object too
+    cfg = load_config(overrides=["perception.visibility.thresholds={'hf:mine': [{r: 1.1, sigma: 0.01}]}"])
+    assert cfg["perception"]["visibility"]["thresholds"]["hf:mine"] == [{"r": 1.1, "sigma": 0.01}]
+    assert "compact" in cfg["perception"]["visibility"]["thresholds"]  # the shipped ones stay
