@@ -137,9 +137,11 @@ def test_twins_end_to_end_on_three_views(tmp_path, capsys):
 @pytest.mark.parametrize(("argv", "says"), [
     (["--target", "castle"], "unknown target kind 'castle'"),
     (["--target", "library", "--distances", "ten"], "--distances 'ten' is not a comma list"),
-    (["--target", "library", "--min-fraction", "1.5"], "--min-fraction 1.5"),
+    (["--target", "library", "--min-fraction", "1.5"], "--min-fraction: '1.5' must be between 0 and 1"),
+    (["--target", "library", "--min-fraction", "0"], "--min-fraction 0.0 must be in (0, 1]"),
     (["--target", "library", "--views", "0"], "--views must be >= 1"),
-    (["--target", "library", "--twin-rms", "-1"], "--twin-rms -1.0 must be >= 0"),
+    (["--target", "library", "--twin-rms", "-1"], "--twin-rms: '-1' must be >= 0"),
+    (["--target", "library", "--twin-rms", "inf"], "--twin-rms: 'inf' is not a finite number"),
     (["--target", "library", "--distances", "12"], "--distances: 12 m is not among --plan-distances"),
 ])
 def test_twins_bad_arguments_fail_fast(argv, says, capsys):

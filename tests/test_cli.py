@@ -196,7 +196,7 @@ def _bad_arguments(tmp_path) -> list[tuple[list[str], str]]:
         (["perception", "calibrate-reid", "--max-far", "-0.1"], "--max-far: '-0.1' must be between 0 and 1"),
         (["bench", "range", "--min-visible-fraction", "2"], "--min-visible-fraction: '2' must be between 0 and 1"),
         (["bench", "range", "--lighting", "-1"], "--lighting: '-1' must be >= 0"),
-        (["bench", "twins", "--twin-rms", "0"], "--twin-rms: '0' must be > 0"),
+        (["bench", "twins", "--twin-rms", "-0.5"], "--twin-rms: '-0.5' must be >= 0"),
         (["bench", "failsafe", "--speed", "inf"], "--speed: 'inf' is not a finite number"),
         (["bench", "record", "--phase-s", "0"], "--phase-s: '0' must be > 0"),
         (["bench", "ros2", "--phase-s", "1e9"], "--phase-s: '1e9' must be at most 1e+06 seconds"),

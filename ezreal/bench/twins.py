@@ -56,7 +56,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="distances of the target's own views the references come from (default %(default)s)")
     p.add_argument("--min-fraction", type=fraction, default=0.9,
                    help="share of a reference tile the target must fill (default %(default)s)")
-    p.add_argument("--twin-rms", type=positive, default=None, metavar="RMS",
+    p.add_argument("--twin-rms", type=non_negative, default=None, metavar="RMS",
                    help="a tile this close to a reference (RMS, 0-255 per channel) is a twin "
                         "(default ezreal/eval/tile_twins.py TWIN_RMS)")
     p.add_argument("--range-csv", type=Path, default=None, metavar="FILE",
@@ -207,8 +207,6 @@ def _run(args: argparse.Namespace) -> int:
     if args.views < 1:
         return err("--views must be >= 1")
     twin_rms = TWIN_RMS if args.twin_rms is None else args.twin_rms
-    if not twin_rms >= 0.0:
-        return err(f"--twin-rms {args.twin_rms} must be >= 0")
     try:
         planned_d = _floats("--plan-distances", args.plan_distances)
         distances = _floats("--distances", args.distances)
