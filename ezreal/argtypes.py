@@ -62,23 +62,24 @@ def seconds(value: str) -> float:
     return x
 
 
+def _zero_or_more(value: str, zero_means: str) -> float:
+    """0, or a number > 0 for the caller to bound; a negative one names what 0 would mean."""
+    x = finite(value)
+    if x < 0:
+        raise argparse.ArgumentTypeError(f"{value!r} must be >= 0 (0: {zero_means})")
+    return x
+
+
 def seconds_or_zero(value: str) -> float:
     """A duration where 0 means "off" (never give up, do not wait, until Ctrl-C): 0 or `seconds`."""
-    x = finite(value)
-    if x == 0:
-        return 0.0
-    if x < 0:
-        raise argparse.ArgumentTypeError(f"{value!r} must be >= 0 (0: off)")
-    return seconds(value)
+    return 0.0 if _zero_or_more(value, "off") == 0 else seconds(value)
 
 
 def hertz_or_zero(value: str) -> float:
     """A rate in Hz where 0 means "once": 0, or a rate whose period is at most MAX_SECONDS."""
-    x = finite(value)
+    x = _zero_or_more(value, "once")
     if x == 0:
         return 0.0
-    if x < 0:
-        raise argparse.ArgumentTypeError(f"{value!r} must be >= 0 (0: once)")
     if 1.0 / x > MAX_SECONDS:
         raise argparse.ArgumentTypeError(f"{value!r} Hz: a period over {MAX_SECONDS:g} seconds")
     return x
