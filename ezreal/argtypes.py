@@ -75,6 +75,11 @@ def seconds_or_zero(value: str) -> float:
     return 0.0 if _zero_or_more(value, "off") == 0 else seconds(value)
 
 
+def seconds_or_auto(value: str) -> float:
+    """A timeout where 0 means "the command's own budget" (bench latency --timeout): 0 or `seconds`."""
+    return 0.0 if _zero_or_more(value, "automatic") == 0 else seconds(value)
+
+
 def hertz_or_zero(value: str) -> float:
     """A rate in Hz where 0 means "once": 0, or a rate whose period is at most MAX_SECONDS."""
     x = _zero_or_more(value, "once")

@@ -291,3 +291,23 @@ def test_a_changed_folder_plays_again_from_its_first_frame(tmp_path):
     changed = FolderSource(settings, bookmark=bookmark)
     changed.open()
     assert changed.read(0.1).index == 0
+
+
+def test_a_folder_away_and_back_resumes_at_the_frame_that_was_due(tmp_path):
+    """An unplugged folder loses no frame: the one due while it was away is played when it is back
+    (a frame that is there but unreadable is skipped instead)."""
+    from services.camera.sources.folder import FolderBookmark
+
+    folder = _folder(tmp_path / "rec", 4)
+    bookmark = FolderBookmark()
+    settings = FolderSettings(path=str(folder), rate_hz=1000.0, loop=False)
+    src = FolderSource(settings, bookmark=bookmark)
+    src.open()
+    assert src.read(0.1).index == 0
+    folder.rename(tmp_path / "away")
+    with pytest.raises(SourceError):
+        src.read(0.1)
+    (tmp_path / "away").rename(folder)
+    back = FolderSource(settings, bookmark=bookmark)
+    back.open()
+    assert back.read(0.1).index == 1

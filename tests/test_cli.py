@@ -186,7 +186,8 @@ def _bad_arguments(tmp_path) -> list[tuple[list[str], str]]:
         # found in review: numbers these took with plain float() ran on (a check for ever, a share of
         # 2 of the frames) or failed later with a traceback; each is now the shared argparse type
         (["camera", "check", "--duration", "inf"], "--duration: 'inf' is not a finite number"),
-        (["bench", "latency", "--timeout", "-5"], "--timeout: '-5' must be >= 0"),
+        (["bench", "latency", "--timeout", "-5"], "--timeout: '-5' must be >= 0 (0: automatic)"),
+        (["bench", "nav", "--max-sim-time", "nan"], "--max-sim-time: 'nan' is not a finite number"),
         (["bench", "latency", "--camera-hz", "0"], "--camera-hz: '0' must be > 0"),
         (["demo", "--max-sim-time", "nan"], "--max-sim-time: 'nan' is not a finite number"),
         (["view", "--since", "inf"], "--since: 'inf' is not a finite number"),

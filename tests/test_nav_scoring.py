@@ -101,6 +101,38 @@ def test_a_partial_detection_at_the_true_bearing_is_a_re_observation():
     assert _events(r) == [(2.0, True)] and r["invisibility_events"][0]["recovery_t"] == 4.2
 
 
+def test_a_v2_result_with_its_trace_is_rescored_by_todays_rules():
+    """What `rescored(result, log)` adds over the result alone: a v2 result whose event was missed
+    only because the sighting was "partial" is recovered under v3, through bench nav --rescore too."""
+    states = [(0.0, "PURSUE"), (2.4, "MAINTAIN"), (4.2, "PURSUE")]
+    log = _log(hidden=[(2.0, 4.0)], seen=[(0.0, 2.0)], states=states, until=6.0)
+    for k, st in enumerate(log.steps):
+        if st.t >= 4.2 - 1e-9:
+            log.perception[k] = ("partial", 0.0)
+    fresh = score(log, ScoringConfig())
+    v2 = {**fresh, "scoring_version": 2, "rsr": 0.0,
+          "invisibility_events": [{**fresh["invisibility_events"][0], "recovered": False, "recovery_t": None,
+                                   "recovery_path_m": None}]}
+    assert rescored(v2) is v2  # the result alone cannot see the partial sighting
+    again = rescored(v2, log)
+    assert (_events(again), again["rsr"], again["scoring_version"]) == ([(2.0, True)], 1.0, SCORING_VERSION)
+
+
+def test_partial_sightings_count_as_having_seen_the_target():
+    """Events count only after the robot first saw the target; under v3 a "partial" first sighting
+    counts too, so an occlusion after it is an event (v2 counted none)."""
+    log = _log(hidden=[(2.0, 4.0)], seen=[(0.0, 2.0)], states=[(0.0, "PURSUE"), (2.4, "MAINTAIN")], until=6.0,
+               seen_as="partial")
+    assert _events(score(log, ScoringConfig())) == [(2.0, False)]
+
+
+def test_a_table_over_mixed_scoring_versions_says_so():
+    from ezreal.eval.nav_report import versions_line
+
+    assert versions_line({"3": 60}) == "Scored under version 3 (60 rows)."
+    assert versions_line({"2": 120, "3": 60}).startswith("**Mixed scoring: version 2 (120 rows), version 3 (60 rows)")
+
+
 def test_a_partial_detection_at_a_wrong_bearing_is_not_a_re_observation():
     states = [(0.0, "PURSUE"), (2.4, "MAINTAIN"), (4.2, "PURSUE")]
     log = _log(hidden=[(2.0, 4.0)], seen=[(0.0, 2.0)], states=states, until=6.0)
@@ -179,27 +211,31 @@ def test_rescore_rewrites_the_stored_rows_and_results(tmp_path, capsys):
 
     settings = _settings(argparse_ns())
     rows = []
-    for seed in (1, 2):  # seed 1's folder has its trace, seed 2's is from before trace.json
+    # seed 1's folder has its trace, seed 2's is from before trace.json, seed 3's trace is cut
+    for seed in (1, 2, 3):
         folder = tmp_path / "episodes" / "full" / f"short-{seed}"
         folder.mkdir(parents=True)
         (folder / "result.json").write_text(json.dumps(old))
-        if seed == 1:
+        if seed in (1, 3):
             (folder / "steps.json").write_text(json.dumps(steps_as_dicts(log)))
-            (folder / "trace.json").write_text(json.dumps(trace_as_dict(log)))
+            (folder / "trace.json").write_text(json.dumps(trace_as_dict(log))[: None if seed == 1 else 40])
         rows.append({"method": "full", "scenario": "short", "seed": seed, "fault": None, **_scored_fields(old),
                      **settings, "commit": "abc", "repeat": 1})
     assert rows[0]["events"] == 2
     (tmp_path / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
-    rc = main(["bench", "nav", "--rescore", "--json", "--seeds", "2", "--scenarios", "short", "--methods", "full",
+    rc = main(["bench", "nav", "--rescore", "--json", "--seeds", "3", "--scenarios", "short", "--methods", "full",
                "--out", str(tmp_path)])
     assert rc == 0
     stored = [json.loads(x) for x in (tmp_path / "episodes.jsonl").read_text().splitlines()]
     assert [(r["events"], r["recovered"], r["scoring_version"]) for r in stored] == [(1, 1, SCORING_VERSION),
-                                                                                     (1, 1, 2)]
-    for seed, version in ((1, SCORING_VERSION), (2, 2)):
+                                                                                     (1, 1, 2), (1, 1, 2)]
+    for seed, version in ((1, SCORING_VERSION), (2, 2), (3, 2)):
         folder = tmp_path / "episodes" / "full" / f"short-{seed}"
         assert json.loads((folder / "result.json").read_text())["scoring_version"] == version
-    assert "1 stored row(s) rescored under scoring version 3, 1 from before trace.json" in capsys.readouterr().err
+    out = capsys.readouterr()
+    assert "1 stored row(s) rescored under scoring version 3, 2 without a readable trace.json" in out.err
+    assert json.loads(out.out.splitlines()[-1])["scoring_versions"] == {"2": 2, "3": 1}
+    assert "**Mixed scoring" in (tmp_path / "nav.md").read_text()
 
 
 def argparse_ns():

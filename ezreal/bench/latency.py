@@ -32,7 +32,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ezreal.argtypes import positive, seconds_or_zero
+from ezreal.argtypes import positive, seconds_or_auto
 
 ROBOT = "sim"
 
@@ -50,7 +50,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--camera-hz", type=positive, default=10.0, help="simulated camera rate (default %(default)s)")
     p.add_argument("--seed", type=int, default=1, help="world seed (default %(default)s)")
     p.add_argument("--scenario", default="open", help="world scenario (default %(default)s)")
-    p.add_argument("--timeout", type=seconds_or_zero, default=0.0, metavar="S",
+    p.add_argument("--timeout", type=seconds_or_auto, default=0.0, metavar="S",
                    help="wall seconds per encoder before giving up on --frames (default: 60 + 3 frame periods "
                         "per frame)")
     p.add_argument("--out", default=None, help="folder for the services' logs (default: a temporary folder)")

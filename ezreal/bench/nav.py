@@ -25,10 +25,12 @@ import signal
 import sys
 import threading
 import time
+from collections import Counter
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 
 from ezreal import progress
+from ezreal.argtypes import seconds
 from ezreal.common import add_config_arguments
 from ezreal.eval.determinism import compare_runs, describe
 from ezreal.eval.episode import SCORING_VERSION, EpisodeLog, log_from_files, rescored
@@ -57,7 +59,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed-start", type=int, default=1, help="first seed (default %(default)s)")
     p.add_argument("--jobs", type=int, default=2, help="episodes in parallel (default %(default)s)")
     p.add_argument("--encoder", default="compact", help="perception encoder (default %(default)s)")
-    p.add_argument("--max-sim-time", type=float, default=180.0,
+    p.add_argument("--max-sim-time", type=seconds, default=180.0,
                    help="episode budget in sim seconds (default %(default)s; the straight approach is 60-80 s)")
     p.add_argument("--out", type=Path, default=Path("out/bench_nav"), help="output folder (default %(default)s)")
     p.add_argument("--tiny", action="store_true",
@@ -180,7 +182,7 @@ def _scored_fields(r: dict) -> dict:
 def rescore(out: Path) -> tuple[int, int, int]:
     """Rewrite OUT/episodes.jsonl's rows, and their episodes' result.json, under today's scoring
     rules (ezreal.eval.episode.rescored), running nothing: (rows now at today's version, rows
-    whose folder has no trace and so stay at an older one, rows left as they were because their
+    whose folder has no readable trace and so reach version 2 only, rows left as they were because their
     folder holds no result.json, or another run's). The file is replaced whole, atomically."""
     path = out / "episodes.jsonl"
     if not path.exists():
@@ -195,9 +197,14 @@ def rescore(out: Path) -> tuple[int, int, int]:
             folder = _episode_dir(out, row["method"], row["scenario"], row["seed"], row.get("repeat", 1))
             try:
                 stored = json.loads((folder / "result.json").read_text())
-                result = rescored(stored, _stored_log(folder, stored))
-            except (OSError, ValueError, KeyError, TypeError):
+            except (OSError, ValueError):
                 stored = None
+            if stored is not None:
+                try:
+                    log = _stored_log(folder, stored)
+                except (OSError, ValueError, KeyError, TypeError):
+                    log = None  # an unreadable trace: the result alone still gives version 2
+                result = rescored(stored, log)
             # The folder holds the latest run of this episode: a row of another setting is not its own.
             if stored is None or (stored.get("final_distance_m"), stored.get("sim_time_s")) != \
                     (row.get("final_distance_m"), row.get("sim_time_s")):
@@ -312,7 +319,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.rescore:
         changed, older, missing = rescore(args.out)
         print(f"bench nav: {changed} stored row(s) rescored under scoring version {SCORING_VERSION}"
-              + (f", {older} from before trace.json brought only to an older version" if older else "")
+              + (f", {older} without a readable trace.json brought only to version 2" if older else "")
               + (f", {missing} without their own result.json left as they were" if missing else ""),
               file=sys.stderr)
         args.report_only = True
@@ -382,15 +389,16 @@ def _run(args: argparse.Namespace) -> int:
     commits = sorted({str(r.get("commit", "unknown")) for r in rows})
     faults = sum(1 for r in rows if r.get("fault"))
     pairs = paired(rows, methods)
+    versions = dict(Counter(str(r.get("scoring_version")) for r in rows if not r.get("fault")))
     figures = {"cells": cells, "episodes": len(rows), "faults": faults, "commits": commits, "pending": pending,
-               "paired": pairs}
+               "paired": pairs, "scoring_versions": versions}
     if args.repeat > 1:
         verdicts = repeat_verdicts(args.out, planned, args.repeat)
         figures["repeats"] = verdicts
         figures["repeats_identical"] = sum(v["identical"] for v in verdicts)
         (args.out / "repeat.md").write_text(repeat_markdown(verdicts))
     # The numbers first (files, then stdout), the picture last: a plotting error costs only the picture.
-    write_outputs(cells, args.out, commits, pending, by_duration(rows, methods), figures, pairs)
+    write_outputs(cells, args.out, commits, pending, by_duration(rows, methods), figures, pairs, versions)
     if args.json:
         print(json.dumps(figures), flush=True)
     else:

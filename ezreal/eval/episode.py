@@ -25,7 +25,9 @@ SCORING_VERSION 3 (found tracing a missed window, short-8): a re-observation is 
 "visible" (method §4: some pyramid level passes), i.e. our "visible" or "partial". Version 2 asked
 for the coarse level ("visible"), stricter than the paper: a radio mast 37 m away, detected in its
 fine tiles at the true bearing (0.5 deg) while the planner had turned back to PURSUE on it, counted
-as not re-observed. The bearing test still keeps a false detection from counting.
+as not re-observed. The bearing test still keeps a false detection from counting. The same rule
+decides when the target was first seen (events count only after it): an occlusion after "partial"
+sightings alone is now an event, so the change can lower RSR as well as raise it.
 
 Every rule reads only the steps and the per-frame trace (perception's state and bearing, the
 planner's state), which an episode folder keeps in trace.json: `rescored` re-derives a stored

@@ -211,8 +211,18 @@ def _bin_label(lo: float, hi: float) -> str:
     return f"> {lo:g} s" if math.isinf(hi) else f"{lo:g}-{hi:g} s"
 
 
+def versions_line(versions: dict[str, int]) -> str:
+    """The scoring versions the rows were scored under; mixed ones are said loudly: RSR then pools
+    events counted by different rules (rows from before trace.json can reach version 2 only)."""
+    listed = ", ".join(f"version {v} ({n} rows)" for v, n in sorted(versions.items()))
+    if len(versions) > 1:
+        return f"**Mixed scoring: {listed}; RSR pools events counted under different rules.**"
+    return f"Scored under {listed}."
+
+
 def markdown(cells: list[dict], commits: list[str] | None = None, pending: int = 0,
-             durations: list[dict] | None = None, pairs: list[dict] | None = None) -> str:
+             durations: list[dict] | None = None, pairs: list[dict] | None = None,
+             versions: dict[str, int] | None = None) -> str:
     lines = ["| method | scenario | n | events | RSR % | RPL m | SR % | paper RSR / RPL / SR | time s | collisions |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for c in cells:
@@ -224,6 +234,8 @@ def markdown(cells: list[dict], commits: list[str] | None = None, pending: int =
               "Paper: EZREAL = full; its ablation is pooled over scenarios (rows 'all')."]
     if commits:
         lines.append(f"Episodes run at commit(s): {', '.join(commits)}.")
+    if versions:
+        lines.append(versions_line(versions))
     if pending:
         lines.append(f"**Interim figures: {pending} planned episodes are not run yet.**")
     lines += ["", "First per scenario (a * marks a leader whose interval excludes the runner-up):", "",
@@ -273,10 +285,10 @@ def markdown(cells: list[dict], commits: list[str] | None = None, pending: int =
 
 def write_outputs(cells: list[dict], out: Path, commits: list[str] | None = None, pending: int = 0,
                   durations: list[dict] | None = None, figures: dict | None = None,
-                  pairs: list[dict] | None = None) -> None:
+                  pairs: list[dict] | None = None, versions: dict[str, int] | None = None) -> None:
     """OUT/nav.md, nav.csv and (with figures) nav.json: the numbers, before any picture (plot)."""
     out.mkdir(parents=True, exist_ok=True)
-    (out / "nav.md").write_text(markdown(cells, commits, pending, durations, pairs))
+    (out / "nav.md").write_text(markdown(cells, commits, pending, durations, pairs, versions))
     with open(out / "nav.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["method", "scenario", "episodes", "events", "rsr", "rsr_lo", "rsr_hi", "rpl_m", "rpl_lo",

@@ -12,10 +12,12 @@ Two layouts (docs/camera.md "Folder format"):
 
 Frames are read from disk when due, one at a time: a folder renamed or deleted while playing shows
 at the next frame as a SourceError (the service's unplugged-camera path), and comes back when the
-folder does. A frame that cannot be read is skipped, not retried: the capture re-opens the source
-after any error, and a `FolderBookmark` shared by the re-opened sources resumes the same folder
-after the bad frame (found in review: each re-open started again at frame 0, so one corrupt frame k
-played frames 0..k-1 for ever and a `loop: false` recording never ended).
+folder does, at the frame that was due. A frame file that is there but cannot be read (a corrupt
+PNG, a cut depth file) is skipped, not retried: the capture re-opens the source after any error,
+and a `FolderBookmark` shared by the re-opened sources resumes the same folder after the bad frame
+(found in review: each re-open started again at frame 0, so one corrupt frame k played frames
+0..k-1 for ever and a `loop: false` recording never ended). A folder whose frame files changed
+while it was away is a new recording: it starts at its first frame.
 
 Stamps are the host time a frame is handed out, except in lockstep (folder.lockstep):
 there a recording's frame may carry `<name>.json` ({"stamp": s}), the stamp it was recorded with,
@@ -163,12 +165,14 @@ class FolderSource(Source):
         if wait > 0:
             self._sleep(wait)
         rgb_path, depth_path, model = self._frames[self._i]
+        if not rgb_path.is_file():  # the folder is away: this frame is played when it is back
+            raise SourceError(f"cannot read frame {rgb_path}: gone", "io")
         index = self._i
-        # Past this frame before reading it: an unreadable frame is skipped, not played again.
+        # Past this frame before reading it: a frame that is there but unreadable is skipped.
         self._i += 1
         self.bookmark.next_index = self._i
         self._next = max(self._next + 1.0 / self.settings.rate_hz, self._now() - 1.0 / self.settings.rate_hz)
-        bgr = cv2.imread(str(rgb_path), cv2.IMREAD_COLOR) if rgb_path.is_file() else None
+        bgr = cv2.imread(str(rgb_path), cv2.IMREAD_COLOR)
         if bgr is None:
             raise SourceError(f"cannot read frame {rgb_path}", "io")
         rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
