@@ -272,6 +272,11 @@ def steps_as_dicts(log: EpisodeLog) -> list[dict]:
     return [asdict(s) for s in log.steps]
 
 
+def steps_from_dicts(steps: list[dict]) -> list[Step]:
+    """steps.json back into Steps (its inverse): JSON keeps the target position as a list."""
+    return [Step(**{**s, "target": tuple(s["target"])}) for s in steps]
+
+
 def trace_as_dict(log: EpisodeLog) -> dict:
     """trace.json: per camera frame, what perception said and what the planner did. With the
     steps and the result's transitions it is the whole EpisodeLog, so any later scoring rule can
@@ -284,7 +289,7 @@ def trace_as_dict(log: EpisodeLog) -> dict:
 def log_from_files(steps: list[dict], trace: dict, result: dict) -> EpisodeLog:
     """The EpisodeLog an episode folder holds (steps.json, trace.json, result.json)."""
     return EpisodeLog(
-        steps=[Step(**{**s, "target": tuple(s["target"])}) for s in steps],
+        steps=steps_from_dicts(steps),
         perception={int(seq): (vis, float(b)) for seq, vis, b in trace["perception"]},
         heading={int(seq): (src, int(n)) for seq, src, n in trace.get("heading", [])},
         keyframes=[tuple(k) for k in result.get("keyframe_positions", [])],

@@ -153,13 +153,13 @@ def write_trajectory_png(out: Path, spec, result: dict) -> Path:
     """Re-generate the episode's world from its seed and draw the recorded run over it."""
     import json
 
-    from ezreal.eval.episode import Step
+    from ezreal.eval.episode import steps_from_dicts
     from ezreal.eval.episode_runner import episode_world
     from ezreal.eval.world_view import footprints
 
     world = episode_world(spec, result.get("target_kind"))
     log = EpisodeLog()
-    log.steps = [Step(**{**s, "target": tuple(s["target"])}) for s in json.loads((out / "steps.json").read_text())]
+    log.steps = steps_from_dicts(json.loads((out / "steps.json").read_text()))
     for tr in result.get("state_transitions", []):
         log.states[tr["seq"]] = tr["to"]
     path = out / "trajectory.png"
