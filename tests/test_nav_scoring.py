@@ -242,3 +242,24 @@ def argparse_ns():
     import argparse
 
     return argparse.Namespace(encoder="compact", max_sim_time=180.0, config=None, overrides=[])
+
+
+def test_rescore_leaves_a_malformed_stored_result_as_it_was(tmp_path, capsys):
+    """Found in review of the v3 change: rescored() had moved out of the try that guarded it, so a
+    result.json whose events lack a field crashed `bench nav --rescore` for every other row."""
+    from ezreal.bench.nav import _scored_fields, _settings
+    from ezreal.cli import main
+
+    folder = tmp_path / "episodes" / "full" / "short-1"
+    folder.mkdir(parents=True)
+    stored = {"success": True, "final_distance_m": 3.0, "sim_time_s": 60.0, "invisibility_events": []}
+    bad = {**stored, "invisibility_events": [{"start_t": 1.0}]}
+    (folder / "result.json").write_text(json.dumps(bad))
+    row = {"method": "full", "scenario": "short", "seed": 1, "fault": None, **_scored_fields(stored),
+           **_settings(argparse_ns()), "commit": "abc", "repeat": 1}
+    (tmp_path / "episodes.jsonl").write_text(json.dumps(row) + "\n")
+    rc = main(["bench", "nav", "--rescore", "--json", "--seeds", "1", "--scenarios", "short", "--methods", "full",
+               "--out", str(tmp_path)])
+    assert rc == 0
+    assert "1 without their own result.json left as they were" in capsys.readouterr().err
+    assert json.loads((tmp_path / "episodes.jsonl").read_text()) == row

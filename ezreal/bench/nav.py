@@ -204,7 +204,10 @@ def rescore(out: Path) -> tuple[int, int, int]:
                     log = _stored_log(folder, stored)
                 except (OSError, ValueError, KeyError, TypeError):
                     log = None  # an unreadable trace: the result alone still gives version 2
-                result = rescored(stored, log)
+                try:
+                    result = rescored(stored, log)
+                except (ValueError, KeyError, TypeError):
+                    stored = None  # a malformed result.json: the row stays as it was
             # The folder holds the latest run of this episode: a row of another setting is not its own.
             if stored is None or (stored.get("final_distance_m"), stored.get("sim_time_s")) != \
                     (row.get("final_distance_m"), row.get("sim_time_s")):
