@@ -9,7 +9,16 @@ import sys
 import pytest
 
 from ezreal.bench.nav import plan_episodes
-from ezreal.eval.nav_report import aggregate, by_duration, event_details, leaders, markdown, outcome, paired
+from ezreal.eval.nav_report import (
+    aggregate,
+    by_duration,
+    event_details,
+    leaders,
+    markdown,
+    outcome,
+    paired,
+    recovery_entries,
+)
 from ezreal.eval.stats import bootstrap_mean_ci, mean_ci, sign_test_p, wilson
 
 
@@ -265,6 +274,45 @@ def test_records_from_before_the_digest_match_on_their_arguments():
 
 @pytest.mark.slow
 @pytest.mark.timeout(900)
+def test_recovery_entries_say_which_behaviours_an_ablation_could_have_changed():
+    result = {"state_transitions": [
+        {"t": 0.0, "from": None, "to": "PURSUE"}, {"t": 5.0, "from": "PURSUE", "to": "MAINTAIN"},
+        {"t": 9.0, "from": "MAINTAIN", "to": "ACTIVE_SEARCH"}, {"t": 12.0, "from": "ACTIVE_SEARCH", "to": "MAINTAIN"},
+        {"t": 20.0, "from": "MAINTAIN", "to": "FALLBACK"}, {"t": 30.0, "from": "FALLBACK", "to": "PURSUE"}]}
+    assert recovery_entries(result) == {"MAINTAIN": 2, "ACTIVE_SEARCH": 1, "FALLBACK": 1}
+    assert recovery_entries({}) == {"MAINTAIN": 0, "ACTIVE_SEARCH": 0, "FALLBACK": 0}
+    searched = {**_row("full", "short", 1, True), "recovery_entries": recovery_entries(result)}
+    quiet = {**_row("full", "short", 2, True), "recovery_entries": {"MAINTAIN": 3, "ACTIVE_SEARCH": 0, "FALLBACK": 0}}
+    unrecorded = _row("full", "short", 3, True)  # a record from before the field: counted, not taken as 0
+    (cell,) = aggregate([searched, quiet, unrecorded], ["full"], ["short"])
+    assert cell["recovery_entries"] == {"MAINTAIN": 5, "ACTIVE_SEARCH": 1, "FALLBACK": 1}
+    assert cell["searched"] == 1 and cell["recovery_recorded"] == 2
+    assert "| full | short | 2 / 3 | 5 | 1 | 1 | 1 |" in markdown([cell])
+    (old,) = aggregate([unrecorded], ["full"], ["short"])
+    assert "recovery behaviours" not in markdown([old])  # nothing recorded: no table of zeros
+
+
+def test_report_fills_old_rows_only_from_their_own_runs_folder(tmp_path):
+    """Found in review: a row without event details took them from whatever result.json its folder
+    held, though a later run with other settings replaces the folder (and a repeat's row read the
+    first run's folder)."""
+    from ezreal.bench.nav import _with_event_details
+
+    result = {"final_distance_m": 3.0, "sim_time_s": 60.0,
+              "invisibility_events": [{"start_t": 10.0, "end_t": 13.0, "duration_s": 3.0, "recovered": True}],
+              "state_transitions": [{"t": 10.4, "from": "PURSUE", "to": "MAINTAIN"}]}
+    folder = tmp_path / "episodes" / "full" / "short-1"
+    folder.mkdir(parents=True)
+    (folder / "result.json").write_text(json.dumps(result))
+    row = {**_row("full", "short", 1, True), "final_distance_m": 3.0, "sim_time_s": 60.0}
+    other_run = {**row, "final_distance_m": 40.0, "success": False}
+    assert _with_event_details(other_run, tmp_path) == other_run
+    filled = _with_event_details(row, tmp_path)
+    assert filled["event_open"] == [False] and filled["recovery_entries"]["MAINTAIN"] == 1
+    repeat = {**row, "repeat": 2}  # its own folder (repeat-2) holds nothing
+    assert _with_event_details(repeat, tmp_path) == repeat
+
+
 def test_tiny_nav_benchmark_runs_and_resumes(tmp_path):
     cmd = [sys.executable, "-m", "ezreal.cli", "bench", "nav", "--tiny", "--json", "--out", str(tmp_path)]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=800)

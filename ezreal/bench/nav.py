@@ -35,7 +35,7 @@ from ezreal.common import add_config_arguments
 from ezreal.eval.determinism import compare_runs, describe
 from ezreal.eval.episode import SCORING_VERSION, EpisodeLog, log_from_files, rescored
 from ezreal.eval.figures import save_figure
-from ezreal.eval.nav_report import aggregate, by_duration, event_details, paired, plot, write_outputs
+from ezreal.eval.nav_report import aggregate, by_duration, event_details, paired, plot, recovery_entries, write_outputs
 from ezreal.eval.provenance import git_commit, settings_digest
 
 # Method -> how the stack is configured. Fixed-Heading: keep the last observed direction, no
@@ -176,7 +176,8 @@ def _scored_fields(r: dict) -> dict:
             "collisions": r.get("collisions"), "events": len(events),
             "recovered": sum(1 for e in events if e["recovered"]),
             "recovery_paths_m": [e["recovery_path_m"] for e in events if e["recovered"]],
-            "end_reason": r.get("end_reason"), **event_details(r), "scoring_version": r.get("scoring_version")}
+            "end_reason": r.get("end_reason"), **event_details(r), "recovery_entries": recovery_entries(r),
+            "scoring_version": r.get("scoring_version")}
 
 
 def rescore(out: Path) -> tuple[int, int, int]:
@@ -270,13 +271,21 @@ def repeat_markdown(verdicts: list[dict]) -> str:
 
 
 def _with_event_details(row: dict, out: Path) -> dict:
-    """Rows from before an event detail was recorded get them from the episode's result.json."""
-    if "event_open" in row or row.get("fault"):
+    """Rows from before an event detail or the recovery entries were recorded get them from the
+    episode's result.json, where the folder holds this row's run (the same end), not another's."""
+    if ("event_open" in row and "recovery_entries" in row) or row.get("fault"):
         return row
-    path = _episode_dir(out, row["method"], row["scenario"], row["seed"]) / "result.json"
+    path = _episode_dir(out, row["method"], row["scenario"], row["seed"], row.get("repeat", 1)) / "result.json"
     try:
-        return {**row, **event_details(json.loads(path.read_text()))}
-    except (OSError, ValueError, KeyError):
+        result = json.loads(path.read_text())
+        if (result.get("final_distance_m"), result.get("sim_time_s")) != (row.get("final_distance_m"),
+                                                                          row.get("sim_time_s")):
+            return row
+        filled = {} if "event_open" in row else event_details(result)
+        if "recovery_entries" not in row:
+            filled["recovery_entries"] = recovery_entries(result)
+        return {**row, **filled}
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
         return row
 
 

@@ -27,6 +27,9 @@ ALL = "all"  # the pooled pseudo-scenario
 # Ground-truth occlusion lengths the RSR is split by (s): the paper admits failures beyond 10 s.
 DURATION_BINS: tuple[tuple[float, float], ...] = ((0.0, 4.0), (4.0, 10.0), (10.0, math.inf))
 OUTCOMES = ("success", "arrived short", "time budget", "fault", "other")
+# The planner's recovery behaviours (services/planner/fsm.py): how often an episode entered each
+# says whether an ablation that removes one had anything to change.
+RECOVERY_STATES = ("MAINTAIN", "ACTIVE_SEARCH", "FALLBACK")
 
 
 def outcome(row: dict) -> str:
@@ -75,6 +78,17 @@ def event_details(result: dict) -> dict:
 SEEN_THROUGH_SLACK_S = 0.5
 
 
+def recovery_entries(result: dict) -> dict[str, int]:
+    """How many times the planner entered each recovery state in an episode (its state transitions).
+    Two ablations that end in the same episodes are told apart by this: w/o active search cannot
+    differ from the full method where the full method never searched."""
+    entries = {s: 0 for s in RECOVERY_STATES}
+    for t in result.get("state_transitions", []):
+        if t.get("to") in entries:
+            entries[t["to"]] += 1
+    return entries
+
+
 def _state_at_time(transitions: list[dict], t: float) -> str | None:
     """The planner's state at time t: the last transition at or before it (None before the first)."""
     at = [tr for tr in transitions if tr["t"] <= t]
@@ -108,8 +122,12 @@ def _cell(rows: list[dict], method: str, scenario: str) -> dict:
     counts = {o: 0 for o in OUTCOMES}
     for r in mine:
         counts[outcome(r)] += 1
+    recorded = [r["recovery_entries"] for r in rs if r.get("recovery_entries") is not None]
     return {"method": method, "scenario": scenario, "episodes": len(rs), "events": ev,
             "faults": counts["fault"], "rsr": wilson(rec, ev),
+            "recovery_entries": {s: sum(e.get(s, 0) for e in recorded) for s in RECOVERY_STATES},
+            "searched": sum(1 for e in recorded if e.get("ACTIVE_SEARCH", 0) + e.get("FALLBACK", 0) > 0),
+            "recovery_recorded": len(recorded),
             "rpl_m": bootstrap_mean_ci([p for r in rs for p in r["recovery_paths_m"]]),
             "sr": wilson(sum(1 for r in rs if r["success"]), len(rs)),
             "time_s": bootstrap_mean_ci([r["sim_time_s"] for r in rs]),
@@ -257,6 +275,7 @@ def markdown(cells: list[dict], commits: list[str] | None = None, pending: int =
     for c in cells:
         lines.append(f"| {c['method']} | {c['scenario']} | " + " | ".join(str(c["outcomes"][o]) for o in OUTCOMES)
                      + f" | {c['seen_through']} / {c['events']} |")
+    lines += _recovery_table(cells)
     if durations:
         lines += ["", "RSR by ground-truth occlusion length (events pooled over scenarios and seeds; \"ended\": "
                   "only the events the target came out of before the episode ended, i.e. without those "
@@ -281,6 +300,25 @@ def markdown(cells: list[dict], commits: list[str] | None = None, pending: int =
                          f"{_episode_list(p['reference_only_episodes'], p['reference_only'])} | "
                          f"{_episode_list(p['method_only_episodes'], p['method_only'])} |")
     return "\n".join(lines) + "\n"
+
+
+def _recovery_table(cells: list[dict]) -> list[str]:
+    """Entries into each recovery state, per method pooled (or per cell where nothing is pooled), over
+    the episodes that recorded them (rows from before 2026-12-25 did not: counted, not guessed)."""
+    pooled = [c for c in cells if c["scenario"] == ALL] or cells
+    if not any(c["recovery_recorded"] for c in pooled):
+        return []
+    lines = ["", "How often the recovery behaviours ran (entries into each state, summed over the episodes; "
+             "searched: episodes with any ACTIVE_SEARCH or FALLBACK; an ablation cannot change an episode "
+             "in which the behaviour it removes never ran):", "",
+             "| method | scenario | episodes recorded | " + " | ".join(RECOVERY_STATES) + " | searched |",
+             "|---|---|---|" + "---|" * (len(RECOVERY_STATES) + 1)]
+    for c in pooled:
+        n = c["recovery_recorded"]
+        counts = " | ".join(str(c["recovery_entries"][s]) if n else "–" for s in RECOVERY_STATES)
+        lines.append(f"| {c['method']} | {c['scenario']} | {n} / {c['episodes']} | {counts} | "
+                     f"{c['searched'] if n else '–'} |")
+    return lines
 
 
 def write_outputs(cells: list[dict], out: Path, commits: list[str] | None = None, pending: int = 0,
