@@ -130,6 +130,8 @@ def test_a_table_over_mixed_scoring_versions_says_so():
     from ezreal.eval.nav_report import versions_line
 
     assert versions_line({"3": 60}) == "Scored under version 3 (60 rows)."
+    older = versions_line({"3": 1, "None": 4})
+    assert older.startswith("**Mixed scoring: version 1 (unrecorded) (4 rows), version 3 (1 rows)")
     assert versions_line({"2": 120, "3": 60}).startswith("**Mixed scoring: version 2 (120 rows), version 3 (60 rows)")
 
 

@@ -229,10 +229,16 @@ def _bin_label(lo: float, hi: float) -> str:
     return f"> {lo:g} s" if math.isinf(hi) else f"{lo:g}-{hi:g} s"
 
 
+def _version_name(version: str) -> str:
+    """Rows scored before versions were recorded carry none: version 1's rules, not "version None"."""
+    return "version 1 (unrecorded)" if version == "None" else f"version {version}"
+
+
 def versions_line(versions: dict[str, int]) -> str:
     """The scoring versions the rows were scored under; mixed ones are said loudly: RSR then pools
     events counted by different rules (rows from before trace.json can reach version 2 only)."""
-    listed = ", ".join(f"version {v} ({n} rows)" for v, n in sorted(versions.items()))
+    in_order = sorted(versions.items(), key=lambda vn: (vn[0] != "None", vn[0]))  # unrecorded (v1) first
+    listed = ", ".join(f"{_version_name(v)} ({n} rows)" for v, n in in_order)
     if len(versions) > 1:
         return f"**Mixed scoring: {listed}; RSR pools events counted under different rules.**"
     return f"Scored under {listed}."
