@@ -6,10 +6,12 @@ from __future__ import annotations
 import argparse
 import re
 
+import numpy as np
 import pytest
 
 from services.memory import cli
-from services.memory.config import MemoryConfig, memory_config
+from services.memory.config import FusionParams, MemoryConfig, memory_config
+from services.memory.heading_fusion import fuse
 from shared.config import DEFAULTS_DIR, ConfigError, _apply_override, load_json5
 
 FILE = DEFAULTS_DIR / "memory.json5"
@@ -49,6 +51,22 @@ def test_bad_values_fail_naming_the_field():
     _apply_override(cfg, "memory.reid.typo=1")
     with pytest.raises(ConfigError, match="typo"):
         memory_config(cfg)
+
+
+def test_a_decay_that_underflows_every_weight_is_refused_naming_the_fields():
+    """max_age_s far above half_life_s: every weight of keyframes still within max_age_s underflowed
+    to 0 and the heading vanished (found in review). The formula is kept (bit-identical episodes);
+    such a configuration fails at load instead, naming the fields to change."""
+    cfg = load_json5(FILE)
+    _apply_override(cfg, "memory.fusion.max_age_s=100000")
+    with pytest.raises(ConfigError, match=r"memory\.fusion.*max_age_s / half_life_s.*saliency_floor"):
+        memory_config(cfg)
+    with pytest.raises(ValueError, match="max_age_s / half_life_s"):
+        FusionParams(half_life_s=1e-3)  # the same ratio from the other side
+    # just inside the bound, the oldest, least salient keyframe still gives a heading
+    edge = FusionParams(half_life_s=1.0, max_age_s=980.0, saliency_floor=1e-6)
+    f = fuse(np.array([[1.0, 0.0, 0.0]]), np.zeros(1), np.zeros(1), np.zeros(1), 980.0, edge)
+    assert f is not None and f.weights[0] == 1.0
 
 
 def test_cli_contract(tmp_path):

@@ -247,3 +247,45 @@ def test_settle_queries_and_the_track_fields_over_zenoh(graph, tmp_path):
     assert len(store.load().state.keyframes) == n + 1
     plain = ask(true, None, settle=False)  # an old-style query: all committed keyframes, nothing settled
     assert plain.verdicts[0].is_target and plain.reference_count == n + 1 and (plain.committed, plain.dropped) == (0, 0)
+
+
+def test_a_settle_just_before_a_clean_shutdown_is_saved(graph, tmp_path):
+    """The queryable only raises a flag; the loop saved it at its next step, but teardown did not, so
+    a settle in the last period before a clean shutdown was lost: after the restart the rejected
+    look-alike was provisional again (found in review). A long period keeps the loop asleep."""
+    from services.memory.config import NodeParams, TrackParams
+    from services.memory.store import WindowStore
+
+    cfg = MemoryConfig(tracks=TrackParams(self_verify=False), node=NodeParams(period_s=2.0))
+    drv = Driver(graph)
+    t = graph.start(FusedMemoryNode(cfg, tmp_path), robot=ROBOT)
+    assert wait_for(drv.ready)
+    true, fake = unit_desc(5), unit_desc(6)
+    drv.step(obs(0, 1.0, 0.4, descriptor=true))  # the episode's first sighting: committed
+    h = drv.step(obs(1, 4.0, -0.6, descriptor=fake, position=(6.0, 0.0, 0.0)))  # after a gap: provisional
+    store = WindowStore(tmp_path / f"window-{ROBOT}.msgpack")
+    assert h.track_provisional and store.load().state.track.status == "provisional"
+    r = drv.reid(encode(ReidRequest(embeddings=fake[None], prompt_scores=[0.3], reference_before=h.track_start,
+                                    settle=True, reject=True)))
+    assert decode(r.ok.payload.to_bytes(), ReidReply).dropped == 1
+    t.stop()  # the loop sleeps for period_s: no step runs between the settle and the shutdown
+    assert not t.thread.is_alive()
+    saved = store.load().state
+    assert saved.track.status == "rejected" and saved.provisional == []
+
+
+def test_the_settle_flag_is_raised_before_the_core_lock_is_released():
+    """The flag was raised after reid_settle returned: an observe() in between saw the settle but not
+    the flag, and its heading went out before the save (found in review). Raised under the core's
+    lock, whoever sees the settle sees the flag."""
+    from services.memory.config import TrackParams
+    from services.memory.impls import FusedMemory
+
+    core = FusedMemory(MemoryConfig(tracks=TrackParams(self_verify=False)))
+    core.observe(obs(0, 1.0, 0.4, descriptor=unit_desc(5)))
+    h = core.observe(obs(1, 4.0, -0.6, descriptor=unit_desc(6), position=(6.0, 0.0, 0.0))).heading
+    held: list[tuple[str, bool]] = []
+    req = ReidRequest(embeddings=unit_desc(6)[None], prompt_scores=[0.3], reference_before=h.track_start,
+                      settle=True)
+    _, settled = core.reid_settle(req, on_settled=lambda s: held.append((s, core._lock.locked())))
+    assert settled == "drop" and held == [("drop", True)]

@@ -341,3 +341,50 @@ def test_self_verification_uses_its_stricter_per_encoder_threshold():
         core.observe(seen(seq, 0.1 * seq, 0.1 * seq, desc=d))
     assert not lenient.observe(seen(81, 8.1, 8.1, desc=d)).heading.track_provisional
     assert strict.observe(seen(81, 8.1, 8.1, desc=d)).heading.track_provisional
+
+
+# --- found in review: stamps going back within a track; a settle naming a nearby track -------------
+
+
+def test_a_candidate_stamped_before_its_track_is_refused_so_the_window_survives_a_restart(tmp_path):
+    """The track rule tolerates stamps going back (up to time_reset_tolerance_s); a provisional
+    keyframe stamped before its track's start was admitted and saved, and the store's load then
+    quarantined the whole file as corrupt: the committed window was lost on restart (found in review)."""
+    core = make_core("fused", CFG)
+    core.observe(obs(0, 8.0, 0.0))  # the committed keyframe
+    assert core.observe(obs(1, 10.0, 0.0, score=-0.1)).track_started  # a new track, no keyframe
+    out = core.observe(obs(2, 9.5, 0.0, position=(2.0, 0.0, 0.0), descriptor=unit_desc(5)))  # 0.5 s back
+    assert not out.admitted and "before its track's start" in out.reason and out.reset is None
+    store = WindowStore(tmp_path / "w.msgpack")
+    store.save(core.state())
+    loaded = store.load()
+    assert loaded.status == "ok", loaded.reason
+    assert [k.stamp for k in loaded.state.keyframes] == [8.0] and loaded.state.provisional == []
+
+
+@pytest.mark.parametrize("drop_unverified", [True, False])
+def test_a_late_settle_names_the_nearest_track_not_the_current_one(drop_unverified):
+    """With a settle tolerance wider than the time between two tracks, the current track was matched
+    first: a late settle for track A (dropped, or still provisional) decided track B, which began
+    0.1 s after it (found in review). The nearest start within the tolerance is the one named."""
+    cfg = cfg_with(settle_tolerance_s=0.5, self_verify=False, drop_unverified_on_new_track=drop_unverified)
+    core = make_core("fused", cfg)
+    core.observe(obs(0, 5.0, 0.0))  # committed reference keyframe
+    core.observe(obs(1, 10.0, 0.0, descriptor=unit_desc(1)))  # track A, provisional
+    core.observe(obs(2, 10.1, math.radians(40), descriptor=unit_desc(9), position=(2.0, 0.0, 0.0)))  # track B
+    assert core.track.start == 10.1 and core.track.status == "provisional"
+    b_keyframes = [k.seq for s, k in core.state().provisional if s == 10.1]
+    accept = reid_req(unit_desc(1), 10.0, settle=True)
+    if drop_unverified:  # A is gone: settling it changes nothing, B stays provisional
+        rep, settled = core.reid_settle(accept)
+        assert rep.verdicts[0].is_target and settled is None
+        assert [k.stamp for k in core.window] == [5.0]
+    else:  # A is still provisional: a rejecting settle drops A, not B
+        rep, settled = core.reid_settle(accept.model_copy(update={"reject": True}))
+        assert settled == "drop" and rep.dropped == 1
+    assert core.track.start == 10.1 and core.track.status == "provisional"
+    assert [k.seq for s, k in core.state().provisional] == b_keyframes
+    # a settle naming B itself still decides B (the normal path: the exact track_start)
+    rep, settled = core.reid_settle(reid_req(unit_desc(9), 10.1, settle=True).model_copy(update={"reject": True}))
+    assert settled == "drop" and core.track.status == "rejected"
+

@@ -55,6 +55,10 @@ class TargetPointParams(_Strict):
     max_residual_deg: float = Field(2.0, gt=0.0, le=90.0)
 
 
+# log2 of the least fusion weight a configuration may give a keyframe within max_age_s (FusionParams).
+MIN_WEIGHT_LOG2 = -1000.0
+
+
 class FusionParams(_Strict):
     """Method §6: weights, decay and confidence of the fused heading."""
 
@@ -70,6 +74,24 @@ class FusionParams(_Strict):
     partial_policy: Literal["fused", "live"] = "fused"
     partial_live_confidence: float = Field(0.5, ge=0.0, le=1.0)
     target_point: TargetPointParams = TargetPointParams()
+
+    @model_validator(mode="after")
+    def _weights_stay_normal(self) -> FusionParams:
+        """The least weight a keyframe within max_age_s can get, saliency_floor * 2^(-max_age_s /
+        half_life_s), must be a normal float. Why: with max_age_s far above half_life_s every weight
+        of a window still within max_age_s underflowed to 0 and the heading vanished (source "none",
+        found in review). The formula stays as it is (simulated episodes are bit-for-bit the same);
+        such a configuration is refused instead. Bound: log2 of that weight >= MIN_WEIGHT_LOG2 = -1000,
+        22 binary orders above the smallest normal double (2^-1022), so the weights' sum and its
+        normalisation stay exact too; the defaults give -24 - 19.9 (saliency_floor 1e-6)."""
+        ratio = self.max_age_s / self.half_life_s
+        if math.log2(self.saliency_floor) - ratio < MIN_WEIGHT_LOG2:
+            raise ValueError(
+                f"max_age_s / half_life_s = {self.max_age_s} / {self.half_life_s} = {ratio:.6g} with saliency_floor="
+                f"{self.saliency_floor}: the oldest keyframe's weight saliency_floor * 2^-(max_age_s / half_life_s) "
+                f"underflows; need max_age_s / half_life_s <= {-MIN_WEIGHT_LOG2:.0f} + log2(saliency_floor) "
+                f"= {math.log2(self.saliency_floor) - MIN_WEIGHT_LOG2:.6g}")
+        return self
 
 
 class ReidParams(_Strict):

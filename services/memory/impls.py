@@ -70,6 +70,7 @@ import math
 import threading
 from abc import ABC, abstractmethod
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import ClassVar, Literal
 
@@ -136,6 +137,9 @@ class MemoryCore(ABC):
         self.window = KeyframeWindow(n, state.keyframes[-n:])
         self._pending: deque[tuple[float, Keyframe]] = deque(state.provisional[-n:], maxlen=n)
         self.track: Track | None = state.track
+        # Starts of the tracks that ended (newest last, not persisted): a late settle naming one of
+        # them must find it, not the next track that began within settle_tolerance_s (_settle).
+        self._ended: deque[float] = deque(maxlen=n)
         self.prompt = state.prompt
         self.episode_id = state.episode_id
         self._last_live: np.ndarray | None = None
@@ -168,6 +172,7 @@ class MemoryCore(ABC):
     def _reset(self, reason: str) -> str:
         self.window.clear()
         self._pending.clear()
+        self._ended.clear()
         self.track = None
         self._last_live = None
         self._on_reset()
@@ -234,6 +239,8 @@ class MemoryCore(ABC):
         # with): trust it, as the first sighting of its encoder.
         verifiable = self._index.dim > 0 and self._index.encoder == obs.encoder
         status = "provisional" if self.verifies and verifiable else "committed"
+        if self.track is not None:
+            self._ended.append(self.track.start)
         self.track = tracks.start(obs.stamp, obs.bearing_world, status)
         return True, dropped
 
@@ -243,6 +250,8 @@ class MemoryCore(ABC):
         assert track is not None  # a candidate is visible, so _follow_track set the track
         if track.status == "rejected":
             return False, f"track of {track.start:.3f} s was rejected by re-ID", False, 0
+        if cand.stamp < track.start:
+            return False, self._before_track(cand, track), False, 0
         admitted, reason = gate(cand, self._newest_any(), self.cfg.keyframes)
         if not admitted:
             return False, reason, False, 0
@@ -256,6 +265,15 @@ class MemoryCore(ABC):
             self.track = tracks.with_status(track, "committed")
             return True, f"{reason}; track self-verified", False, n
         return True, f"{reason} (provisional)", True, 0
+
+    @staticmethod
+    def _before_track(cand: Keyframe, track: Track) -> str:
+        """Why a candidate stamped before its track's start is refused. The track rule lets stamps go
+        back by up to time_reset_tolerance_s, so such a candidate used to be admitted provisional; the
+        store rejects a provisional keyframe older than its track, so the next load quarantined the
+        whole file and the committed window was lost on restart (found in review). Writer and reader
+        now agree: a keyframe of a track is never older than the track."""
+        return f"stamp {cand.stamp:.3f} s is before its track's start {track.start:.3f} s"
 
     def _empty(self) -> bool:
         """Memory holds nothing a partial seed could contradict: no keyframe of either kind, no track."""
@@ -442,10 +460,16 @@ class MemoryCore(ABC):
         this window cannot score."""
         return self.reid_settle(request)[0]
 
-    def reid_settle(self, request: ReidRequest) -> tuple[ReidReply, Settled | None]:
+    def reid_settle(self, request: ReidRequest,
+                    on_settled: Callable[[Settled], None] | None = None) -> tuple[ReidReply, Settled | None]:
         """Verdicts against the frozen reference, then, for a settle query, the first verdict decides
         the provisional track that began at reference_before. Returns the reply and what the settle
-        did to the persisted state ("commit", "drop", or None: nothing changed)."""
+        did to the persisted state ("commit", "drop", or None: nothing changed).
+
+        on_settled(settled) is called when the settle changed the state, still under the lock. Why:
+        the node raises its persist flag there; raised after the lock was released, an observe() on
+        the loop thread could see the settle but not the flag, and publish a heading reflecting a
+        settle that was not saved yet (found in review)."""
         with self._lock:
             index = self._reference_index(request.reference_before)
             v = reid.verdicts(index, request.embeddings, request.prompt_scores, self.cfg.reid)
@@ -453,6 +477,8 @@ class MemoryCore(ABC):
             if request.settle and v:
                 accepted = v[0].is_target and not request.reject
                 settled, committed, dropped = self._settle(request.reference_before, accepted)
+            if settled is not None and on_settled is not None:
+                on_settled(settled)
             reply = ReidReply(verdicts=v, keyframe_count=len(self.window),
                               reference_count=int(index.descriptors.shape[0]), committed=committed, dropped=dropped)
             return reply, settled
@@ -461,15 +487,10 @@ class MemoryCore(ABC):
         """Decide the track named by `before` (None: the current one if unverified). A decided track
         is final, committed or rejected: the planner names the same track on every frame it sees the
         candidate, and a look-alike that scores near the threshold must not be rejected on one frame
-        and committed on the next. An unknown start settles nothing."""
-        tol = self.cfg.tracks.settle_tolerance_s
+        and committed on the next. An unknown start, or one of an ended track without provisional
+        keyframes (a dropped one), settles nothing."""
         t = self.track
-        if before is None:
-            start = t.start if t is not None and not t.verified else None
-        elif t is not None and tracks.same_start(before, t.start, tol):
-            start = t.start
-        else:
-            start = next((s for s, _ in self._pending if tracks.same_start(before, s, tol)), None)
+        start = self._named_start(before)
         if start is None:
             return None, 0, 0
         current = t is not None and t.start == start
@@ -485,6 +506,20 @@ class MemoryCore(ABC):
         if current:
             self.track = tracks.with_status(t, "rejected")
         return ("drop" if changed else None), 0, n
+
+    def _named_start(self, before: float | None) -> float | None:
+        """The start of the track a settle's reference_before names (None: the current track if
+        unverified): the nearest among the current track, the provisional ones and those that ended,
+        within settle_tolerance_s (ties: the current track, then the provisional ones). Why: the
+        current track used to be matched first, so with a tolerance wider than the time between two
+        tracks a late settle for a dropped track decided the next track instead (found in review)."""
+        if before is None:
+            t = self.track
+            return t.start if t is not None and not t.verified else None
+        tol = self.cfg.tracks.settle_tolerance_s
+        known = ([] if self.track is None else [self.track.start]) + [s for s, _ in self._pending] + list(self._ended)
+        near = [s for s in known if tracks.same_start(before, s, tol)]
+        return min(near, key=lambda s: abs(before - s)) if near else None
 
 
 class FusedMemory(MemoryCore):
@@ -561,7 +596,9 @@ class FixedHeadingMemory(MemoryCore):
         d, t = self._seen
         return Estimate(d, self._freshness(obs.stamp - t))
 
-    def reid_settle(self, request: ReidRequest) -> tuple[ReidReply, Settled | None]:
+    def reid_settle(self, request: ReidRequest,
+                    on_settled: Callable[[Settled], None] | None = None) -> tuple[ReidReply, Settled | None]:
+        """Not-target for every candidate; settles nothing, so on_settled is never called."""
         reply = ReidReply(
             verdicts=reid.not_target_verdicts(request.prompt_scores, "fixed-heading baseline: no re-identification"),
             keyframe_count=len(self.window),

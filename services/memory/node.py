@@ -23,10 +23,11 @@
   under the core's lock, against the committed keyframes stamped before the request's
   reference_before). A settle query (settle=true) commits or drops the provisional track that began
   at reference_before (extra `reid_settled_commit`, `reid_settled_drop`). The callback does not write
-  the file (an fsynced write is milliseconds to tens of them): it raises a flag, and the node loop
-  persists at its next step (within period_s) and in any case before the next heading is published;
-  that heading already reflects the settle, which changed the core at once. A kill -9 in between
-  loses the settle: the track is then provisional again and is verified again. A malformed query
+  the file (an fsynced write is milliseconds to tens of them): it raises a flag (under the core's
+  lock, together with the change), and the node loop persists at its next step (within period_s),
+  in any case before the next heading reflecting the settle is published, and at a clean shutdown
+  (teardown). A kill -9 in between loses the settle: the track is then provisional again and is
+  verified again. A malformed query
   gets reply_err with the reason and is counted (decode_errors, extra `reid_errors`); nothing a query
   holds can kill the node.
 """
@@ -112,12 +113,18 @@ class MemoryNode(Node):
         self._queryable = ctx.bus.session.declare_queryable(keys.reid(ctx.robot), self._on_reid)
 
     def teardown(self) -> None:
+        """Undeclare the queryable first (no settle can land after), then save a settle still pending.
+        Why: a settle in the last period before a clean shutdown was never persisted, so the track
+        was provisional again after the restart (found in review). A failing save is logged and
+        counted by _persist, never raised: the session must still close."""
         if self._queryable is not None:
             try:
                 self._queryable.undeclare()
             except Exception:
                 pass
             self._queryable = None
+        if self.core is not None:
+            self._persist_settled()
 
     # --- per step -------------------------------------------------------------------------------
 
@@ -213,9 +220,10 @@ class MemoryNode(Node):
             if payload is None:
                 raise DecodeError("query carries no payload", "ReidRequest")
             request = decode(payload.to_bytes(), ReidRequest)
-            reply, settled = self.core.reid_settle(request)
-            if settled is not None:  # the core changed already; the loop persists it (quick callback)
-                self._settled.set()
+            # The flag is raised under the core's lock (on_settled), so an observe() that sees the
+            # settle also sees the flag and saves before its heading; the loop persists (quick callback).
+            reply, settled = self.core.reid_settle(request, on_settled=lambda _: self._settled.set())
+            if settled is not None:
                 self._count(f"reid_settled_{settled}")
             query.reply(query.key_expr, encode(reply))
             self._count("reid_queries")
