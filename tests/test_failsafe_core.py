@@ -87,6 +87,21 @@ def test_estop_latches_and_clearing_never_resumes():
     assert g.command(0.5, 0.0, 0.4) is None and g.verdict(0.4).command == (0.5, 0.0)
 
 
+def test_estop_clear_with_nothing_latched_changes_nothing():
+    """Found in review: a clear dropped the held command even with no e-stop latched, so the sim
+    driver stopped on a spurious clear (an operator heartbeat) where the Scout driver drove on."""
+    g = CommandGate(FS)
+    g.command(0.5, 0.0, 0.0)
+    assert g.estop(False, "operator heartbeat: not engaged", 0.05) is False
+    assert g.verdict(0.06).command == (0.5, 0.0) and g.stops == {}
+    d = WallDrive(CommandGate(FS), 0.02, 1.0)
+    d.start(0.0)
+    steps = d.advance(0.14, [Event(0.0, "cmd", linear=1.0), Event(0.05, "cmd", linear=1.0),
+                             Event(0.07, "estop", flag=False, reason="not engaged"),
+                             Event(0.10, "cmd", linear=1.0)])
+    assert len(steps) == 7 and not any(s.stop for s in steps)
+
+
 def test_bus_loss_stops_and_motion_waits_for_a_fresh_command_after_it():
     g = CommandGate(FS)
     g.bus(True, 0.0)

@@ -338,6 +338,47 @@ def test_protocol_v1_base_is_refused(h):
     assert h.core.state is LinkState.REFUSED
     assert h.sent() == []  # nothing at all goes to a V1 base
     assert any("protocol V1" in f for f in h.core.faults())
+    h.core.shutdown()
+    assert h.sent() == []  # not even on shutdown: this driver never moved it
+
+
+def test_v1_frame_while_driving_stops_the_base_before_going_silent(h):
+    """Found in review: a 0x151 while moving made the driver go silent at once, leaving its last
+    non-zero 0x111 as the last frame on the wire (the base drives on it until its own 500 ms timeout)
+    while base/status said 0; shutdown sent nothing either. Now the zeros go out first."""
+    h.activate()
+    h.drive(0.5, 40)
+    assert h.last_motion() == (0.5, 0.0)
+    before = len(h.sent())
+    h.factory.bus.inject(can.Message(arbitration_id=0x151, data=bytes(8), is_extended_id=False))
+    h.drive(0.5, 1)
+    assert h.core.state is LinkState.REFUSED
+    assert h.last_motion() == (0.0, 0.0)  # the first zero in the very tick that read the 0x151
+    h.drive(0.5, 30)
+    after = h.sent()[before:]
+    n = h.cfg.control.shutdown_zero_frames
+    assert len(after) == n and all(m.arbitration_id == 0x111 and PROTO.decode(m).linear == 0.0 for m in after)
+    assert h.core.status().commanded_linear == 0.0
+    bus = h.factory.bus
+    k = len(bus.sent)
+    h.core.shutdown()  # a refused base this driver moved gets shutdown's zero frames too
+    assert [PROTO.decode(m) for m in bus.sent[k:]] == [PROTO.decode(PROTO.encode_motion(0.0, 0.0))] * n
+
+
+def test_a_wall_clock_step_in_the_frame_stamps_adds_no_distance(h):
+    """Found in review: socketcan stamps frames with the wall clock (SO_TIMESTAMPNS) and odometry
+    integrated over those stamps, so an NTP step of 0.45 s between two 0x221 frames added 0.225 m
+    at 0.5 m/s. The stamps are now placed on the monotonic clock the driver ticks on."""
+    h.talk_motion = False  # this test sends the 0x221 frames, stamped like socketcan's
+    h.activate()
+    epoch = 1.7e9
+    for i in range(50):  # 1 s at 0.5 m/s: 0.49 m from the first frame to the last
+        msg = PROTO.encode_motion_state(0.5, 0.0)
+        msg.timestamp = epoch + h.t + (0.45 if i >= 25 else 0.0)  # the wall clock steps forward 0.45 s
+        h.factory.bus.inject(msg)
+        h.tick()
+    assert h.core.pose().x == pytest.approx(0.49, abs=0.011)
+    assert h.core.counters.clock_steps == 1
 
 
 def test_foreign_host_on_the_bus_is_reported(h):

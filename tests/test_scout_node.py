@@ -142,6 +142,23 @@ def _first_zero_after(sniffer: Sniffer, t: float) -> float | None:
     return next((ts for ts, f in list(sniffer.frames) if ts >= t and f.linear == 0.0 and f.angular == 0.0), None)
 
 
+def test_cmd_vel_handed_to_the_core_is_not_counted_as_a_drop(graph):
+    """Found in review: cmd_vel and base/estop were subscribed with depth=4 and the inbox was never
+    drained (on_message hands each message to the core), so the full queue counted a health drop for
+    nearly every cmd_vel delivered."""
+    node = _drive_scout(unique_channel("scout-node-drops"), graph)
+    pub = Bus(graph.session(), "test", HealthCounters("x", "y")).publisher("cmd_vel")
+    try:
+        assert wait_for(lambda: pub.has_subscribers() and node.core is not None, timeout=15)
+        for _ in range(50):
+            pub.put(m.Twist(linear=0.1))
+            time.sleep(0.005)
+        assert wait_for(lambda: node.core.counters.commands_accepted >= 50, timeout=5)
+        assert node.ctx.health.drops == 0
+    finally:
+        graph.close()
+
+
 def test_commander_token_loss_zeroes_the_base_within_100ms(graph):
     """kill -9 of the planner: its liveliness token vanishes ~10 ms later and the driver puts a zero
     0x111 on the bus at once (the old driver waited for its 250 ms watchdog: ~265 ms)."""

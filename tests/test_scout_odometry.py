@@ -96,3 +96,25 @@ def test_motion_state_gap_is_not_integrated():
     odo.on_motion_state(1.0, 0.0, 0.0)
     odo.on_motion_state(1.0, 0.0, 5.0)  # 5 s of silence: no 5 m of invented motion
     assert odo.estimate().x == 0.0
+
+
+@pytest.mark.parametrize("gap", [0.1, 0.3, 0.45, 1.0])
+def test_auto_loses_no_travel_while_0x311_is_missing(gap):
+    """Found in review: after a 0x311 gap longer than gap_reset_s the next frame is a new baseline,
+    but the 0x221 fallback began only after wheel_stale_s, so up to 0.5 s of travel was lost. The
+    0x221 motion since the last 0x311 now covers whatever the counters cannot (gap 0.1: they can)."""
+    cfg = OdometryConfig()
+    odo, ref = OdometryIntegrator(cfg), OdometryIntegrator(cfg)  # ref: the same drive, no 0x311 lost
+    v, w = 1.0, 0.5
+    left = right = 0.0
+    for i in range(1, 101):  # 2 s on an arc
+        t = round(i * DT, 6)
+        left += (v - 0.5 * w * cfg.track_width_m) * DT * 1000
+        right += (v + 0.5 * w * cfg.track_width_m) * DT * 1000
+        for o in (odo, ref):
+            o.on_motion_state(v, w, t)
+        ref.on_wheels(round(left), round(right), t)
+        if not 0.5 < t <= 0.5 + gap:
+            odo.on_wheels(round(left), round(right), t)
+    assert (odo.x, odo.y, odo.yaw) == pytest.approx((ref.x, ref.y, ref.yaw), abs=0.01)
+    assert odo.estimate().source == "wheel"

@@ -97,7 +97,13 @@ class CommandGate:
         return None
 
     def estop(self, engage: bool, reason: str, now: float) -> bool:
-        """Engage latches until an explicit clear; both drop the held command. True if this engaged it."""
+        """Engage latches until an explicit clear; both drop the held command. True if this engaged it.
+
+        A clear with nothing latched changes nothing. Found in review: it dropped the held command,
+        so in the sim driver a spurious clear (an operator's heartbeat) stopped the robot, while the
+        Scout driver, which clears only a latched e-stop, drove on."""
+        if not engage and not self._estop:
+            return False
         was = self._estop
         self._estop = engage
         self.estop_reason = reason if engage else ""

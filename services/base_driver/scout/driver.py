@@ -10,7 +10,8 @@ States (`LinkState`):
   handshake  bus open, base not in CAN mode yet: send 0x421 every handshake_retry_s, stream zeros
   active     base reports CAN mode: stream the (limited) latest command at 50 Hz
   overridden the RC transmitter (or UART) has control: stream zeros, report rc_override
-  refused    a protocol V1 base (0x151 seen): send nothing, ever, and say why
+  refused    a protocol V1 base (0x151 seen): say why and send nothing, ever, once the zero frames
+             owed to a base this driver had moved are out (`shutdown_zero_frames`, one per period)
 
 Safety rules, each of which a test pins down:
 - the command is zero unless the state is active, the base reports vehicle_state normal and the
@@ -98,9 +99,40 @@ class DriverCounters:
     commander_stops: int = 0
     bus_stops: int = 0
     brake_faults: int = 0
+    clock_steps: int = 0
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
+
+
+@dataclass
+class FrameClock:
+    """Places CAN receive stamps on the monotonic clock that `tick(now)` runs on, for odometry.
+
+    Found in review: socketcan stamps frames with CLOCK_REALTIME (SO_TIMESTAMPNS), so an NTP or
+    timesyncd step of the wall clock became a dt of that size between two 0x221 frames, and the
+    integrator added phantom distance. The stamps are still worth their spacing (two frames read in
+    one tick, or a backlog after a stall, remain separate periods), so they are shifted by an offset
+    onto the monotonic clock and held to two facts: a frame was not received after the read that
+    returned it (<= now), nor before the frame read before it (>= the last placed). A stamp outside
+    those bounds re-anchors the offset; a correction above `step_s` is reported as a clock step.
+    """
+
+    step_s: float
+    _offset: float | None = None
+    _last: float = -math.inf
+
+    def place(self, stamp: float, now: float) -> tuple[float, float]:
+        """(the frame's monotonic receive time, the clock step found: 0.0 when none)."""
+        if stamp <= 0.0:  # no stamp at all (an in-memory bus): the read time is all there is
+            self._last = max(self._last, now)
+            return self._last, 0.0
+        guess = now if self._offset is None else stamp + self._offset
+        placed = min(max(guess, self._last), now)
+        step = guess - placed if self._offset is not None and abs(guess - placed) > self.step_s else 0.0
+        self._offset = placed - stamp
+        self._last = placed
+        return placed, step
 
 
 @dataclass(frozen=True)
@@ -135,6 +167,7 @@ class ScoutDriverCore:
         self._rlog = RateLimitedLog(log)
         self.counters = DriverCounters()
         self.odom = OdometryIntegrator(cfg.odometry)
+        self._frame_clock = FrameClock(step_s=2.0 * cfg.control.period_s)
         self._lin_range = self.proto.signal_range(p.FrameId.MOTION_COMMAND, "linear_velocity")
         self._ang_range = self.proto.signal_range(p.FrameId.MOTION_COMMAND, "angular_velocity")
 
@@ -158,6 +191,8 @@ class ScoutDriverCore:
         self._silent_streams: tuple[str, ...] = ()
         self._link_lost = False
         self._v1_seen = False
+        self._moved_base = False  # a non-zero 0x111 went out: the base may still be executing one
+        self._zeros_owed = 0  # zero 0x111 frames a V1 refusal still owes the base
 
         # transient faults: name -> (detail, time last seen)
         self._transient: dict[str, tuple[str, float]] = {}
@@ -236,7 +271,7 @@ class ScoutDriverCore:
         moving = self._out != (0.0, 0.0)
         self._out = (0.0, 0.0)
         if moving and self._bus is not None and self.state is LinkState.ACTIVE:
-            self._send(self.proto.encode_motion(0.0, 0.0), now)
+            self._send_motion(0.0, 0.0, now)
 
     # --- the 50 Hz step ---------------------------------------------------------------------
 
@@ -256,8 +291,11 @@ class ScoutDriverCore:
                 self.counters.receive_errors += 1
                 self._bus_failed("can_receive_failed", exc, now)
                 return
-            if self._bus is None or self.state is LinkState.REFUSED:
-                return  # a bus-off error frame closed the bus, or the base speaks V1
+            if self._bus is None:
+                return  # a bus-off error frame closed the bus
+            if self.state is LinkState.REFUSED:
+                self._send_owed_zero(now)  # the base speaks V1 (or claims to): stop it, then silence
+                return
             self._check_link(now)
             if self.state is LinkState.HANDSHAKE and now >= self._next_handshake_at:
                 self._next_handshake_at = now + self.cfg.control.handshake_retry_s
@@ -266,8 +304,20 @@ class ScoutDriverCore:
                     return
                 self.counters.handshakes_sent += 1
             self._out = self._next_output(now, dt)
-            self._send(self.proto.encode_motion(*self._out), now)
+            self._send_motion(*self._out, now)
             self._check_braking(now)
+
+    def _send_motion(self, linear: float, angular: float, now: float) -> bool:
+        """A 0x111, remembering whether the base was ever told to move (what a V1 refusal owes it)."""
+        sent = self._send(self.proto.encode_motion(linear, angular), now)
+        if sent and (linear, angular) != (0.0, 0.0):
+            self._moved_base = True
+        return sent
+
+    def _send_owed_zero(self, now: float) -> None:
+        """One of the zero frames a refusal owes a base this driver had moved, one per period."""
+        if self._zeros_owed > 0 and self._send(self.proto.encode_motion(0.0, 0.0), now):
+            self._zeros_owed -= 1
 
     def _next_output(self, now: float, dt: float) -> tuple[float, float]:
         target = self._target(now)
@@ -342,8 +392,19 @@ class ScoutDriverCore:
                 self._note_fault("malformed_frames", exc.detail, now)
                 continue
             # Odometry integrates over the frames' own receive stamps (kernel time on socketcan), so
-            # two frames read in one tick still count as two periods of motion.
-            self._dispatch(frame, now, msg.timestamp if msg.timestamp > 0 else now)
+            # two frames read in one tick still count as two periods of motion, placed on the
+            # monotonic clock, so a step of the wall clock adds no distance.
+            self._dispatch(frame, now, self._frame_time(msg.timestamp, now))
+
+    def _frame_time(self, stamp: float, now: float) -> float:
+        """The monotonic time odometry gets for a frame; a wall-clock step is counted and logged, since
+        it is the one sign on the robot that the host's clock jumped under a running driver."""
+        placed, step = self._frame_clock.place(stamp, now)
+        if step:
+            self.counters.clock_steps += 1
+            self._rlog.warning("clock_step", "CAN frame stamps jumped %+.3f s against the monotonic clock "
+                               "(wall clock stepped?): odometry re-anchored, no distance added", step)
+        return placed
 
     def _dispatch(self, frame: p.Frame, now: float, stamp: float) -> None:
         if isinstance(frame, p.SystemState):
@@ -397,8 +458,15 @@ class ScoutDriverCore:
             self._bus_failed("can_bus_off", can.CanOperationError("controller went bus-off"), now)
 
     def _refuse_v1(self, detail: str) -> None:
+        """Refuse the base for good. Found in review: going silent at once left this driver's last
+        non-zero 0x111 as the last frame on the wire, and a base that had taken it drove on until its
+        own 500 ms timeout while base/status said 0. So a base this driver has moved is owed
+        `shutdown_zero_frames` zero frames first, one per period, the first in this very tick."""
         if not self._v1_seen:
             log.error("%s", detail)
+            if self._moved_base:
+                self._zeros_owed = self.cfg.control.shutdown_zero_frames
+                log.warning("sending %d zero 0x111 frames to stop the base before going silent", self._zeros_owed)
         self._v1_seen = True
         self._drop_command(immediate=True)
         self._set_state(LinkState.REFUSED, self._now)
@@ -506,7 +574,8 @@ class ScoutDriverCore:
         with self._lock:
             self._drop_command(immediate=True)
             bus = self._bus
-            if bus is not None and self.state is not LinkState.REFUSED:
+            # A refused base gets the zero frames too if this driver had moved it (found in review).
+            if bus is not None and (self.state is not LinkState.REFUSED or self._moved_base):
                 zero = self.proto.encode_motion(0.0, 0.0)
                 for i in range(self.cfg.control.shutdown_zero_frames):
                     try:

@@ -106,8 +106,11 @@ class ScoutNode(Node):
         self.core = ScoutDriverCore(self.cfg, lambda: open_bus(self.cfg), failsafe=self.failsafe)
         self._odom_pub = ctx.bus.publisher("odom")
         self._status_pub = ctx.bus.publisher("base/status")
-        ctx.bus.subscribe("cmd_vel", depth=4, on_message=self._on_cmd_vel)
-        ctx.bus.subscribe("base/estop", depth=4, on_message=self._on_estop)
+        # depth=1, as the sim driver subscribes: on_message hands every message to the core, and the
+        # inbox is never drained. Found in review: with depth=4 the full, undrained queue counted a
+        # health drop for nearly every cmd_vel delivered.
+        ctx.bus.subscribe("cmd_vel", depth=1, on_message=self._on_cmd_vel)
+        ctx.bus.subscribe("base/estop", depth=1, on_message=self._on_estop)
         self.loop = ControlLoop(self.core, self.cfg.control.period_s)
         self.loop.start()
         core = self.core
