@@ -360,3 +360,21 @@ def test_arrival_handover_reid_asks_memory_within_the_handover_range_and_an_acce
 def test_without_arrival_handover_reid_an_unverified_close_in_is_not_handed_over():
     f, asked = _unverified_close_in_with_reid(FsmParams())  # the default: off, as measured
     assert asked == [] and f.state != "ARRIVED", why(f)
+
+
+def test_without_accept_without_reid_a_verified_sighting_still_arrives():
+    """Found in review (fails on the code before): with accept_without_reid off, update() waited for
+    a re-ID verdict on every candidate, but reid_query asks none for a sighting memory already
+    verified, so that robot could never arrive. It waits only where a query is due: an unverified
+    candidate with no verdict (memory down) still waits."""
+    p = FsmParams(accept_without_reid=False)
+    for verified in (True, False):
+        memory = dict(track_start=0.0, track_provisional=not verified)
+        f = BehaviourFSM(p)
+        t, x = approach(f, 20.0, 6.0, **memory)
+        last = [step(f, t + 0.1 * i, x + 3.0, 3.0, **memory) for i in (1, 2)][-1]
+        if verified:
+            assert f.state == "ARRIVED" and "no re-ID verdict" in f.reason, why(f)
+        else:  # a query is due and goes unanswered: it waits
+            assert f.state == "PURSUE", why(f)
+            assert f.reid_query(last.target, heading=last.heading, pose=last.pose, now=last.now) is not None

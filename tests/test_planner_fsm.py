@@ -377,3 +377,52 @@ def test_live_bearing_smoothed():
     raw = fsm(bearing_smoothing_s=0.0)
     raw.update(inp(0.0, vis="visible", bearing=0.0))
     assert raw.update(inp(0.1, vis="visible", bearing=0.5)).bearing == pytest.approx(0.5)
+
+
+@pytest.mark.parametrize("active_search", [True, False])
+def test_maintain_without_a_goal_for_frontier_timeout_starts_the_search(active_search):
+    """Found in review (fails on the code before): no frontier in the band and the heading blocked,
+    so the core never commits a goal; none of MAINTAIN's goal exits could fire and the robot stood
+    still for the rest of the budget. With active search the no-goal clock (restarted by every
+    cycle holding a goal) starts the scan after frontier_timeout_s; without it (the baselines:
+    no recovery by design) MAINTAIN stays."""
+    f = fsm(active_search=active_search)
+    f.update(inp(0))
+    assert f.state == "MAINTAIN"
+    f.commit_goal((20.0, 0.0), 5.0, SE2())
+    f.update(inp(10))  # held at t = 10 ...
+    f.goal_failed()  # ... then unreachable: no goal from here on
+    for t in (20.0, 39.9):
+        f.update(inp(t))
+        assert f.state == "MAINTAIN", (t, f.reason)
+    f.update(inp(40.1))
+    if active_search:
+        assert f.state == "ACTIVE_SEARCH" and "no frontier or open heading to commit to for 30 s" in f.reason
+        assert f.transitions[-1].src == "MAINTAIN"
+    else:
+        assert f.state == "MAINTAIN" and f.reason.startswith("target not visible at the start")
+
+
+def test_reacquisition_resets_the_search_counter():
+    """Found in review (fails on the code before): frontiers_searched was reset only after the
+    FALLBACK look-around, so after two searches and a re-acquisition the next occlusion's first
+    scan already fell back to the keyframe (3 of 3). Method §8 counts the current search's frontiers."""
+    f = fsm(fallback_after_frontiers=3)
+    t = finish_scan(f, to_search(f))  # two frontiers searched without the target
+    t = finish_scan(f, _next_search(f, t))
+    assert f.state == "MAINTAIN" and f.frontiers_searched == 2
+    f.update(inp(t + 1, x=4.0, vis="visible"))  # MAINTAIN -> PURSUE: the target is back
+    assert f.state == "PURSUE" and f.frontiers_searched == 0
+    f.update(inp(t + 2, x=4.0))
+    f.update(inp(t + 3, x=4.0))  # occluded past the grace: a new search
+    assert f.state == "MAINTAIN"
+    t = finish_scan(f, _next_search(f, t + 3))
+    assert f.state == "MAINTAIN" and "1/3 frontiers searched" in f.reason, f.reason
+
+
+def _next_search(f: BehaviourFSM, t: float) -> float:
+    """MAINTAIN -> (a frontier at 5 m reached) -> ACTIVE_SEARCH; returns the time."""
+    f.commit_goal((5.0, 0.0), t, SE2())
+    f.update(inp(t + 1, x=4.0))
+    assert f.state == "ACTIVE_SEARCH", f.reason
+    return t + 1

@@ -535,6 +535,41 @@ def test_wall_clock_camera_loss_stops_within_its_timeout_and_drives_again(graph)
     assert wait_for(drives, 10.0, interval=0.05)  # frames are back: it drives again
 
 
+@pytest.mark.parametrize("require_depth", [True, False])
+def test_wall_clock_no_depth_frame_yet_is_a_zero_command_unless_rgb_only(graph, require_depth):
+    """Found in review (fails on the code before): the camera-loss rule armed itself on the first
+    depth frame, so with a depth source dead from start-up (odometry, camera/info, target and heading
+    fresh) the planner drove at full speed on an all-unknown map. Now no depth frame yet is a zero
+    command (no_depth_stops), and the first frame lets it drive; an RGB-only camera
+    (require_depth=false) still drives without one, as documented."""
+    node, d = wall_clock_planner(graph, control_rate_hz=50.0, require_depth=require_depth)
+    seen: list[m.Twist] = []
+    k = [1]
+
+    def no_depth(n: int) -> bool:  # everything but camera/depth
+        now = time.time()
+        d.pubs["odom"].put(m.Odometry(seq=k[0], stamp=now, frame_id="odom", pose=m.Pose()))
+        d.pubs["perception/target"].put(target(k[0], now))
+        d.pubs["memory/heading"].put(m.Heading(seq=k[0], stamp=now, source="live", bearing_world=0.0))
+        k[0] += 1
+        seen.extend(d.cmds.drain())
+        return len(seen) >= n
+
+    assert wait_for(lambda: no_depth(20), 10.0, interval=0.05)
+    if not require_depth:
+        assert any(c.linear > 0 for c in seen) and node.stats.get("no_depth_stops", 0) == 0
+        return
+    assert all(c.linear == 0.0 and c.angular == 0.0 for c in seen), [(c.linear, c.angular) for c in seen]
+    assert node.stats["no_depth_stops"] > 0 and node.stats["camera_lost_stops"] == 0
+
+    def drives() -> bool:  # depth frames from here on
+        d.frame(k[0], time.time())
+        k[0] += 1
+        return any(c.linear > 0 for c in d.cmds.drain())
+
+    assert wait_for(drives, 10.0, interval=0.05)
+
+
 @pytest.mark.parametrize("react", [True, False])
 def test_wall_clock_new_heading_is_answered_without_waiting_for_the_tick(graph, react):
     """Issue 17: the planner hop was the wait for the next control tick (p99 135 ms at 10 Hz). With

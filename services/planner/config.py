@@ -238,6 +238,8 @@ class NodeParams(_Strict):
     grid_publish_window_m: float = Field(60.0, ge=2.0, le=400.0)
     odom_timeout_s: float = Field(0.5, gt=0.0)
     camera_lost_stop_s: float = Field(0.25, gt=0.0)
+    # Wall clock: no depth frame yet is a zero command too; false only for an RGB-only camera.
+    require_depth: bool = True
     lockstep_input_timeout_s: float = Field(10.0, gt=0.0)
     seq_buffer: int = Field(8, ge=1, le=256)
     reid_timeout_s: float = Field(0.3, gt=0.0)

@@ -4,11 +4,13 @@
     PURSUE ──occluded longer than occluded_grace_s──> MAINTAIN   (not while merely out of view)
     MAINTAIN ──visible again──> PURSUE    ("visible" everywhere: not pointing at a rejected arrival's spot)
     MAINTAIN ──at the committed frontier (or its timeout)──> ACTIVE_SEARCH
+    MAINTAIN ──no goal committed for frontier_timeout_s (active search on)──> ACTIVE_SEARCH
     ACTIVE_SEARCH ──visible AND re-identified by memory──> PURSUE
     ACTIVE_SEARCH ──scan of +-30 deg done, < K frontiers searched──> MAINTAIN (next frontier)
     ACTIVE_SEARCH ──scan done, K frontiers searched──> FALLBACK (newest keyframe pose, then 360 deg)
     FALLBACK ──visible AND re-identified──> PURSUE
     FALLBACK ──look-around done──> MAINTAIN (search counter reset)
+    every transition into PURSUE resets the search counter (the next occlusion is a new search)
     PURSUE ──own estimate within the success radius, "visible", at the end of one approach,
              sighting rays and range agree with memory, re-identified──> ARRIVED    (terminal)
     PURSUE ──own estimate near, but the sighting rays, the triangulated range or re-ID
@@ -224,6 +226,7 @@ class BehaviourFSM:
     _spin_accum: float = 0.0
     _spin_yaw: float | None = None
     _phase_since: float = 0.0
+    _goal_held_t: float = 0.0  # the last cycle MAINTAIN held a committed goal (or entered a state)
     _rejected: list[_Rejected] = field(default_factory=list)
     _handover: _Handover | None = None
     _handover_streak: int = 0
@@ -284,11 +287,7 @@ class BehaviourFSM:
         if self.state in ("ACTIVE_SEARCH", "FALLBACK") or (self.state == "MAINTAIN" and self.p.reid_in_maintain):
             ref = ts if ts is not None else (now if now is not None else self.since)
             return ReidQuery(reference_before=max(float(ref), 0.0), settle=True, purpose="reacquire")
-        if self.state not in ("PURSUE", "MAINTAIN") or not self.p.reid_on_arrival:
-            return None
-        if heading is not None and heading.verified:
-            # Memory already holds this sighting as the target (the episode's first, or verified by
-            # re-ID): asking again would only compare it with older, farther views of itself.
+        if self.state not in ("PURSUE", "MAINTAIN") or not self._arrival_reid_due(heading):
             return None
         t_now = now if now is not None else self.since
         track = self._next_track(t, t_now, self._odometer_at(pose), pose)
@@ -304,6 +303,18 @@ class BehaviourFSM:
             return None
         ref = ts if ts is not None else (track[0][0] if track else self.since)
         return ReidQuery(reference_before=max(float(ref), 0.0), settle=True, purpose=purpose)
+
+    def _arrival_reid_due(self, heading: HeadingView | None) -> bool:
+        """Does an arrival candidate get a re-ID query? reid_query asks and update() waits for the
+        verdict (accept_without_reid off) on this one rule, so they cannot disagree: update() waited
+        for a verdict on a sighting memory had verified, which is never asked, so that robot could
+        never arrive (found in review)."""
+        p = self.p
+        if not (p.reid_on_arrival and p.visibility_detection and p.active_search):
+            return False
+        # Memory already holds this sighting as the target (the episode's first, or verified by
+        # re-ID): asking again would only compare it with older, farther views of itself.
+        return not (heading is not None and heading.verified)
 
     def _odometer_at(self, pose: SE2 | None) -> float:
         """The odometer as update() will have it for `pose` (it adds the step from the last pose)."""
@@ -527,7 +538,14 @@ class BehaviourFSM:
         self.state, self.reason, self.since = dst, reason, now
         self._phase_since = now
         self.goal = None  # MAINTAIN picks a fresh frontier for the current heading
+        self._goal_held_t = now  # MAINTAIN's no-goal clock starts at its entry
         self._arrive_count = 0
+        if dst == "PURSUE":
+            # The target is back: the next occlusion is a new search, and "after several frontiers"
+            # (method §8) counts that search's frontiers only. Reset only after the look-around,
+            # a re-acquisition left the count in place and the next search fell back to the keyframe
+            # after its first frontier (found in review).
+            self.frontiers_searched = 0
 
     def _reject(self, failure: tuple[str, str], t: TargetView, depth: float | None, pose: SE2, now: float) -> None:
         """A failed arrival check: remember the spot (so the same thing does not pull the robot
@@ -595,6 +613,14 @@ class BehaviourFSM:
         self._scan_i, self._dwell_since = 0, None
         self._go("ACTIVE_SEARCH", reason, inp.now)
 
+    def _goalless_too_long(self, now: float) -> bool:
+        """MAINTAIN without a committed goal for frontier_timeout_s (no frontier in the band, the
+        heading blocked within virtual_goal_min_m): none of its goal exits can fire, and the robot
+        stood still forever (found in review). With active search a scan, and the search after it,
+        gets it out; the baselines without active search have no recovery by design."""
+        p = self.p
+        return p.active_search and p.visibility_detection and now - self._goal_held_t > p.frontier_timeout_s
+
     def _after_search(self, inp: FsmInput, why: str) -> None:
         self.frontiers_searched += 1
         self.visited.append((inp.pose.x, inp.pose.y))
@@ -651,6 +677,7 @@ class BehaviourFSM:
             if self._reacquired(visible, inp, gated and p.reid_in_maintain):
                 self._go("PURSUE", "target visible again" + (" and re-identified" if inp.reid else ""), now)
             elif self.goal is not None:
+                self._goal_held_t = now
                 g = self.goal
                 dist = math.hypot(g.xy[0] - pose.x, g.xy[1] - pose.y)
                 travelled = self._odometer - g.odometer0
@@ -668,6 +695,9 @@ class BehaviourFSM:
                         self.visited.append(g.xy)
                         self.goal = None
                         self.reason = f"{why}: next frontier along the fused heading (no active search)"
+            elif self._goalless_too_long(now):
+                self._start_scan(inp, f"no frontier or open heading to commit to for {p.frontier_timeout_s:.0f} s: "
+                                 f"scanning +-{p.scan_half_angle_deg:.0f} deg")
         elif s == "ACTIVE_SEARCH":
             if self._reacquired(visible, inp, gated):
                 self._go("PURSUE", "target re-identified during active search", now)
@@ -717,8 +747,8 @@ class BehaviourFSM:
                 # Something close in front that memory does not recognise (a gate on the approach).
                 failure = ("reid", f"arrival rejected (re-ID): memory does not recognise what is {check.depth:.1f} m "
                            f"in front as the target; {check.notes[0]}; following the fused heading")
-            waiting = (inp.reid is None and not p.accept_without_reid and p.reid_on_arrival
-                       and p.visibility_detection and p.active_search)
+            # Wait for a verdict only where reid_query asked for one (not for a verified sighting).
+            waiting = inp.reid is None and not p.accept_without_reid and self._arrival_reid_due(inp.heading)
             if check.candidate and failure is not None:
                 self._reject(failure, t, check.depth, pose, now)
             elif check.candidate and not waiting:

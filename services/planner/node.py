@@ -22,7 +22,8 @@ Two timing modes, the same core:
   the newest depth frame. A stale odom (older than odom_timeout_s) gives a zero command, and so does
   a camera loss: depth frames came, and none has for camera_lost_stop_s (wall s; an unplugged or
   stalled camera would otherwise leave the robot driving on a frozen map until the perception outage
-  policy holds it, 2.4 s measured).
+  policy holds it, 2.4 s measured), and so does no depth frame yet (require_depth, the default; false
+  for an RGB-only camera, which drives without an obstacle map as before).
 Per-seq buffers hold at most `seq_buffer` frames; older ones are dropped.
 
 Arrival depth: the planner reads the target's depth itself, in its own depth frame (frame k in
@@ -107,8 +108,8 @@ class PlannerNode(Node):
         self._last_cmd: m.Twist | None = None
         self.lockstep = False
         self.stats = {"cycles": 0, "lockstep_timeouts": 0, "lockstep_missing": {}, "skipped_frames": 0,
-                      "stale_odom_stops": 0, "camera_lost_stops": 0, "no_camera_info": 0, "reid_queries": 0,
-                      "reid_unanswered": 0,
+                      "stale_odom_stops": 0, "camera_lost_stops": 0, "no_depth_stops": 0, "no_camera_info": 0,
+                      "reid_queries": 0, "reid_unanswered": 0,
                       "reid_no_reference": 0, "reid_rejected": 0, "stuck_recoveries": 0, "seq_restarts": 0,
                       "resent_commands": 0,
                       "stale_targets": 0, "stale_headings": 0, "perception_lost_stops": 0,
@@ -281,9 +282,12 @@ class PlannerNode(Node):
             # The depth frame the target's tiles were cut from, while it is buffered; else the newest.
             view = self._bufs["depth"].get(target.seq, depth) if target is not None else depth
         fresh = odom is not None and now - odom.stamp <= self.cfg.node.odom_timeout_s
-        camera_lost = depth is not None and mono - self._depth_mono > self.cfg.node.camera_lost_stop_s
-        if not fresh or camera_lost:
-            self.stats["camera_lost_stops" if fresh else "stale_odom_stops"] += 1
+        stop = self._wall_stop(fresh, depth, mono)
+        if stop is not None:
+            self.stats[stop] += 1
+            if stop == "no_depth_stops" and self.stats[stop] == 1:
+                self.ctx.log.warning("no camera/depth frame yet: holding still until one arrives "
+                                     "(planner.node.require_depth=false for an RGB-only camera)")
             self.core.follower.reset()
             self.pub_cmd.put(m.Twist(stamp=now, frame_id="base_link", linear=0.0, angular=0.0,
                                      seq=depth.seq if depth is not None else None, source="planner"))
@@ -294,6 +298,21 @@ class PlannerNode(Node):
             self._integrate(depth, odom_for_depth)
         seq = depth.seq if depth is not None else 0
         self._cycle(seq, now, None, odom, target, heading, view=view)
+
+    def _wall_stop(self, fresh: bool, depth: m.DepthImage | None, mono: float) -> str | None:
+        """Why this wall-clock cycle sends a zero command (its stats counter); None: it may drive.
+        Stale odometry; a camera loss (depth frames came, none for camera_lost_stop_s); or, with
+        require_depth, no depth frame yet: the camera-loss rule arms itself on the first frame, so a
+        depth source dead from start-up left the robot driving at full speed on an all-unknown map
+        (found in review). Lockstep never gets here: its cycles are frames, each with its depth."""
+        nc = self.cfg.node
+        if not fresh:
+            return "stale_odom_stops"
+        if depth is None:
+            return "no_depth_stops" if nc.require_depth else None
+        if mono - self._depth_mono > nc.camera_lost_stop_s:
+            return "camera_lost_stops"
+        return None
 
     # --- one cycle ----------------------------------------------------------------------------
 
