@@ -191,13 +191,16 @@ class Image(Message):
 
 
 class DepthImage(Message):
-    """camera/depth: metric depth along the optical axis (m); inf where nothing returned."""
+    """camera/depth: metric depth along the optical axis (m); inf where nothing returned.
+
+    Float only (found in review: a 16UC1 millimetre image was cast to float32 and read as metres,
+    1000x too far); every producer converts raw units first (services/camera/depth.py)."""
 
     MAX_WIRE_BYTES: ClassVar[int] = WIRE_BYTES_FRAME
 
     STREAM: ClassVar[str] = "camera/depth"
     seq: Seq
-    depth: ndarray_field("float32", ndim=2)
+    depth: ndarray_field("float32", ndim=2, integers=False)
 
     @model_validator(mode="after")
     def _no_nan_or_negative(self) -> DepthImage:
@@ -211,7 +214,8 @@ class DepthImage(Message):
 
 class Segmentation(Message):
     """camera/segmentation: simulator ground-truth class per pixel (sim only; the oracle encoder's
-    input and the training labels of the compact encoder). `classes[label]` names each label."""
+    input and the training labels of the compact encoder). `classes[label]` names each label;
+    labels outside uint8 are refused, not wrapped (found in review: 257 became class 1)."""
 
     MAX_WIRE_BYTES: ClassVar[int] = WIRE_BYTES_FRAME
 

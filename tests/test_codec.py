@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from pydantic import ValidationError
 
 from shared import messages as m
 from shared.codec import DecodeError, EncodeError, decode, encode
@@ -116,6 +117,41 @@ def test_nan_depth_rejected():
     payload = encode(m.DepthImage.model_construct(seq=0, depth=d, stamp=0.0, frame_id=""))
     with pytest.raises(DecodeError, match="NaN"):
         decode(payload, m.DepthImage)
+
+
+@pytest.mark.parametrize("dtype", ["uint16", "int32", "uint8", "bool"])
+def test_an_integer_depth_image_is_refused_not_read_as_metres(dtype):
+    """Found in review: a 16UC1 depth image (1500 = 1.5 m in mm) was cast to float32 and accepted
+    as 1500 m. Depth is metres: an integer array is refused, naming the field and both dtypes."""
+    from shared.codec import pack
+
+    raw = np.full((4, 6), 1500 if dtype in ("uint16", "int32") else 1, dtype)
+    payload = pack("DepthImage", 1, {"stamp": 0.0, "frame_id": "cam", "seq": 3, "depth": raw})
+    with pytest.raises(DecodeError, match=f"field depth: {dtype} array where float32 is expected") as exc:
+        decode(payload, m.DepthImage)
+    assert exc.value.kind == "field depth: array_dtype"
+    with pytest.raises(ValidationError, match="float32"):
+        m.DepthImage(seq=3, depth=raw)
+    for ok in (raw.astype(np.float64), raw.astype(np.float16), [[1.5, 2.0]]):  # floats still convert
+        assert m.DepthImage(seq=3, depth=ok).depth.dtype == np.float32
+
+
+@pytest.mark.parametrize("value", [256, 257, -1, 2**40])
+def test_labels_outside_uint8_are_refused_not_wrapped(value):
+    """Found in review: an int32 label 257 was cast to uint8 and became 1 (another class)."""
+    from shared.codec import pack
+
+    labels = np.zeros((2, 3), np.int64)
+    labels[1, 2] = value
+    payload = pack("Segmentation", 1, {"stamp": 0.0, "frame_id": "cam", "seq": 3, "labels": labels, "classes": []})
+    with pytest.raises(DecodeError, match=f"field labels: values .*{value}.* outside the range of uint8") as exc:
+        decode(payload, m.Segmentation)
+    assert exc.value.kind == "field labels: array_range"
+    with pytest.raises(ValidationError, match="uint8"):
+        m.Segmentation(seq=3, labels=labels.tolist())
+    labels[1, 2] = 255  # in range: converted as before, from an array or a JSON list
+    assert m.Segmentation(seq=3, labels=labels).labels[1, 2] == 255
+    assert m.Segmentation(seq=3, labels=labels.tolist()).labels.dtype == np.uint8
 
 
 # --- images that lie, kinds that stay few, nothing kept alive (issue 13) ---------------------------

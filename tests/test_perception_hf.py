@@ -59,3 +59,28 @@ def test_fused_normalisation_matches_the_textbook_formula():
 def test_missing_checkpoint_fails_clearly(tmp_path):
     with pytest.raises(RuntimeError, match="offline"):
         HFEncoder(str(tmp_path / "nope"))
+
+
+@pytest.mark.parametrize("impl", ["pyramid", "dense"])
+def test_a_folder_under_home_named_with_a_tilde_loads(tiny_clip, tmp_path, monkeypatch, impl):
+    """Found in review: `hf:~/clip` passed check_name (which expands ~) but transformers was handed
+    the literal "~/clip" and failed as an uncached hub name; the preprocessor_config.json lookup
+    missed it too. The expanded folder is used for both."""
+    import json
+    import shutil
+
+    from services.perception import config as pcfg
+    from services.perception.encoders import check_name, make_encoder
+    from shared.config import load_config
+
+    monkeypatch.setenv("HOME", str(tmp_path))
+    shutil.copytree(tiny_clip, tmp_path / "clip")
+    mean, std = (0.5, 0.25, 0.125), (0.2, 0.3, 0.4)
+    (tmp_path / "clip" / "preprocessor_config.json").write_text(json.dumps({"image_mean": mean, "image_std": std}))
+    check_name("hf:~/clip")
+    pc = pcfg.load(load_config(overrides=[f"perception.impl={impl}"]))
+    enc = make_encoder("hf:~/clip", pc)
+    assert enc.mean == mean and enc.std == std
+    assert enc.name == ("hf:~/clip#dense" if impl == "dense" else "hf:~/clip")
+    img = np.random.default_rng(3).integers(0, 255, (48, 64, 3), dtype=np.uint8)
+    assert enc.encode_tiles(img, np.array([[0, 0, 32, 24]])).shape == (1, enc.dim)

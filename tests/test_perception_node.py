@@ -13,7 +13,7 @@ from services.perception.cli import apply_arguments, build_node
 from services.perception.config import load
 from shared import messages as m
 from shared.bus import Bus
-from shared.config import load_config
+from shared.config import ConfigError, load_config
 from shared.geometry import SE3, CameraIntrinsics, camera_pose_in_base, quat_from_yaw
 from shared.health import HealthCounters
 from shared.testing import wait_for
@@ -236,5 +236,117 @@ def test_a_goal_the_encoder_cannot_ground_is_answered_occluded_and_reported_unti
         assert wait_for(lambda: any(o.seq == 3 for o in targets.drain()), 15), t.error
         assert "goal_error" not in node.ctx.health.extra and node.counts["ungroundable_frames"] == 2
         assert node.ctx.health.step_errors == 0 and t.thread.is_alive()
+    finally:
+        bus.close()
+
+
+def _scout_odom(stamp: float, x: float) -> m.Odometry:
+    """Odometry as the Scout driver publishes it: no seq (0), stamped with the host's wall clock."""
+    return m.Odometry(stamp=stamp, frame_id="odom", pose=m.Pose.from_se3(SE3(np.array([x, 0.0, 0.0]),
+                                                                             quat_from_yaw(0.0))))
+
+
+def test_live_frames_take_the_odometry_stamped_nearest_them_not_the_newest(graph):
+    """Found in review: live, odometry was matched to a frame by seq, but the Scout driver publishes
+    it without one (seq 0), so every frame waited node.aux_wait_ms and then took the newest sample,
+    ~200 ms after its exposure (11 deg of bearing at 1 rad/s). Now the sample stamped nearest the
+    frame is its pose; the node waits only while none is stamped at or after the frame, and one
+    farther than node.odom_match_tolerance_s falls back to the newest, counted."""
+    cfg = load_config(overrides=["perception.node.use_depth=false", "perception.node.aux_wait_ms=2000"])
+    node = build_node(_args(), cfg)
+    assert node.pc.node.odom_match_tolerance_s == 0.1
+    t = graph.start(node)
+    bus = Bus(graph.session(), "test", HealthCounters("t", "x"))
+    targets = bus.subscribe("perception/target", depth=8)
+    pubs = {s: bus.publisher(s) for s in ("camera/rgb", "camera/info", "camera/segmentation", "odom", "goal")}
+    W, H = 64, 48
+    K = CameraIntrinsics.from_vfov(W, H, 60.0)
+    rgb = np.zeros((H, W, 3), np.uint8)
+    labels = np.zeros((H, W), np.uint8)
+
+    def send(seq: int, stamp: float) -> None:
+        pubs["camera/segmentation"].put(m.Segmentation(seq=seq, stamp=stamp, labels=labels, classes=CLASSES))
+        assert wait_for(lambda: node.seg.get(seq) is not None, 10)
+        pubs["camera/rgb"].put(m.Image.from_array(rgb, seq=seq, stamp=stamp))
+
+    def answer(seq: int) -> m.TargetObservation:
+        got: list[m.TargetObservation] = []
+        assert wait_for(lambda: got.extend(targets.drain()) or any(o.seq == seq for o in got), 15), t.error
+        return next(o for o in got if o.seq == seq)
+
+    try:
+        assert wait_for(lambda: all(p.has_subscribers() for p in pubs.values()), 15)
+        pubs["camera/info"].put(m.CameraInfo(width=W, height=H, K=tuple(K.K.ravel()),
+                                             T_base_camera=m.Pose.from_se3(camera_pose_in_base((0.25, 0.0, 0.55)))))
+        pubs["goal"].put(m.Goal(prompt="a red water tower", target_kind="water_tower"))
+        assert wait_for(lambda: node.ctx.health.extra.get("goal"), 10)
+        s0 = 1.7e9
+        for i in range(21):  # 50 Hz for 0.4 s, x = the sample's index
+            pubs["odom"].put(_scout_odom(s0 + 0.02 * i, float(i)))
+            time.sleep(0.005)
+        assert wait_for(lambda: node.odom.newest is not None and node.odom.newest.pose.position[0] == 20.0, 10)
+        # a frame exposed between samples 10 and 11, nearer 10: its pose, not the newest (20)
+        send(7, s0 + 0.207)
+        obs = answer(7)
+        assert obs.robot_pose.position[0] == 10.0, obs.robot_pose
+        assert node.counts["odom_fallback"] == 0 and node.counts["no_odom"] == 0
+        # a frame newer than every sample waits for one stamped after it, and takes the nearer
+        send(8, s0 + 0.5)
+        time.sleep(0.05)
+        pubs["odom"].put(_scout_odom(s0 + 0.505, 50.0))
+        pubs["odom"].put(_scout_odom(s0 + 0.525, 51.0))
+        obs = answer(8)
+        assert obs.robot_pose.position[0] == 50.0, obs.robot_pose
+        assert node.counts["odom_fallback"] == 0
+        # no sample within odom_match_tolerance_s: the newest, counted
+        send(9, s0 + 5.0)
+        obs = answer(9)
+        assert obs.robot_pose.position[0] == 51.0 and node.counts["odom_fallback"] == 1
+        assert node.ctx.health.step_errors == 0
+    finally:
+        bus.close()
+
+
+def test_odom_match_tolerance_is_validated():
+    for bad in ("0", "-0.1", "2.0"):
+        with pytest.raises(ConfigError, match="odom_match_tolerance_s"):
+            load(load_config(overrides=[f"perception.node.odom_match_tolerance_s={bad}"]))
+    pc = load(load_config(overrides=["perception.node.odom_match_tolerance_s=0.05"]))
+    assert pc.node.odom_match_tolerance_s == 0.05
+
+
+def test_integer_depth_and_out_of_range_labels_are_counted_as_malformed(graph):
+    """Found in review: a 16UC1 depth image (mm) was taken as float32 metres (1000x) and a label
+    of 257 wrapped to class 1. Both are now malformed messages, counted under their reason on their
+    stream by the node's bus, never matched to a frame."""
+    import zenoh
+
+    from shared import keys
+    from shared.codec import pack
+
+    node = build_node(_args(), load_config())
+    t = graph.start(node)
+    bus = Bus(graph.session(), "test", HealthCounters("t", "x"))
+    raw = {s: bus.session.declare_publisher(keys.stream("test", s), congestion_control=zenoh.CongestionControl.BLOCK)
+           for s in ("camera/depth", "camera/segmentation")}
+    probe = bus.publisher("goal")
+    try:
+        assert wait_for(lambda: probe.has_subscribers() and node.__dict__.get("counts") is not None, 30)
+        mm = np.full((48, 64), 1500, np.uint16)
+        labels = np.zeros((48, 64), np.int32)
+        labels[0, 0] = 257
+        reason = node.ctx.health.errors_by_reason
+        for _ in range(50):  # until both subscribers are matched: each payload counted once it is heard
+            raw["camera/depth"].put(pack("DepthImage", 1, {"stamp": 0.5, "frame_id": "cam", "seq": 5, "depth": mm}))
+            raw["camera/segmentation"].put(pack("Segmentation", 1, {"stamp": 0.5, "frame_id": "cam", "seq": 5,
+                                                                     "labels": labels, "classes": CLASSES}))
+            if wait_for(lambda: reason.get("camera/depth: field depth: array_dtype", 0) >= 1
+                        and reason.get("camera/segmentation: field labels: array_range", 0) >= 1, 0.2):
+                break
+        assert reason.get("camera/depth: field depth: array_dtype", 0) >= 1, dict(reason)
+        assert reason.get("camera/segmentation: field labels: array_range", 0) >= 1, dict(reason)
+        assert node.depth.get(5) is None and node.seg.get(5) is None
+        assert node.ctx.bus.errors_by_stream["camera/depth"] >= 1
+        assert node.ctx.health.step_errors == 0 and t.error is None
     finally:
         bus.close()

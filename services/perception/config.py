@@ -108,6 +108,10 @@ class NodeConfig(_Strict):
     seq_buffer: int = Field(default=32, ge=1, le=1024)
     aux_wait_ms: float = Field(default=200.0, ge=0.0)
     lockstep_aux_wait_ms: float = Field(default=5000.0, ge=0.0)
+    # Live: the odometry sample stamped nearest a frame is its pose if within this many seconds, else
+    # the newest is taken and counted (odom_fallback). Past 1 s the "match" is a pose from another
+    # moment (57 deg at 1 rad/s): refused as a typo, as is 0 (nothing would ever match).
+    odom_match_tolerance_s: float = Field(default=0.1, gt=0.0, le=1.0, allow_inf_nan=False)
     publish_saliency: bool = True
     # Where frames come from: raw on the robot, the base driver's JPEG copy across a network.
     rgb_stream: Literal["camera/rgb", "camera/rgb_jpeg"] = "camera/rgb"

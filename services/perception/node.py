@@ -6,10 +6,15 @@ Out: perception/saliency (every level, raw and fused) and perception/target (Tar
 
 - Latest frame only: the image inbox is read with take(), so a slow encoder skips stale frames
   instead of working through a queue of them.
-- Odometry, depth and segmentation are matched to the image by seq (the simulator publishes them
-  with the image's seq); they are kept in small dicts by seq. Live, the node waits up to
-  node.aux_wait_ms for a missing one (one of a kind that has arrived before), then falls back to the
-  newest (odom) or goes without (depth), and counts it.
+- Depth and segmentation are matched to the image by seq (the camera and the simulator publish
+  them with the image's seq), kept in small dicts by seq. Odometry is matched by seq in lockstep
+  (the simulator's odom k of frame k); live, by stamp: the sample nearest the image's stamp (both
+  are host wall time), since the Scout driver publishes odometry without a seq (found in review:
+  every live frame waited node.aux_wait_ms, then took the newest, ~200 ms after its exposure).
+  Live, the node waits up to node.aux_wait_ms for a missing one (depth or segmentation of a kind
+  that has arrived before; odometry while none is stamped at or after the image), then goes
+  without (depth) or falls back to the newest odometry (none within
+  node.odom_match_tolerance_s of the image), and counts it (no_depth_for_seq, odom_fallback).
 - Lockstep (--clock sim): a frame is processed only once everything it depends on is in: its own
   odom, depth (with node.use_depth) and segmentation (oracle), and camera/info, whether or not one
   of them has ever arrived (frame 0 raced its odometry and camera model before, issue 21). The wait
@@ -32,7 +37,7 @@ import logging
 import math
 import threading
 import time
-from collections import OrderedDict
+from collections import OrderedDict, deque
 from typing import Any
 
 import numpy as np
@@ -71,6 +76,47 @@ class _BySeq:
             return self._d.get(seq)
 
 
+# Odometry samples kept to match a live frame by stamp: ~5 s of a 50 Hz base, so a frame that waited
+# in its inbox behind a slow encoder still finds the instant it was exposed at.
+ODOM_HISTORY = 256
+
+
+class _Odometry(_BySeq):
+    """Odometry by seq (lockstep: the simulator's odom k of frame k) and, for a live frame, by stamp.
+
+    Found in review: the Scout driver publishes Odometry without a seq (all 0), so matching a live
+    frame by seq waited node.aux_wait_ms and took the newest, ~200 ms after the exposure. Image and
+    odometry stamps are both the host's wall clock, so the sample stamped nearest the image is the
+    pose it was taken from. Kept in arrival order and searched linearly: a few hundred samples, and a
+    stamp out of order (another clock, a corrupt sender) cannot stick in the buffer for good."""
+
+    def __init__(self, size: int, history: int = ODOM_HISTORY) -> None:
+        super().__init__(size)
+        self._recent: deque[Any] = deque(maxlen=history)
+
+    def put(self, msg: Any) -> None:
+        super().put(msg)
+        with self._lock:
+            self._recent.append(msg)
+
+    def settled(self, stamp: float) -> Any:
+        """The sample nearest `stamp` once one stamped at or after it is in (no later sample can
+        then come nearer), else None."""
+        with self._lock:
+            if not any(o.stamp >= stamp for o in reversed(self._recent)):
+                return None
+        near = self.nearest(stamp)
+        return near[0] if near is not None else None
+
+    def nearest(self, stamp: float) -> tuple[Any, float] | None:
+        """(the sample stamped nearest `stamp`, |its stamp - stamp|), or None before any arrived."""
+        with self._lock:
+            if not self._recent:
+                return None
+            best = min(self._recent, key=lambda o: abs(o.stamp - stamp))
+        return best, abs(best.stamp - stamp)
+
+
 class PerceptionNode(Node):
     role = "perception"
     impl = "pyramid"
@@ -98,7 +144,7 @@ class PerceptionNode(Node):
         self.pipeline = Pipeline(make_encoder(self.encoder_name, self.pc), self.options)
         bus = ctx.bus
         n = self.pc.node.seq_buffer
-        self.odom, self.depth, self.seg = _BySeq(n), _BySeq(n), _BySeq(n)
+        self.odom, self.depth, self.seg = _Odometry(n), _BySeq(n), _BySeq(n)
         self.rgb = bus.subscribe(self.pc.node.rgb_stream, depth=1)
         self.info = bus.subscribe("camera/info", depth=1)
         self.goal = bus.subscribe("goal", depth=1)
@@ -140,7 +186,7 @@ class PerceptionNode(Node):
         if rgb is None:  # rejected and counted as a decode error: no frame to answer
             return
         self.counts["frames"] += 1
-        odom, depth, seg = self._wait_aux(seq)
+        odom, depth, seg = self._wait_aux(seq, float(img.stamp))
         camera = self._frame_camera(rgb)
         if camera is None:
             return
@@ -304,7 +350,8 @@ class PerceptionNode(Node):
 
     def _missing(self, seq: int, odom: Any, depth: Any, seg: Any) -> list[str]:
         """What frame seq still lacks. Lockstep: everything it depends on, arrived before or not.
-        Live: only kinds that have arrived before (a camera without depth is not waited for)."""
+        Live: only kinds that have arrived before (a camera without depth is not waited for); odom
+        is None there while no sample is stamped at or after the frame (_lookup)."""
         if self.lockstep:
             return [name for name, absent in (
                 ("odom", odom is None), ("depth", self.pc.node.use_depth and depth is None),
@@ -316,13 +363,20 @@ class PerceptionNode(Node):
             ("segmentation", self.needs_seg and seg is None),
         ) if absent]
 
-    def _wait_aux(self, seq: int) -> tuple[Any, Any, Any]:
+    def _lookup(self, seq: int, stamp: float) -> tuple[Any, Any, Any]:
+        """Frame seq's odometry, depth and segmentation as far as they are in. Lockstep: all by seq.
+        Live: odometry only once a sample stamped at or after the frame's `stamp` is in (until then
+        a nearer one may still come; _live_odom makes the final choice)."""
+        odom = self.odom.get(seq) if self.lockstep else self.odom.settled(stamp)
+        return odom, self.depth.get(seq), self.seg.get(seq)
+
+    def _wait_aux(self, seq: int, stamp: float) -> tuple[Any, Any, Any]:
         # In lockstep nothing runs against the wall clock: wait as long as it takes (bounded), since a
         # frame processed without its own depth/odom would make the episode depend on machine load.
         wait_ms = self.pc.node.lockstep_aux_wait_ms if self.lockstep else self.pc.node.aux_wait_ms
         deadline = time.monotonic() + wait_ms / 1e3
         while True:
-            odom, depth, seg = self.odom.get(seq), self.depth.get(seq), self.seg.get(seq)
+            odom, depth, seg = self._lookup(seq, stamp)
             missing = self._missing(seq, odom, depth, seg)
             if not missing or self.ctx.stop.is_set():
                 break
@@ -335,7 +389,9 @@ class PerceptionNode(Node):
                                        seq, ", ".join(missing), wait_ms)
                 break
             time.sleep(0.002)
-        if odom is None:
+        if not self.lockstep:
+            odom = self._live_odom(stamp)
+        elif odom is None:
             odom = self.odom.newest
             self.counts["odom_fallback" if odom is not None else "no_odom"] += 1
         if depth is None and self.depth.newest is not None:
@@ -343,6 +399,20 @@ class PerceptionNode(Node):
         if seg is None and self.needs_seg:
             self.counts["no_seg_for_seq"] += 1
         return odom, depth, seg
+
+    def _live_odom(self, stamp: float) -> m.Odometry | None:
+        """Live: the odometry sample stamped nearest the frame's `stamp`. None within
+        node.odom_match_tolerance_s: the newest, counted odom_fallback (the base stopped publishing,
+        or its clock is not the camera's); none at all: None, counted no_odom."""
+        near = self.odom.nearest(stamp)
+        if near is None:
+            self.counts["no_odom"] += 1
+            return None
+        msg, gap = near
+        if gap <= self.pc.node.odom_match_tolerance_s:
+            return msg
+        self.counts["odom_fallback"] += 1
+        return self.odom.newest
 
     def _camera(self, width: int, height: int, info: m.CameraInfo | None) -> tuple[CameraIntrinsics, SE3]:
         if info is not None:

@@ -16,6 +16,7 @@ autocast to bfloat16 / float16 and a pinned, asynchronous copy of the batch.
 from __future__ import annotations
 
 import json
+import os
 import time
 from pathlib import Path
 
@@ -45,10 +46,12 @@ class HFEncoder(Encoder):
         self.score_mode = score_mode
         self.background = list(background or [])
         self.batch_size = batch_size
+        # Found in review: `hf:~/clip` passed check_name (which expands ~) but transformers got the
+        # literal "~/clip" and failed as an uncached hub name. Expanded once, used for every file.
+        path = os.path.expanduser(name_or_path)
         try:
-            self.model = CLIPModel.from_pretrained(name_or_path, local_files_only=local_files_only).eval().to(
-                self.device)
-            self.tokenizer = CLIPTokenizer.from_pretrained(name_or_path, local_files_only=local_files_only)
+            self.model = CLIPModel.from_pretrained(path, local_files_only=local_files_only).eval().to(self.device)
+            self.tokenizer = CLIPTokenizer.from_pretrained(path, local_files_only=local_files_only)
         except OSError as exc:
             raise RuntimeError(
                 f"cannot load CLIP checkpoint {name_or_path!r} offline: give a local folder holding "
@@ -57,7 +60,7 @@ class HFEncoder(Encoder):
         self.image_size = int(self.model.config.vision_config.image_size)
         self.logit_scale = float(self.model.logit_scale.exp().item())
         mean, std = CLIP_MEAN, CLIP_STD
-        pp = Path(name_or_path) / "preprocessor_config.json"
+        pp = Path(path) / "preprocessor_config.json"
         if pp.is_file():
             meta = json.loads(pp.read_text())
             mean = tuple(meta.get("image_mean", mean))
