@@ -68,6 +68,32 @@ def test_a_report_at_100_and_0_percent_writes_every_file_and_prints_the_json(tmp
     assert json.loads((tmp_path / "nav.json").read_text()) == figures
 
 
+def test_any_settings_reports_a_table_whose_configuration_changed_since(tmp_path, capsys):
+    """A default added after a table ran changes today's settings digest, so the stored rows no
+    longer count as done; --any-settings still reports them, and says they are of other settings."""
+    from ezreal.cli import main
+
+    old = {"encoder": "compact", "max_sim_time_s": 180.0, "config": None, "overrides": [],
+           "settings_digest": "0123456789abcdef"}
+    rows = [{**_row("full", "short", k, True), **old} for k in (1, 2)]
+    (tmp_path / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    args = ["bench", "nav", "--report-only", "--json", "--seeds", "2", "--scenarios", "short", "--methods", "full",
+            "--out", str(tmp_path)]
+    assert main(args) == 0
+    plain = json.loads(capsys.readouterr().out)
+    assert plain["episodes"] == 0 and plain["pending"] == 2
+    assert main([*args, "--any-settings"]) == 0
+    figures = json.loads(capsys.readouterr().out)
+    assert figures["episodes"] == 2 and figures["pending"] == 0
+    assert figures["settings_digests"] == {"0123456789abcdef": 2}
+    assert figures["settings_digest_today"] != "0123456789abcdef"
+    assert "**Rows run with settings other than today's configuration" in (tmp_path / "nav.md").read_text()
+    run = ["bench", "nav", "--any-settings", "--seeds", "2", "--scenarios", "short", "--methods", "full",
+           "--out", str(tmp_path)]
+    assert main(run) == 2  # running episodes beside rows of other settings would mix two tables
+    assert "only reports" in capsys.readouterr().err
+
+
 def test_a_plotting_error_is_a_warning_after_the_figures(tmp_path, capsys, monkeypatch):
     from ezreal.bench import nav
     from ezreal.cli import main

@@ -68,6 +68,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--report-only", action="store_true",
                    help="write the tables from the episodes already in OUT/episodes.jsonl, run none "
                         "(a long run's interim figures, while it goes on or after it was stopped)")
+    p.add_argument("--any-settings", action="store_true",
+                   help="with --report-only: report the stored rows whatever settings they ran with (the "
+                        "last row of each episode), and list their settings digests beside today's; for a "
+                        "table run at an earlier commit whose configuration has changed since")
     p.add_argument("--rescore", action="store_true",
                    help="re-derive the stored rows' events, RSR and RPL from their episodes' result.json "
                         "under today's scoring rules (ezreal.eval.episode.SCORING_VERSION), run no episode, "
@@ -137,10 +141,11 @@ def validate_config(config: str | None, overrides: list[str]) -> None:
 
 
 def plan_episodes(stored: dict[str, dict], methods: list[str], scenarios: list[str], seeds: range,
-                  settings: dict) -> tuple[dict[str, dict], list[tuple[str, str, int]]]:
+                  settings: dict | None) -> tuple[dict[str, dict], list[tuple[str, str, int]]]:
     """(results that count as done, episodes still to run). Stored results run with other settings
-    are not done. Seed-major order: a run stopped part-way leaves every cell with (nearly) equal K."""
-    done = {k: r for k, r in stored.items() if _same_settings(r, settings)}
+    are not done (settings None: any stored result is; --any-settings reports them). Seed-major
+    order: a run stopped part-way leaves every cell with (nearly) equal K."""
+    done = {k: r for k, r in stored.items() if settings is None or _same_settings(r, settings)}
     todo = [(m, s, k) for k in seeds for s in scenarios for m in methods if _key(m, s, k) not in done]
     return done, todo
 
@@ -262,6 +267,16 @@ def repeat_verdicts(out: Path, episodes: list[tuple[str, str, int]], repeat: int
     return verdicts
 
 
+def settings_line(digests: dict[str, int], today: str) -> str:
+    """Which settings the rows of an --any-settings report ran with, beside today's configuration:
+    rows of another digest are said loudly (a default changed since, or another --set)."""
+    listed = ", ".join(f"{d} ({n} rows)" for d, n in sorted(digests.items()))
+    if set(digests) <= {today}:
+        return f"Settings digest {listed}: today's configuration."
+    return (f"**Rows run with settings other than today's configuration ({today}): {listed}** "
+            "(--any-settings; each row's commit and overrides are in episodes.jsonl).")
+
+
 def repeat_markdown(verdicts: list[dict]) -> str:
     same = sum(v["identical"] for v in verdicts)
     lines = [f"## Determinism: {same} of {len(verdicts)} repeated runs identical to the first", "",
@@ -328,6 +343,11 @@ def _run(args: argparse.Namespace) -> int:
     path = args.out / "episodes.jsonl"
     seeds = range(args.seed_start, args.seed_start + args.seeds)
     settings = _settings(args)  # once: it resolves the configuration and hashes the weights
+    if args.any_settings and not (args.report_only or args.rescore):
+        print("ezreal bench nav: --any-settings only reports (add --report-only): running episodes beside "
+              "rows of other settings would mix two tables", file=sys.stderr)
+        return 2
+    matched = None if args.any_settings else settings
     if args.rescore:
         changed, older, missing = rescore(args.out)
         print(f"bench nav: {changed} stored row(s) rescored under scoring version {SCORING_VERSION}"
@@ -335,14 +355,14 @@ def _run(args: argparse.Namespace) -> int:
               + (f", {missing} without their own result.json left as they were" if missing else ""),
               file=sys.stderr)
         args.report_only = True
-    done, todo = plan_episodes(_load(path, settings=settings), methods, scenarios, seeds, settings)
+    done, todo = plan_episodes(_load(path, settings=matched), methods, scenarios, seeds, matched)
     if args.repeat < 1:
         print("ezreal bench nav: --repeat must be at least 1", file=sys.stderr)
         return 2
     planned = [(m, s, k) for k in seeds for s in scenarios for m in methods]
     repeats_path = args.out / "repeats.jsonl"
-    stored_repeats = _load(repeats_path, with_repeat=True, settings=settings)
-    repeat_todo = plan_repeats(stored_repeats, planned, args.repeat, settings)
+    stored_repeats = _load(repeats_path, with_repeat=True, settings=matched)
+    repeat_todo = [] if matched is None else plan_repeats(stored_repeats, planned, args.repeat, settings)
     pending = len(todo) if args.report_only else 0
     if args.report_only:
         todo, repeat_todo = [], []
@@ -402,15 +422,18 @@ def _run(args: argparse.Namespace) -> int:
     faults = sum(1 for r in rows if r.get("fault"))
     pairs = paired(rows, methods)
     versions = dict(Counter(str(r.get("scoring_version")) for r in rows if not r.get("fault")))
+    digests = dict(Counter(str(r.get("settings_digest")) for r in rows))
     figures = {"cells": cells, "episodes": len(rows), "faults": faults, "commits": commits, "pending": pending,
-               "paired": pairs, "scoring_versions": versions}
+               "paired": pairs, "scoring_versions": versions, "settings_digests": digests,
+               "settings_digest_today": settings["settings_digest"]}
     if args.repeat > 1:
         verdicts = repeat_verdicts(args.out, planned, args.repeat)
         figures["repeats"] = verdicts
         figures["repeats_identical"] = sum(v["identical"] for v in verdicts)
         (args.out / "repeat.md").write_text(repeat_markdown(verdicts))
     # The numbers first (files, then stdout), the picture last: a plotting error costs only the picture.
-    write_outputs(cells, args.out, commits, pending, by_duration(rows, methods), figures, pairs, versions)
+    write_outputs(cells, args.out, commits, pending, by_duration(rows, methods), figures, pairs, versions,
+                  settings_line(digests, settings["settings_digest"]) if args.any_settings else None)
     if args.json:
         print(json.dumps(figures), flush=True)
     else:

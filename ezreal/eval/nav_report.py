@@ -246,7 +246,7 @@ def versions_line(versions: dict[str, int]) -> str:
 
 def markdown(cells: list[dict], commits: list[str] | None = None, pending: int = 0,
              durations: list[dict] | None = None, pairs: list[dict] | None = None,
-             versions: dict[str, int] | None = None) -> str:
+             versions: dict[str, int] | None = None, settings: str | None = None) -> str:
     lines = ["| method | scenario | n | events | RSR % | RPL m | SR % | paper RSR / RPL / SR | time s | collisions |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for c in cells:
@@ -260,6 +260,8 @@ def markdown(cells: list[dict], commits: list[str] | None = None, pending: int =
         lines.append(f"Episodes run at commit(s): {', '.join(commits)}.")
     if versions:
         lines.append(versions_line(versions))
+    if settings:
+        lines.append(settings)
     if pending:
         lines.append(f"**Interim figures: {pending} planned episodes are not run yet.**")
     lines += ["", "First per scenario (a * marks a leader whose interval excludes the runner-up):", "",
@@ -329,10 +331,11 @@ def _recovery_table(cells: list[dict]) -> list[str]:
 
 def write_outputs(cells: list[dict], out: Path, commits: list[str] | None = None, pending: int = 0,
                   durations: list[dict] | None = None, figures: dict | None = None,
-                  pairs: list[dict] | None = None, versions: dict[str, int] | None = None) -> None:
+                  pairs: list[dict] | None = None, versions: dict[str, int] | None = None,
+                  settings: str | None = None) -> None:
     """OUT/nav.md, nav.csv and (with figures) nav.json: the numbers, before any picture (plot)."""
     out.mkdir(parents=True, exist_ok=True)
-    (out / "nav.md").write_text(markdown(cells, commits, pending, durations, pairs, versions))
+    (out / "nav.md").write_text(markdown(cells, commits, pending, durations, pairs, versions, settings))
     with open(out / "nav.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["method", "scenario", "episodes", "events", "rsr", "rsr_lo", "rsr_hi", "rpl_m", "rpl_lo",
