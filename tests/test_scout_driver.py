@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from services.base_driver.scout import protocol as p
 from services.base_driver.scout.config import ScoutConfig
-from services.base_driver.scout.driver import LinkState, ScoutDriverCore
+from services.base_driver.scout.driver import FrameClock, LinkState, ScoutDriverCore
 from services.base_driver.scout.testing import FlakyBusFactory
 
 PROTO = p.ScoutProtocol()
@@ -586,3 +586,17 @@ def test_brake_check_flags_a_base_slower_to_stop_than_the_stop_deceleration():
             assert any(f.startswith("base_not_braking") for f in rig.core.faults()) is faulty
         finally:
             rig.close()
+
+
+def test_a_first_frame_buffered_at_start_up_counts_no_clock_step():
+    """Found in review: the first frame anchors the stamp offset on its read time, so a frame that
+    waited 0.5 s in the socket buffer made the next, fresh frame look 0.49 s late, and every start
+    after a backlog counted a clock step. A real step once the offset has settled still counts."""
+    clock = FrameClock(step_s=0.04)
+    assert clock.place(100.0, 1000.5) == (1000.5, 0.0)  # buffered 0.5 s: anchored late
+    placed, step = clock.place(100.5, 1000.51)  # fresh: 10 ms after its stamp
+    assert step == 0.0 and placed == pytest.approx(1000.51)
+    placed, step = clock.place(100.52, 1000.535)  # inside the bounds: the offset has settled
+    assert step == 0.0 and placed == pytest.approx(1000.53)
+    placed, step = clock.place(105.54, 1000.55)  # the wall clock steps forward 5 s
+    assert step == pytest.approx(5.0, abs=0.01) and placed == pytest.approx(1000.55)

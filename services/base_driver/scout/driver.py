@@ -116,11 +116,17 @@ class FrameClock:
     onto the monotonic clock and held to two facts: a frame was not received after the read that
     returned it (<= now), nor before the frame read before it (>= the last placed). A stamp outside
     those bounds re-anchors the offset; a correction above `step_s` is reported as a clock step.
+
+    The first offset is anchored on a read time, so it is late by however long that frame waited in
+    the socket buffer (a backlog at start-up): until a frame lands inside the bounds, a correction
+    toward earlier readings only settles the offset and is not a step (found in review: a first
+    frame buffered 0.5 s counted a clock step at every start).
     """
 
     step_s: float
     _offset: float | None = None
     _last: float = -math.inf
+    _settled: bool = False
 
     def place(self, stamp: float, now: float) -> tuple[float, float]:
         """(the frame's monotonic receive time, the clock step found: 0.0 when none)."""
@@ -129,7 +135,10 @@ class FrameClock:
             return self._last, 0.0
         guess = now if self._offset is None else stamp + self._offset
         placed = min(max(guess, self._last), now)
-        step = guess - placed if self._offset is not None and abs(guess - placed) > self.step_s else 0.0
+        settling = not self._settled and guess > placed  # the first anchor's buffering, not the clock
+        step = guess - placed if (self._offset is not None and not settling
+                                  and abs(guess - placed) > self.step_s) else 0.0
+        self._settled = self._settled or (self._offset is not None and guess == placed)
         self._offset = placed - stamp
         self._last = placed
         return placed, step
