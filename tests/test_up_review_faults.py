@@ -311,3 +311,34 @@ def test_router_endpoints_of_every_protocol_are_taken(endpoint):
 
     assert load_profile("sim", {"router_endpoint": endpoint}).router_endpoint == endpoint
     assert _parse("swap", "memory", "latest", "--router-endpoint", endpoint).router_endpoint == endpoint
+
+
+def test_up_checks_the_services_once_and_supervise_alone_still_checks(tmp_path, monkeypatch):
+    """Found in review: `up` checked every service, then the `supervise` it started checked them all
+    again (about 3 s of parsing configurations, twice per start). `up` now tells it they are checked;
+    a `supervise` run by hand still checks."""
+    from ezreal.commands import up
+    from ezreal.ops import supervisor
+
+    calls: list[str] = []
+    monkeypatch.setattr(supervisor, "check_services", lambda prof: calls.append(prof.robot))
+    monkeypatch.setattr(supervisor, "supervise", lambda prof: 0)
+    monkeypatch.setattr("shared.log.setup_logging", lambda name: None)  # the test's logging stays as it is
+    started: list[list[str]] = []
+
+    class Started(Exception):
+        pass
+
+    def popen(argv, **kw):
+        started.append(list(argv))
+        raise Started
+
+    monkeypatch.setattr(up.subprocess, "Popen", popen)
+    with pytest.raises(Started):
+        up._up(_parse("up", "--run-dir", str(tmp_path / "runs")))
+    assert len(calls) == 1
+    supervise_argv = started[0][started[0].index("supervise"):]
+    assert up._supervise(_parse(*supervise_argv)) == 0
+    assert len(calls) == 1  # the supervisor `up` started did not check again
+    assert up._supervise(_parse("supervise", "--run-dir", str(tmp_path / "runs"))) == 0
+    assert len(calls) == 2  # by hand: checked

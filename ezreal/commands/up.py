@@ -71,6 +71,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                            help="also record every stream into this MCAP file (an `ezreal record` process, "
                                 "started with the router, stopped and finished by `ezreal down`; `up` "
                                 "fails if it does not start recording)")
+        else:  # `up` has run check_services before it starts the supervisor: once is enough
+            p.add_argument("--checked", action="store_true", help=argparse.SUPPRESS)
         p.set_defaults(func=func)
 
     p = sub.add_parser("down", help="stop the supervisor and every service it started")
@@ -151,7 +153,8 @@ def _supervise(args: argparse.Namespace) -> int:
     from shared.log import setup_logging
 
     prof = _profile(args)
-    check_services(prof)  # a service that cannot start is named now, not crash-looped
+    if not args.checked:
+        check_services(prof)  # a service that cannot start is named now, not crash-looped
     setup_logging("ezreal.ops.supervisor")
     return supervise(prof)
 
@@ -172,7 +175,7 @@ def _up(args: argparse.Namespace) -> int:
     d = run_dir(prof)
     d.mkdir(parents=True, exist_ok=True)
     argv = [sys.executable, "-m", "ezreal.cli", "supervise", "--profile", args.profile, "--robot", prof.robot,
-            "--router-endpoint", prof.router_endpoint, "--run-dir", prof.run_dir]
+            "--router-endpoint", prof.router_endpoint, "--run-dir", prof.run_dir, "--checked"]
     if args.config:
         argv += ["--config", args.config]
     argv += [a for flag in ("prompt", "target") if getattr(args, flag) for a in (f"--{flag}", getattr(args, flag))]
