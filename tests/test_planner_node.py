@@ -478,9 +478,11 @@ def test_perception_outage_crawls_then_holds_then_resumes(graph):
     d.info()
     time.sleep(0.2)
     speed: dict[int, float] = {}
+    x = [0.0]  # the robot moves as commanded (standing still at speed is the stuck monitor's case)
 
     def answer(k: int, perception: bool) -> None:
-        d.frame(k, 0.1 * k, perception=perception)
+        x[0] += 0.1 * speed.get(k - 1, 0.0)
+        d.frame(k, 0.1 * k, perception=perception, pose=SE2(x[0], 0.0, 0.0))
         if not perception:  # memory still answers with its fused heading
             d.pubs["memory/heading"].put(m.Heading(seq=k, stamp=0.1 * k, source="fused", bearing_world=0.0,
                                                    confidence=0.8))
@@ -495,9 +497,10 @@ def test_perception_outage_crawls_then_holds_then_resumes(graph):
     assert any(speed[k] > 0.0 for k in range(15, 31))  # ... still moving, on the stored heading
     assert all(speed[k] == 0.0 for k in range(31, 34)), speed  # > 2.0 s since frame 10: hold
     assert node.stats["perception_crawl_cycles"] >= 16 and node.stats["perception_lost_stops"] >= 3
-    for k in range(34, 40):  # perception back
+    for k in range(34, 46):  # perception back: full speed again, ramped from standstill
         answer(k, True)
-    assert speed[39] > 0.3
+    assert speed[45] > 0.3
+    assert all(speed[k] - speed[k - 1] <= 0.1 + 1e-9 for k in range(34, 46)), speed
 
 
 def test_wall_clock_camera_loss_stops_within_its_timeout_and_drives_again(graph):
@@ -632,3 +635,21 @@ def test_wall_clock_headings_faster_than_the_control_rate_cycle_at_most_twice_pe
     elapsed = time.monotonic() - t0
     cycles = node.stats["cycles"] - before
     assert 2 <= cycles <= 2 * 1.5 * elapsed + 2, (cycles, elapsed)
+
+
+def test_the_first_command_after_a_hold_ramps_from_standstill(graph):
+    """Found in review: a zero command sent without a cycle (here stale odometry) reset the
+    follower's speed but not its clock, so the next cycle's dt ran from the last cycle before the
+    hold (capped at 1 s) and the first command after it could jump by a whole second's
+    acceleration. It now ramps over the time since the hold."""
+    node, d = lockstep_planner(graph)
+    for k in range(1, 11):
+        d.frame(k, 0.1 * k)
+        d.wait_cmd(k, resend_s=1.0)
+    d.frame(11, 3.0, odom_stamp=0.5)  # odometry 2.5 s old: a hold
+    held = next(c for c in d.wait_cmd(11, resend_s=1.0) if c.seq == 11)
+    assert held.linear == 0.0 and node.stats["stale_odom_stops"] == 1
+    d.frame(12, 3.1)
+    cmd = next(c for c in d.wait_cmd(12, resend_s=1.0) if c.seq == 12)
+    step = node.cfg.follower.max_linear_accel * 0.1
+    assert 0.0 < cmd.linear <= step + 1e-9, cmd.linear

@@ -62,6 +62,16 @@ class PlannerCore:
         self._last_t, self._n_transitions, self._plan, self._plan_t = None, 0, None, -math.inf
         self._pursue_frontier = None
 
+    def hold(self, now: float) -> None:
+        """The node sent a zero command at `now` without a cycle (no fresh pose, no camera model,
+        perception lost): the follower ramps from standstill, and from `now`. Found in review: only
+        the follower's speed was reset, so the next cycle's dt ran from the last cycle before the
+        hold (capped at 1 s) and the first command after a 1 s hold could jump by a whole second's
+        acceleration. Before the first cycle there is nothing to ramp from: its dt stays 0."""
+        self.follower.reset()
+        if self._last_t is not None:
+            self._last_t = now
+
     def integrate(self, depth: np.ndarray, K: CameraIntrinsics, T_base_cam: SE3, T_world_base: SE3) -> None:
         self.map.integrate_depth(depth, K, T_base_cam, T_world_base)
 

@@ -288,7 +288,7 @@ class PlannerNode(Node):
             if stop == "no_depth_stops" and self.stats[stop] == 1:
                 self.ctx.log.warning("no camera/depth frame yet: holding still until one arrives "
                                      "(planner.node.require_depth=false for an RGB-only camera)")
-            self.core.follower.reset()
+            self.core.hold(now)
             self.pub_cmd.put(m.Twist(stamp=now, frame_id="base_link", linear=0.0, angular=0.0,
                                      seq=depth.seq if depth is not None else None, source="planner"))
             return
@@ -371,7 +371,7 @@ class PlannerNode(Node):
         if odom is None or self.info.latest() is None:
             # No fresh pose, or no camera model yet (so no obstacle map): never move blind.
             self.stats["stale_odom_stops" if odom is None else "no_camera_info"] += 1
-            self.core.follower.reset()
+            self.core.hold(now)
             self._send(m.Twist(stamp=now, frame_id="base_link", seq=seq, source="planner"))
             return
         if depth is not None:
@@ -380,7 +380,7 @@ class PlannerNode(Node):
         pose = pose3.to_se2()
         target, heading, lost = self._freshen(seq, now, target, heading)
         if lost.mode == "hold":
-            self.core.follower.reset()
+            self.core.hold(now)
             self._send(m.Twist(stamp=now, frame_id="base_link", seq=seq, source="planner"))
             fsm = self.core.fsm
             self.pub_state.put(m.PlannerState(stamp=now, frame_id="odom", seq=seq, state=fsm.state,
