@@ -9,13 +9,32 @@ SimConfig)`.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Annotated, Any
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
 from shared.config import section
 
-Range = tuple[float, float]
+# Bounded ranges, found in review: only min <= max was checked, so a range such as
+# building_half_extent_m = [-3, 12] loaded and failed later in MuJoCo ("size must be positive")
+# without the field's name. Each bound is now checked at load, naming the field and the index.
+_Positive = Annotated[float, Field(gt=0.0)]
+_NonNegative = Annotated[float, Field(ge=0.0)]
+PositiveRange = tuple[_Positive, _Positive]        # sizes (m) and goal lengths (s)
+NonNegativeRange = tuple[_NonNegative, _NonNegative]  # measurement bands (s)
+# start -> target distance: more than 50 m, as sim.json5 states and test_sim_scenarios asserts (found
+# in review: [5, 10] loaded; the documented lower bound was not checked).
+StartDistanceRange = tuple[Annotated[float, Field(gt=50.0)], Annotated[float, Field(gt=50.0)]]
+# An sRGB channel (found in review: 300 or -5 loaded and wrapped into another colour at render).
+_Channel = Annotated[int, Field(ge=0, le=255)]
+RGB = tuple[_Channel, _Channel, _Channel]
+VFOV_MIN_DEG, VFOV_MAX_DEG = 5.0, 150.0
+
+
+def vfov_from_hfov_deg(hfov_deg: float, width: int, height: int) -> float:
+    """The vertical field of view of square pixels for a horizontal one and the image size."""
+    t = math.tan(math.radians(hfov_deg) / 2.0) * height / width
+    return math.degrees(2.0 * math.atan(t))
 
 
 class _Strict(BaseModel):
@@ -38,13 +57,13 @@ class WorldConfig(_Strict):
     n_shrubs: int = Field(30, ge=0)
     n_distractors: int = Field(16, ge=0)
     other_targets: bool = True
-    building_half_extent_m: Range = (3.0, 12.0)
-    building_height_m: Range = (4.0, 26.0)
+    building_half_extent_m: PositiveRange = (3.0, 12.0)
+    building_height_m: PositiveRange = (4.0, 26.0)
     corridor_half_width_m: float = Field(12.0, ge=2.0)
     target_clearance_m: float = Field(14.0, ge=0.0)
     start_clearance_m: float = Field(6.0, ge=0.0)
     landmark_min_separation_m: float = Field(45.0, ge=0.0)
-    start_distance_m: Range = (60.0, 80.0)
+    start_distance_m: StartDistanceRange = (60.0, 80.0)
     start_yaw_jitter_deg: float = Field(0.0, ge=0.0, le=180.0)
     max_attempts: int = Field(40, ge=1)
 
@@ -57,12 +76,23 @@ class RobotConfig(_Strict):
     height_m: float = Field(0.245, gt=0.0)
     wheel_track_m: float = Field(0.490, gt=0.0)
     wheel_radius_m: float = Field(0.0875, gt=0.0)
-    ground_clearance_m: float = Field(0.05, ge=0.01)
+    # validate_default: the check against height_m must run when only height_m is given, too.
+    ground_clearance_m: float = Field(0.05, ge=0.01, validate_default=True)
     max_linear_mps: float = Field(1.5, gt=0.0)
     max_angular_rps: float = Field(1.5, gt=0.0)
     max_linear_accel_mps2: float = Field(1.0, gt=0.0)
     max_angular_accel_rps2: float = Field(2.0, gt=0.0)
     physics_dt_s: float = Field(0.02, gt=0.0, le=0.1)
+
+    @field_validator("ground_clearance_m")
+    @classmethod
+    def _clearance_below_top(cls, v: float, info: ValidationInfo) -> float:
+        """Found in review: a clearance >= height_m gave the collision box no height, and that failed
+        only when MuJoCo built the world, without the field's name."""
+        height = info.data.get("height_m")
+        if height is not None and v >= height:
+            raise ValueError(f"ground clearance {v} m must be below the body height height_m={height} m")
+        return v
 
 
 class CameraConfig(_Strict):
@@ -70,24 +100,49 @@ class CameraConfig(_Strict):
 
     width: int = Field(640, ge=16, le=4096)
     height: int = Field(480, ge=16, le=4096)
-    vfov_deg: float = Field(60.0, ge=5.0, le=150.0)
-    hfov_deg: float | None = Field(None, ge=5.0, le=170.0)
+    vfov_deg: float = Field(60.0, ge=VFOV_MIN_DEG, le=VFOV_MAX_DEG)
+    # validate_default on hfov_deg / far_m: their checks against width/height / near_m must run
+    # when only the other field is given, too.
+    hfov_deg: float | None = Field(None, ge=5.0, le=170.0, validate_default=True)
     position_m: tuple[float, float, float] = (0.25, 0.0, 0.55)
     pitch_deg: float = Field(0.0, ge=-45.0, le=45.0)
     near_m: float = Field(0.1, gt=0.0)
-    far_m: float = Field(300.0, gt=1.0)
-    sky_top_rgb: tuple[int, int, int] = (110, 150, 215)
-    sky_horizon_rgb: tuple[int, int, int] = (190, 210, 235)
+    far_m: float = Field(300.0, gt=1.0, validate_default=True)
+    sky_top_rgb: RGB = (110, 150, 215)
+    sky_horizon_rgb: RGB = (190, 210, 235)
     render_quality_slices: int = Field(16, ge=6, le=64)
     render_quality_stacks: int = Field(8, ge=4, le=64)
+
+    @field_validator("hfov_deg")
+    @classmethod
+    def _vfov_from_hfov_in_bounds(cls, v: float | None, info: ValidationInfo) -> float | None:
+        """Found in review: hfov_deg within its own bounds can still give an effective vfov outside
+        what the renderer takes (width 16, height 4096, hfov 90 -> vfov ~179.6 deg), refused only at
+        Simulator(). The vfov that follows from hfov and the aspect must obey vfov_deg's bounds."""
+        w, h = info.data.get("width"), info.data.get("height")
+        if v is None or w is None or h is None:
+            return v
+        vfov = vfov_from_hfov_deg(v, w, h)
+        if not VFOV_MIN_DEG <= vfov <= VFOV_MAX_DEG:
+            raise ValueError(f"hfov {v} deg at {w}x{h} px gives a vertical fov of {vfov:.1f} deg, outside "
+                             f"[{VFOV_MIN_DEG}, {VFOV_MAX_DEG}] (vfov_deg's bounds)")
+        return v
+
+    @field_validator("far_m")
+    @classmethod
+    def _far_beyond_near(cls, v: float, info: ValidationInfo) -> float:
+        """Found in review: near_m >= far_m loaded and the depth image was garbage."""
+        near = info.data.get("near_m")
+        if near is not None and v <= near:
+            raise ValueError(f"far clip {v} m must be beyond the near clip near_m={near} m")
+        return v
 
     @property
     def effective_vfov_deg(self) -> float:
         """hfov, when given, wins: vfov follows from it and the aspect ratio (square pixels)."""
         if self.hfov_deg is None:
             return self.vfov_deg
-        t = math.tan(math.radians(self.hfov_deg) / 2.0) * self.height / self.width
-        return math.degrees(2.0 * math.atan(t))
+        return vfov_from_hfov_deg(self.hfov_deg, self.width, self.height)
 
 
 class ScenarioConfig(_Strict):
@@ -102,23 +157,21 @@ class ScenarioConfig(_Strict):
     samples_lateral: int = Field(9, ge=1, le=64)
     samples_vertical: int = Field(15, ge=1, le=64)
     sample_min_height_fraction: float = Field(0.02, ge=0.0, lt=1.0)
-    short_range_s: Range = (2.0, 4.5)
-    long_range_s: Range = (6.0, 10.0)
+    short_range_s: NonNegativeRange = (2.0, 4.5)
+    long_range_s: NonNegativeRange = (6.0, 10.0)
     mixed_short: int = Field(1, ge=0)
     mixed_long: int = Field(1, ge=0)
-    short_goal_s: Range = (2.6, 3.8)
-    long_goal_s: Range = (7.0, 9.0)
+    short_goal_s: PositiveRange = (2.6, 3.8)
+    long_goal_s: PositiveRange = (7.0, 9.0)
     min_clear_start_s: float = Field(5.0, ge=0.0)
     min_clear_between_s: float = Field(3.0, ge=0.0)
     gate_min_start_gap_m: float = Field(10.0, ge=0.0)
     gate_min_target_gap_m: float = Field(10.0, ge=0.0)
-    passage_width_m: Range = (1.6, 2.4)
-    passage_height_m: Range = (1.0, 1.6)
+    passage_width_m: PositiveRange = (1.6, 2.4)   # > robot.width_m: checked by SimConfig
+    passage_height_m: PositiveRange = (1.0, 1.6)  # > robot.height_m: checked by SimConfig
     passage_height_max_fraction: float = Field(0.25, gt=0.0, le=1.0)
-    gantry_width_m: Range = (10.0, 16.0)
+    gantry_width_m: PositiveRange = (10.0, 16.0)
     gantry_fraction: float = Field(0.5, ge=0.0, le=1.0)
-    top_fraction: Range = (0.12, 0.5)
-    search_positions: int = Field(6, ge=3)
     search_refinements: int = Field(5, ge=0)
     search_step_s: float = Field(0.2, gt=0.0)
     max_shapes: int = Field(12, ge=1)
@@ -148,8 +201,25 @@ class SimConfig(_Strict):
     world: WorldConfig = Field(default_factory=WorldConfig)
     robot: RobotConfig = Field(default_factory=RobotConfig)
     camera: CameraConfig = Field(default_factory=CameraConfig)
-    scenario: ScenarioConfig = Field(default_factory=ScenarioConfig)
+    # validate_default: the passage-vs-robot check must run when only sim.robot is given, too.
+    scenario: ScenarioConfig = Field(default_factory=ScenarioConfig, validate_default=True)
     node: NodeConfig = Field(default_factory=NodeConfig)
+
+    @field_validator("scenario")
+    @classmethod
+    def _passage_fits_robot(cls, v: ScenarioConfig, info: ValidationInfo) -> ScenarioConfig:
+        """Found in review: an arch passage narrower or lower than the robot loaded, and the approach
+        the scenario promises to be drivable was blocked. The robot lives in another section, so
+        the check is here (the error names sim.scenario and the field)."""
+        robot = info.data.get("robot")
+        if robot is None:  # robot itself was invalid: that error is reported
+            return v
+        for name, limit, what in (("passage_width_m", robot.width_m, "robot.width_m"),
+                                  ("passage_height_m", robot.height_m, "robot.height_m")):
+            low = getattr(v, name)[0]
+            if low <= limit:
+                raise ValueError(f"{name}: its minimum {low} m must exceed {what}={limit} m (the robot drives through)")
+        return v
 
     @model_validator(mode="after")
     def _ranges_ordered(self) -> SimConfig:

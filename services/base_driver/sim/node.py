@@ -6,14 +6,16 @@ episode/events (ground truth; "start" on k=0, "end" when --max-sim-time is reach
 k=0 and every info_period_s of sim time; base/status every status_period_s; goal (with
 --goal-prompt) every goal_period_s. Consumes cmd_vel.
 
-Lockstep (--lockstep): after frame k the world waits for a cmd_vel with seq == k (older ones are
-ignored), applies it for one camera period and renders frame k+1, so an episode depends on its seed
-only. Waiting is a state of this node, not a blocking call: step() returns at once and the runner's
-bus wake-up brings it back when a command arrives. While waiting, frame k is re-sent every
-lockstep_republish_s (a consumer that joined late still gets it); after lockstep_timeout_s the node
-applies zero velocity, counts health.extra["lockstep_timeouts"] and moves on. Every publisher then
-blocks on congestion instead of dropping: the re-send serves the loop's own consumer, while a
-recorder a frame was dropped for would never see it again.
+Lockstep (--lockstep): after frame k the world waits for a cmd_vel with seq == k, applies it for one
+camera period and renders frame k+1, so an episode depends on its seed only. Other cmd_vel are
+dropped and counted: older ones and ones without a seq in health.extra["stale_cmds"], ones for a
+frame not published yet (seq > k) in health.extra["future_cmds"]. Waiting is a state of this node,
+not a blocking call: step() returns at once and the runner's bus wake-up brings it back when a
+command arrives. While waiting, frame k is re-sent every lockstep_republish_s (a consumer that
+joined late still gets it); after lockstep_timeout_s the node applies zero velocity, counts
+health.extra["lockstep_timeouts"] and moves on. Every publisher then blocks on congestion instead of
+dropping: the re-send serves the loop's own consumer, while a recorder a frame was dropped for would
+never see it again.
 Wall clock (default): the base follows the monotonic clock in physics sub-steps (sim/wall.py) and
 frames go out at camera_hz. It keeps the fail-safe contract of every base driver
 (base_driver.failsafe, services/base_driver/failsafe.py): no cmd_vel for cmd_timeout_s (250 ms),
@@ -23,7 +25,8 @@ wall-clock parts (the world waits for its command anyway) and keeps its behaviou
 base/estop stops it (zero command for every frame while latched).
 
 The Simulator (and its GL context) is created in the first step(), i.e. on the node loop thread
-that renders every later frame.
+that renders every later frame. The node counts as started (self.sim set) only once frame 0 went
+out: a step() that failed on the first frame retries it with the same world.
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ import random
 import threading
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pydantic import ValidationError
 
@@ -46,7 +49,11 @@ from services.base_driver.sim.wall import SubStep, WallDrive
 from services.base_driver.watch import BusWatch
 from shared import messages as m
 from shared.config import ConfigError, config_error
+from shared.log import RateLimitedLog
 from shared.runner import Node, NodeContext
+
+if TYPE_CHECKING:
+    from services.base_driver.sim.simulator import Simulator
 
 
 def add_arguments(group: argparse._ArgumentGroup) -> None:
@@ -97,6 +104,8 @@ class SimDriverNode(Node):
         self.goal_prompt = goal_prompt
         self.period_s = cfg.node.loop_period_s
         self.sim = None
+        # Built but frame 0 not yet sent (see _start).
+        self._built: Simulator | None = None
         self.k = 0
         self._ended = False
 
@@ -123,6 +132,8 @@ class SimDriverNode(Node):
         b.subscribe("base/estop", depth=1, on_message=self._on_estop)
         ctx.health.extra["lockstep_timeouts"] = 0
         ctx.health.extra["stale_cmds"] = 0
+        ctx.health.extra["future_cmds"] = 0
+        self._rlog = RateLimitedLog(ctx.log)
 
     # --- inputs (Zenoh threads: stamp and hand off) -----------------------------------------
 
@@ -145,13 +156,36 @@ class SimDriverNode(Node):
             self._push(Event(time.monotonic(), "estop", flag=msg.engage, reason=msg.reason))
 
     def _start(self) -> None:
+        """Build the world (once) and send frame 0; self.sim is set only when that went out.
+
+        Found in review: self.sim was set before the first frame was published, so when that
+        publish raised (a goal prompt the Goal message refuses), every later step() took the node
+        for started and died on AttributeError 'frame_wall' until the runner gave up. Now a failed
+        first frame leaves the node unstarted, and the next step() sends frame 0 again from the
+        same Simulator (building the world takes seconds and is deterministic)."""
+        if self._built is None:
+            self._built = self._build()
+        self.cmd = (0.0, 0.0)
+        self.next_info = self.next_status = self.next_goal = 0.0
+        self.k = 0
+        self.sim = self._built
+        try:
+            self._publish_frame()
+        except BaseException:
+            self.sim = None
+            raise
+        self._built = None
+        self.drive.start(self.frame_wall)
+        self.next_frame = self.frame_wall + self.dt
+
+    def _build(self) -> Simulator:
         from services.base_driver.sim.simulator import Simulator
         from services.base_driver.sim.worlds import generate_world
 
         t0 = time.monotonic()
         try:
             spec = generate_world(self.seed, self.scenario, self.target, self.cfg)
-            self.sim = Simulator(spec, self.cfg)
+            sim = Simulator(spec, self.cfg)
         except (RuntimeError, ValueError) as exc:
             # Deterministic: retrying the same seed cannot help. Exit (non-zero) instead.
             self.ctx.log.error("cannot build the world: %s", exc)
@@ -164,11 +198,7 @@ class SimDriverNode(Node):
                           spec.occlusion_intervals, time.monotonic() - t0)
         self.ctx.health.extra.update(seed=self.seed, scenario=self.scenario, target_kind=spec.target_kind,
                                      occlusion_intervals=spec.occlusion_intervals)
-        self.cmd = (0.0, 0.0)
-        self.next_info = self.next_status = self.next_goal = 0.0
-        self._publish_frame()
-        self.drive.start(self.frame_wall)
-        self.next_frame = self.frame_wall + self.dt
+        return sim
 
     def step(self) -> None:
         if self._ended:
@@ -186,6 +216,9 @@ class SimDriverNode(Node):
             self.watch.close()
         if self.sim is not None:
             self.sim.close()
+        if self._built is not None:  # built, frame 0 never went out
+            self._built.close()
+            self._built = None
 
     # --- stepping ---------------------------------------------------------------------------
 
@@ -200,6 +233,12 @@ class SimDriverNode(Node):
                 got = cmd
             elif cmd.seq is None or cmd.seq < self.k:
                 self.ctx.health.extra["stale_cmds"] += 1
+            else:
+                # Found in review: a cmd_vel for a frame not published yet (seq > k) was dropped
+                # without a trace. Still dropped (it cannot answer frame k), now counted and logged.
+                self.ctx.health.extra["future_cmds"] += 1
+                self._rlog.warning("future_cmd", "cmd_vel seq %d answers a frame not published yet "
+                                   "(waiting for %d): dropped", cmd.seq, self.k)
         now = time.monotonic()
         if got is None:
             if now - self.frame_wall >= self.cfg.node.lockstep_timeout_s:
@@ -320,11 +359,27 @@ class SimDriverNode(Node):
                                              target_kind=sim.spec.target_kind)))
 
 
+def check_goal_prompt(prompt: str | None) -> None:
+    """Refuse a --goal-prompt the Goal message cannot carry, naming the flag (ConfigError).
+
+    Found in review: a prompt over Goal.prompt's max_length was accepted here and failed only when
+    frame 0 built its goal message, inside the node loop. 'auto' picks one of the target kind's
+    prompts, and an empty prompt publishes no goal: both pass."""
+    if not prompt or prompt == "auto":
+        return
+    try:
+        m.Goal(prompt=prompt)
+    except ValidationError as exc:
+        why = "; ".join(e["msg"] for e in exc.errors() if e["loc"] == ("prompt",)) or str(exc)
+        raise ConfigError(f"--goal-prompt: {why} ({len(prompt)} given; the goal message's prompt field)") from None
+
+
 # Flags that set a sim.node field: validated with the section, like the same value given by --set.
 _NODE_FLAGS = {"camera_hz": ("--camera-hz", "camera_hz"), "max_sim_time": ("--max-sim-time", "max_sim_time_s")}
 
 
 def build_node(args: argparse.Namespace, cfg: dict) -> Node:
+    check_goal_prompt(args.goal_prompt)
     sim_cfg = load_sim_config(cfg)
     given = {arg: getattr(args, arg) for arg in _NODE_FLAGS if getattr(args, arg) is not None}
     if given:

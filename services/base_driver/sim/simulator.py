@@ -85,6 +85,14 @@ class Simulator:
         self._renderer = None
         self.time = 0.0
         self.steps = 0
+        # time = round(t0 + n * dt, 9) over the current run of n steps of one dt, which began at t0.
+        # Found in review: accumulating round(time + dt, 9) loses up to 5e-10 s per step when dt is
+        # not a 9-decimal number (1/3, 1/12 s), so sim time drifted from k/hz and the episode's
+        # 'end' (sim.time >= max_sim_time) came a frame late. Decimal dts (0.1 s at 10 Hz) give the
+        # same times as the accumulation did.
+        self._run_t0 = 0.0
+        self._run_dt: float | None = None
+        self._run_n = 0
         self.collision = False
         self.collisions = 0
         self._set_pose(self.base.pose)
@@ -161,7 +169,10 @@ class Simulator:
             self.collisions += 1
         self.collision = blocked
         self.steps += 1
-        self.time = round(self.time + dt, 9)
+        if dt != self._run_dt:  # a new dt: count from the time reached so far
+            self._run_t0, self._run_dt, self._run_n = self.time, dt, 0
+        self._run_n += 1
+        self.time = round(self._run_t0 + self._run_n * dt, 9)
 
     # --- sensing ----------------------------------------------------------------------------
 
