@@ -186,11 +186,12 @@ def test_view_from_a_hand_written_recording_saves_an_rrd(tmp_path):
     static = {"/__properties", "/world", "/timeline/state/legend", "/timeline/visibility/legend"}
     assert {e for e in _rrd_rows(only)[0] if not e.startswith("/scale")} - static == {"/world/grid"}
     assert main(["view", "--from", str(mcap), "--exclude", "camera/nope", "--save", str(light)]) == 2
-    # --since / --until: only that stretch of stamps is logged (k = 2, 3 of stamps k / 10)
+    # --since / --until: only that stretch of stamps is logged (k = 2, 3 of stamps k / 10), plus, once
+    # at its start, the state in force there (k = 1: tests/test_view_review_faults.py)
     late = tmp_path / "late.rrd"
     assert main(["view", "--from", str(mcap), "--since", "0.2", "--until", "0.3", "--save", str(late)]) == 0
     rows, _ = _rrd_rows(late)
-    assert rows["/world/grid"] == rows["/timeline/state"] == rows["/camera/image"] == 2
+    assert rows["/world/grid"] == rows["/timeline/state"] == rows["/camera/image"] == 1 + 2
     assert main(["view", "--from", str(mcap), "--since", "0.5", "--until", "0.1", "--save", str(late)]) == 2
 
 
@@ -209,7 +210,8 @@ def test_view_of_a_recorded_lockstep_episode(graph, tmp_path):
     rows, _ = _rrd_rows(rrd)
     assert n["camera/rgb"] >= ep.frames
     assert rows["/timeline/cmd_vel/linear"] == n["cmd_vel"] and rows["/timeline/visibility"] == n["perception/target"]
-    assert rows["/world/robot/trail"] == n["odom"]
+    # the trail in segments (world/robot/trail/<k>): one segment re-logged per odom message
+    assert sum(v for e, v in rows.items() if e.startswith("/world/robot/trail/")) == n["odom"]
 
 
 def test_view_without_rerun_is_one_line_naming_the_extra(monkeypatch, capsys, tmp_path):

@@ -51,3 +51,35 @@ def look(stream: str, data: bytes) -> Look:
     if version != getattr(spec.model, "SCHEMA_VERSION", 1):
         return Look(stamp_ns, seq, "schema version")
     return Look(stamp_ns, seq, None)
+
+
+class SeqLess:
+    """Tells a frame number from a seq left at its default: which streams never number their messages.
+
+    Found in review: the Scout driver publishes odometry without setting seq, so every sample says
+    seq 0 (the model's default) and was placed on camera frame 0 (all of them, in the view's `frame`
+    timeline and in a lockstep plan's frame 0). A stream whose seq is 0 again with another stamp,
+    and never anything else, does not number its messages: from then on its seq 0 means "none"
+    (None), and the caller places the message by its stamp or arrival instead. A simulator
+    re-sending frame 0 repeats its stamp too, and a numbered stream starting over (a second
+    episode) has carried other seqs before: both keep their 0.
+    """
+
+    def __init__(self) -> None:
+        self._first_zero: dict[str, float] = {}  # stream -> stamp of its first seq 0
+        self._numbered: set[str] = set()         # streams that carried a seq other than 0
+        self._seqless: set[str] = set()
+
+    def seq(self, stream: str, seq: int | None, stamp: float | None) -> int | None:
+        """`seq` as a frame number, or None where the stream leaves it at its default."""
+        if seq is None or seq != 0:
+            if seq is not None:
+                self._numbered.add(stream)
+            return seq
+        if stream in self._seqless:
+            return None
+        first = self._first_zero.setdefault(stream, stamp)
+        if stamp != first and stream not in self._numbered:
+            self._seqless.add(stream)
+            return None
+        return 0

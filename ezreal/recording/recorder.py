@@ -10,7 +10,8 @@
   without limit.
 - The writer thread looks inside each payload (envelope.look) for its stamp and counts what does
   not look like a message of its stream, by reason; the bytes are recorded either way.
-- stop() undeclares the subscriber, drains the queue and finishes the file (summary and footer).
+- stop() undeclares the subscriber, lets the writer thread drain the queue and end, and only then
+  finishes the file (summary and footer): the file is never closed under a write in progress.
 
 Side effect worth knowing: the simulated driver publishes camera/rgb_jpeg only while someone
 subscribes to it, and a recorder of everything does, so the simulator then encodes a JPEG per frame.
@@ -50,6 +51,7 @@ class Recorder:
         self._queue_limit = queue_bytes
         self._cond = threading.Condition()
         self._stopping = False
+        self._writer_done = False  # set (under _cond) when the writer thread takes nothing more
         self.received = 0
         self.filtered = 0
         self.dropped = 0
@@ -72,7 +74,10 @@ class Recorder:
         data = sample.payload.to_bytes()
         with self._cond:
             self.received += 1
-            if self._queued_bytes + len(data) > self._queue_limit or self.write_error is not None:
+            # Found in review: a sample still in flight when the writer had already ended was
+            # neither written nor counted; after the writer ends it is a counted drop.
+            if self._writer_done or self._queued_bytes + len(data) > self._queue_limit \
+                    or self.write_error is not None:
                 self.dropped += 1
                 return
             self._queue.append((stream, key, data, t))
@@ -87,6 +92,7 @@ class Recorder:
                     self._cond.wait(0.1)
                 if not self._queue:
                     if self._stopping:
+                        self._writer_done = True
                         return
                     item = None
                 else:
@@ -105,12 +111,28 @@ class Recorder:
             except Exception as exc:  # a full disk: stop writing, count the rest as dropped
                 self.write_error = f"{type(exc).__name__}: {exc}"
                 with self._cond:
-                    self.dropped += len(self._queue)
-                    self._queue.clear()
-                    self._queued_bytes = 0
+                    self._drop_queued()
+                    self._writer_done = True
                 return
 
+    def _drop_queued(self) -> None:
+        """Count what is still queued as dropped and forget it (caller holds _cond)."""
+        self.dropped += len(self._queue)
+        self._queue.clear()
+        self._queued_bytes = 0
+
     # --- control -------------------------------------------------------------------------------
+    def _join_writer(self, timeout: float) -> bool:
+        """Wait for the writer thread to drain and end; past `timeout`, drop what is queued and wait
+        (once more) for the write in progress only. True when the thread has ended."""
+        self._thread.join(timeout)
+        if self._thread.is_alive():
+            with self._cond:
+                self._drop_queued()
+                self._cond.notify_all()
+            self._thread.join(timeout)
+        return not self._thread.is_alive()
+
     @property
     def written(self) -> int:
         return sum(self.writer.counts.values())
@@ -122,7 +144,15 @@ class Recorder:
                 "write_error": self.write_error, "duration_s": round(time.time() - self.started_unix_s, 3)}
 
     def stop(self, timeout: float = 30.0) -> dict:
-        """Stop listening, write what is queued, finish the file; the final counters."""
+        """Stop listening, write what is queued, finish the file; the final counters.
+
+        Found in review: after a join that timed out (a slow disk), the file used to be closed while
+        the writer thread was still writing, so queued messages vanished uncounted and the thread
+        wrote after close. Now the file is closed only once the writer thread has ended: within
+        `timeout` it drains the whole queue; past it, what is still queued is counted as dropped and
+        only the write in progress is waited for (another `timeout`). A writer stuck even then
+        leaves the file unfinished (readable up to its last chunk) rather than closed under it.
+        """
         try:
             self._sub.undeclare()
         except Exception:  # the session is already closed
@@ -130,7 +160,11 @@ class Recorder:
         with self._cond:
             self._stopping = True
             self._cond.notify_all()
-        self._thread.join(timeout)
+        if not self._join_writer(timeout):
+            stats = self.stats()
+            stats["write_error"] = stats["write_error"] or f"the writer was still writing after {2 * timeout:g} s; " \
+                "file left unfinished"
+            return stats
         stats = self.stats()
         try:
             self.writer.close(stats)

@@ -14,7 +14,7 @@ from __future__ import annotations
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
-from ezreal.recording.envelope import look
+from ezreal.recording.envelope import SeqLess, look
 from ezreal.recording.reader import Recorded
 
 
@@ -66,8 +66,10 @@ def lockstep_plan(messages: list[Recorded], frame_stream: str = "camera/rgb") ->
     camera image, so the clock of frame k+1 can reach the recorder before image k+1 does; cut at the
     image, it would tell the replayed services the time of the next frame while they answer this
     one. A message that carries a seq (odom, depth, clock's step, ...) joins the frame of that seq;
-    one without (camera/info, goal) joins the frame it arrived in."""
+    one without (camera/info, goal, or a stream that leaves seq at its default 0: the Scout
+    driver's odometry, see envelope.SeqLess) joins the frame it arrived in."""
     plan = LockstepPlan([], [])
+    seqless = SeqLess()
     pending: dict[int, list[Recorded]] = {}  # seq-bearing messages that arrived before their image
     current: list[Recorded] = plan.prelude
     recent: dict[int, Frame] = {}  # the frames of the last few seqs (a seq restart starts over)
@@ -79,7 +81,8 @@ def lockstep_plan(messages: list[Recorded], frame_stream: str = "camera/rgb") ->
             frame.messages.append(m)
 
     for m in messages:
-        seq = look(m.stream, m.data).seq
+        seen = look(m.stream, m.data)
+        seq = seqless.seq(m.stream, seen.seq, seen.stamp_ns)
         if m.stream == frame_stream:
             if plan.frames and seq is not None and plan.frames[-1].seq == seq:
                 plan.resent_left_out += 1

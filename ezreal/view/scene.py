@@ -14,7 +14,8 @@ Entity tree (one Rerun space each for the camera, the world and the timelines):
   status/perception                             prompt, visibility, anchor score (text);
   world/...                                     top-down in the REP-103 world frame (x forward,
       y left, z up; the services' `odom` frame, which is the world in simulation): grid, frontiers
-      (every candidate), frontier (the chosen one), goal, path, robot/trail, robot/pose, heading,
+      (every candidate), frontier (the chosen one), goal, path, robot/trail/<k> (the trail in
+      segments of TRAIL_SEGMENT points), robot/pose, heading,
       keyframes (memory's keyframe rays: committed purple, provisional grey), rays (every visible
       sighting), target_estimate, observation;
   world/ground_truth/...                        simulation only (episode/events): true target,
@@ -40,6 +41,7 @@ STATES: tuple[str, ...] = get_args(m.BehaviourState)
 VISIBILITY_CODE = {"occluded": 0.0, "partial": 1.0, "visible": 2.0}
 WALL_CLOCK_FROM_S = 1e9  # a stamp at or after this is Unix time (the robot); before it, sim time (lockstep)
 TRAIL_MAX = 20000        # odom points kept for the trail: hours at 10 Hz, bounded memory live
+TRAIL_SEGMENT = 64       # odom points per trail entity: what one odom message re-logs at most
 RAYS_MAX = 2000
 RAY_LENGTH_M = 30.0
 HEADING_LENGTH_M = 5.0
@@ -56,17 +58,27 @@ class Time:
     value: float | int
 
 
-def times(index: int, msg: m.Message) -> list[Time]:
-    """Where message number `index` (0-based, in arrival / file order) goes on the timelines:
-    `message` (one step per message: as many time points as messages), `frame` (the camera frame it
-    derives from, where it has one) and its own stamp: `sim_time` for simulated seconds (lockstep),
-    `wall_time` for Unix time. Two stamp timelines, not one, because Rerun keeps one kind per
-    timeline and a stack can mix both (a sim episode beside a wall-clock recorder)."""
-    out = [Time("message", "sequence", index)]
+FROM_MESSAGE = -1  # times(frame=...): take the frame from the message's own seq
+
+
+def message_seq(msg: m.Message) -> int | None:
+    """The camera frame a message names itself (its seq, or clock's step); None where it has none."""
     seq = getattr(msg, "seq", None)
     if seq is None:
         seq = getattr(msg, "step", None)
-    if isinstance(seq, int):
+    return seq if isinstance(seq, int) and not isinstance(seq, bool) else None
+
+
+def times(index: int, msg: m.Message, frame: int | None = FROM_MESSAGE) -> list[Time]:
+    """Where message number `index` (0-based, in arrival / file order) goes on the timelines:
+    `message` (one step per message: as many time points as messages), `frame` (the camera frame it
+    derives from, where it has one: its own seq unless the caller placed it, see sink.FrameClock)
+    and its own stamp: `sim_time` for simulated seconds (lockstep), `wall_time` for Unix time. Two
+    stamp timelines, not one, because Rerun keeps one kind per timeline and a stack can mix both (a
+    sim episode beside a wall-clock recorder)."""
+    out = [Time("message", "sequence", index)]
+    seq = message_seq(msg) if frame == FROM_MESSAGE else frame
+    if seq is not None:
         out.append(Time("frame", "sequence", seq))
     if msg.stamp >= WALL_CLOCK_FROM_S:
         out.append(Time("wall_time", "timestamp", float(msg.stamp)))
@@ -119,7 +131,8 @@ class Scene:
 
     image_size: tuple[int, int] | None = None  # (width, height) of the camera image
     robot_xy: tuple[float, float] | None = None
-    trail: list[tuple[float, float]] = field(default_factory=list)
+    trail: list[tuple[float, float]] = field(default_factory=list)  # the last TRAIL_MAX (+ a segment) points
+    trail_count: int = 0  # odom points ever added: which trail segment the next one belongs to
     rays: list[tuple[float, float, float]] = field(default_factory=list)  # (x, y, bearing) of visible sightings
     state: str | None = None
     prompt: str | None = None
@@ -203,12 +216,28 @@ class Scene:
     def _odom(self, msg: m.Odometry) -> list[Call]:
         p = msg.pose.position
         self.robot_xy = (p[0], p[1])
-        self.trail.append(self.robot_xy)
-        del self.trail[:-TRAIL_MAX]
-        return [("world/robot/trail", rr.LineStrips3D([[_xyz(q) for q in self.trail]], colors=[(0, 120, 255)],
-                                                      radii=0.05)),
+        return [*self._trail_segment(self.robot_xy),
                 ("world/robot/pose", rr.Arrows3D(origins=[_xyz(p)], vectors=[_ray(_yaw(msg.pose), 1.0)],
                                                  colors=[(0, 120, 255)], labels=["robot"]))]
+
+    def _trail_segment(self, xy: tuple[float, float]) -> list[Call]:
+        """The trail, incrementally: only the open segment (at most TRAIL_SEGMENT + 1 points, joined
+        to the one before by its last point) is re-logged, on world/robot/trail/<k>; older segments
+        stay on screen as they were logged, and the one that falls out of the last TRAIL_MAX points
+        is cleared. Found in review: the whole trail (up to TRAIL_MAX points) was re-logged on
+        every odometry message, quadratic in the episode's length."""
+        k, i = divmod(self.trail_count, TRAIL_SEGMENT)
+        self.trail_count += 1
+        self.trail.append(xy)
+        if len(self.trail) > TRAIL_MAX + TRAIL_SEGMENT:  # trimmed a segment at a time: amortised O(1)
+            del self.trail[:len(self.trail) - TRAIL_MAX]
+        points = self.trail[-(i + 2):] if k > 0 else self.trail[-(i + 1):]
+        out: list[Call] = [(f"world/robot/trail/{k}", rr.LineStrips3D([[_xyz(q) for q in points]],
+                                                                      colors=[(0, 120, 255)], radii=0.05))]
+        old = k - TRAIL_MAX // TRAIL_SEGMENT
+        if i == 0 and old >= 0:
+            out.append((f"world/robot/trail/{old}", rr.Clear(recursive=False)))
+        return out
 
     def _cmd(self, msg: m.Twist) -> list[Call]:
         return [("timeline/cmd_vel/linear", rr.Scalars(msg.linear)),
@@ -217,12 +246,8 @@ class Scene:
     # --- memory -------------------------------------------------------------------------------
 
     def _heading(self, msg: m.Heading) -> list[Call]:
-        out: list[Call] = [("timeline/heading_confidence", rr.Scalars(msg.confidence))]
-        if self.robot_xy is not None and msg.source != "none":
-            out.append(("world/heading", rr.Arrows3D(
-                origins=[_xyz(self.robot_xy, 0.1)], vectors=[_ray(msg.bearing_world, HEADING_LENGTH_M)],
-                colors=[(255, 0, 255)], radii=0.08,
-                labels=[f"{msg.source} heading, confidence {msg.confidence:.2f}, {msg.keyframe_count} keyframes"])))
+        out: list[Call] = [("timeline/heading_confidence", rr.Scalars(msg.confidence)),
+                           ("world/heading", self._heading_arrow(msg))]
         out.append(("world/keyframes", keyframe_rays(msg.keyframe_rays)))
         if msg.target_xy is not None:
             sigma = msg.target_range_sigma_m or 0.5
@@ -231,6 +256,17 @@ class Scene:
         else:
             out.append(("world/target_estimate", rr.Clear(recursive=False)))
         return out
+
+    def _heading_arrow(self, msg: m.Heading) -> Any:
+        """The fused heading from the robot, or a Clear when there is none to draw. Found in review:
+        a heading of source "none" (memory has no target) logged nothing, so the last arrow stayed
+        on screen as if memory still pointed somewhere."""
+        if self.robot_xy is None or msg.source == "none":
+            return rr.Clear(recursive=False)
+        return rr.Arrows3D(origins=[_xyz(self.robot_xy, 0.1)], vectors=[_ray(msg.bearing_world, HEADING_LENGTH_M)],
+                           colors=[(255, 0, 255)], radii=0.08,
+                           labels=[f"{msg.source} heading, confidence {msg.confidence:.2f}, "
+                                   f"{msg.keyframe_count} keyframes"])
 
     # --- planner ------------------------------------------------------------------------------
 
