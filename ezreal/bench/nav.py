@@ -21,11 +21,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import signal
 import sys
 import threading
 import time
 from collections import Counter
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 
@@ -35,7 +37,17 @@ from ezreal.common import add_config_arguments
 from ezreal.eval.determinism import compare_runs, describe
 from ezreal.eval.episode import SCORING_VERSION, EpisodeLog, log_from_files, rescored
 from ezreal.eval.figures import save_figure
-from ezreal.eval.nav_report import aggregate, by_duration, event_details, paired, plot, recovery_entries, write_outputs
+from ezreal.eval.nav_report import (
+    aggregate,
+    by_duration,
+    event_details,
+    mixed_settings_line,
+    paired,
+    plot,
+    recovery_entries,
+    split_scorable,
+    write_outputs,
+)
 from ezreal.eval.provenance import git_commit, settings_digest
 
 # Method -> how the stack is configured. Fixed-Heading: keep the last observed direction, no
@@ -48,6 +60,43 @@ METHODS: dict[str, dict] = {
     "no-active-search": {"memory_impl": "fused", "planner_args": ["--no-active-search"]},
 }
 SCENARIOS = ("short", "long", "mixed")
+# What the simulator can run (services/base_driver/sim/scenarios.SCENARIOS; kept here so the flags
+# are checked before that module and its MuJoCo are imported): "open" has no occluder.
+KNOWN_SCENARIOS = ("open", *SCENARIOS)
+
+
+def _count_at_least(low: int) -> Callable[[str], int]:
+    """An argparse type: an integer >= low. Found in review: --seeds 0 (or -3) planned no episode
+    and wrote an empty table with exit 0, --jobs 0 silently ran one job, a negative --seed-start
+    reached the simulator's RNG, and --repeat 0 was refused only after --rescore had rewritten the
+    stored rows; argparse's error now names the flag before anything runs."""
+    def parse(value: str) -> int:
+        try:
+            n = int(value)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{value!r} is not an integer") from None
+        if n < low:
+            raise argparse.ArgumentTypeError(f"{value!r} must be at least {low}")
+        return n
+
+    parse.__name__ = f"integer >= {low}"  # what argparse calls the type in its messages
+    return parse
+
+
+def _names(flag: str, value: str, known: tuple[str, ...] | dict) -> list[str]:
+    """A comma list of known names, each once. Found in review: --methods full,full planned every
+    episode twice (two runs at once in one folder) and printed duplicate rows; --scenarios shrot
+    or an empty list reported an empty table with exit 0. ValueError names the flag."""
+    names = [n for n in value.split(",") if n]
+    if not names:
+        raise ValueError(f"{flag} is empty (known: {', '.join(known)})")
+    for n in names:
+        if n not in known:
+            what = flag.removeprefix("--").rstrip("s")
+            raise ValueError(f"unknown {what} {n!r} in {flag} (known: {', '.join(known)})")
+    if len(set(names)) < len(names):
+        raise ValueError(f"{flag} names {sorted(n for n in set(names) if names.count(n) > 1)} more than once")
+    return names
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -55,9 +104,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenarios", default=",".join(SCENARIOS), help="comma list (default %(default)s)")
     p.add_argument("--methods", default=",".join(METHODS), help=f"comma list of {', '.join(METHODS)}")
-    p.add_argument("--seeds", type=int, default=20, help="seeds per cell, K (default %(default)s)")
-    p.add_argument("--seed-start", type=int, default=1, help="first seed (default %(default)s)")
-    p.add_argument("--jobs", type=int, default=2, help="episodes in parallel (default %(default)s)")
+    p.add_argument("--seeds", type=_count_at_least(1), default=20, help="seeds per cell, K (default %(default)s)")
+    p.add_argument("--seed-start", type=_count_at_least(0), default=1, help="first seed (default %(default)s)")
+    p.add_argument("--jobs", type=_count_at_least(1), default=2, help="episodes in parallel (default %(default)s)")
     p.add_argument("--encoder", default="compact", help="perception encoder (default %(default)s)")
     p.add_argument("--max-sim-time", type=seconds, default=180.0,
                    help="episode budget in sim seconds (default %(default)s; the straight approach is 60-80 s)")
@@ -76,7 +125,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="re-derive the stored rows' events, RSR and RPL from their episodes' result.json "
                         "under today's scoring rules (ezreal.eval.episode.SCORING_VERSION), run no episode, "
                         "and write the tables (rows scored before the rules carry no scoring_version)")
-    p.add_argument("--repeat", type=int, default=1, metavar="N",
+    p.add_argument("--repeat", type=_count_at_least(1), default=1, metavar="N",
                    help="run every episode N times in all and report whether the runs agree bit for bit "
                         "(lockstep determinism; the extra runs are not part of the table; default 1)")
     add_config_arguments(p)  # e.g. the long-occlusion study: --set sim.scenario.long_range_s=[10.5,16]
@@ -92,17 +141,58 @@ def _load(path: Path, with_repeat: bool = False, settings: dict | None = None) -
     or, with `settings`, the last one run with them. Filtering after keeping the last row of any
     settings dropped a stored result whenever a row of another setting followed it in the file, so
     switching a setting back and forth re-ran episodes already stored (found in review)."""
-    done = {}
+    return _load_rows(path, with_repeat, settings)[0]
+
+
+def _row_of(line: str) -> dict | None:
+    """A stored line as a row with its key fields, or None (a line cut by a kill, or not a row)."""
+    try:
+        row = json.loads(line)
+        _key(row["method"], row["scenario"], _seed(row["seed"]))
+    except (ValueError, KeyError, TypeError):
+        return None
+    return {**row, "seed": _seed(row["seed"])}
+
+
+def _seed(seed: object) -> int:
+    """A stored seed as the int it was run as. Found in review: the key was the seed as stored, so
+    1 and 1.0 (a row edited or written by another tool) were two episodes, both in the table."""
+    if isinstance(seed, bool) or not isinstance(seed, int | float) or not math.isfinite(seed) or seed != int(seed):
+        raise ValueError(f"seed {seed!r} is not an integer")
+    return int(seed)
+
+
+def _load_rows(path: Path, with_repeat: bool = False,
+               settings: dict | None = None) -> tuple[dict[str, dict], int]:
+    """`_load`'s rows and how many lines could not be read. Found in review: a line cut by a kill
+    was skipped without a word, so a table could lose an episode and say nothing; the report now
+    counts them (the episode itself runs again on a resume)."""
+    done, unreadable = {}, 0
     if path.exists():
         for line in path.read_text().splitlines():
-            try:
-                row = json.loads(line)
-                key = _key(row["method"], row["scenario"], row["seed"])
-            except (ValueError, KeyError, TypeError):
-                continue  # a line cut by a crash: that episode runs again
+            if not line.strip():
+                continue
+            row = _row_of(line)
+            if row is None:
+                unreadable += 1
+                continue
+            key = _key(row["method"], row["scenario"], row["seed"])
             if settings is None or _same_settings(row, settings):
                 done[f"{key}/{row.get('repeat', 1)}" if with_repeat else key] = row
-    return done
+    return done, unreadable
+
+
+def _append_row(path: Path, row: dict) -> None:
+    """Append one row as a line. Found in review: after a kill had cut the last line, the next
+    run's first row was appended to that same line, and the joined line is unreadable, so an
+    episode finished after every resume was lost (and ran again on the next one). A missing
+    newline is written first."""
+    with open(path, "a+b") as f:
+        if f.seek(0, 2) > 0:
+            f.seek(-1, 2)
+            if f.read(1) != b"\n":
+                f.write(b"\n")
+        f.write((json.dumps(row) + "\n").encode())
 
 
 def _settings(args: argparse.Namespace) -> dict:
@@ -185,25 +275,34 @@ def _scored_fields(r: dict) -> dict:
             "scoring_version": r.get("scoring_version")}
 
 
-def rescore(out: Path) -> tuple[int, int, int]:
+def rescore(out: Path) -> tuple[int, int, int, int]:
     """Rewrite OUT/episodes.jsonl's rows, and their episodes' result.json, under today's scoring
     rules (ezreal.eval.episode.rescored), running nothing: (rows now at today's version, rows
     whose folder has no readable trace and so reach version 2 only, rows left as they were because their
-    folder holds no result.json, or another run's). The file is replaced whole, atomically."""
+    folder holds no result.json, or another run's, lines that are no row). The file is replaced
+    whole, atomically. Found in review: a line cut by a kill was deleted from the file without a
+    word, and a line that parsed but was no row (no method, or not an object) crashed the rescore;
+    both are kept as they were and counted."""
     path = out / "episodes.jsonl"
     if not path.exists():
-        return 0, 0, 0
-    lines, changed, older, missing = [], 0, 0, 0
+        return 0, 0, 0, 0
+    lines, changed, older, missing, unreadable = [], 0, 0, 0, 0
     for line in path.read_text().splitlines():
-        try:
-            row = json.loads(line)
-        except ValueError:
-            continue  # a line cut by a crash: dropped, as _load would
+        if not line.strip():
+            continue
+        row = _row_of(line)
+        if row is None:
+            unreadable += 1
+            lines.append(line)  # _load skips it, as before; the rescore keeps the evidence
+            continue
+        row = json.loads(line)  # as stored (a seed written 1.0 stays so)
         if not row.get("fault") and row.get("scoring_version") != SCORING_VERSION:
-            folder = _episode_dir(out, row["method"], row["scenario"], row["seed"], row.get("repeat", 1))
+            folder = _episode_dir(out, row["method"], row["scenario"], _seed(row["seed"]), row.get("repeat", 1))
             try:
                 stored = json.loads((folder / "result.json").read_text())
             except (OSError, ValueError):
+                stored = None
+            if not isinstance(stored, dict):
                 stored = None
             if stored is not None:
                 try:
@@ -229,7 +328,7 @@ def rescore(out: Path) -> tuple[int, int, int]:
     tmp = path.with_suffix(".jsonl.tmp")
     tmp.write_text("".join(x + "\n" for x in lines))
     tmp.replace(path)
-    return changed, older, missing
+    return changed, older, missing, unreadable
 
 
 def _stored_log(folder: Path, result: dict) -> EpisodeLog | None:
@@ -275,6 +374,20 @@ def settings_line(digests: dict[str, int], today: str) -> str:
         return f"Settings digest {listed}: today's configuration."
     return (f"**Rows run with settings other than today's configuration ({today}): {listed}** "
             "(--any-settings; each row's commit and overrides are in episodes.jsonl).")
+
+
+def _notes(unreadable: int, unscorable: list[dict], rows: list[dict]) -> list[str]:
+    """What nav.md must say about the rows it could not use, and about rows of mixed settings."""
+    notes = []
+    if unreadable:
+        notes.append(f"**{unreadable} line(s) of episodes.jsonl unreadable (cut by a kill, or no row): left out; "
+                     "an episode with no other row counts as not run.**")
+    if unscorable:
+        listed = ", ".join(_key(r["method"], r["scenario"], r["seed"]) for r in unscorable[:8])
+        notes.append(f"**{len(unscorable)} stored row(s) lack what the tables read, left out: {listed}"
+                     + (f" (+{len(unscorable) - 8} more)" if len(unscorable) > 8 else "") + ".**")
+    mixed = mixed_settings_line(rows)
+    return notes + ([mixed] if mixed else [])
 
 
 def repeat_markdown(verdicts: list[dict]) -> str:
@@ -332,33 +445,32 @@ def _run(args: argparse.Namespace) -> int:
     if args.tiny:
         args.seeds, args.scenarios, args.methods = 1, "short", "full,fixed-heading"
         args.max_sim_time = min(args.max_sim_time, 120.0)
-    methods = [m for m in args.methods.split(",") if m]
-    scenarios = [s for s in args.scenarios.split(",") if s]
-    for m in methods:
-        if m not in METHODS:
-            print(f"ezreal bench nav: unknown method {m!r} (known: {', '.join(METHODS)})", file=sys.stderr)
-            return 2
+    try:  # every argument checked before anything is resolved, rewritten or run
+        methods = _names("--methods", args.methods, METHODS)
+        scenarios = _names("--scenarios", args.scenarios, KNOWN_SCENARIOS)
+    except ValueError as exc:
+        print(f"ezreal bench nav: {exc}", file=sys.stderr)
+        return 2
+    if args.any_settings and not (args.report_only or args.rescore):
+        print("ezreal bench nav: --any-settings only reports (add --report-only): running episodes beside "
+              "rows of other settings would mix two tables", file=sys.stderr)
+        return 2
     validate_config(args.config, args.overrides)
     args.out.mkdir(parents=True, exist_ok=True)
     path = args.out / "episodes.jsonl"
     seeds = range(args.seed_start, args.seed_start + args.seeds)
     settings = _settings(args)  # once: it resolves the configuration and hashes the weights
-    if args.any_settings and not (args.report_only or args.rescore):
-        print("ezreal bench nav: --any-settings only reports (add --report-only): running episodes beside "
-              "rows of other settings would mix two tables", file=sys.stderr)
-        return 2
     matched = None if args.any_settings else settings
     if args.rescore:
-        changed, older, missing = rescore(args.out)
+        changed, older, missing, bad = rescore(args.out)
         print(f"bench nav: {changed} stored row(s) rescored under scoring version {SCORING_VERSION}"
               + (f", {older} without a readable trace.json brought only to version 2" if older else "")
-              + (f", {missing} without their own result.json left as they were" if missing else ""),
+              + (f", {missing} without their own result.json left as they were" if missing else "")
+              + (f", {bad} unreadable line(s) kept as they were" if bad else ""),
               file=sys.stderr)
         args.report_only = True
-    done, todo = plan_episodes(_load(path, settings=matched), methods, scenarios, seeds, matched)
-    if args.repeat < 1:
-        print("ezreal bench nav: --repeat must be at least 1", file=sys.stderr)
-        return 2
+    stored, unreadable = _load_rows(path, settings=matched)
+    done, todo = plan_episodes(stored, methods, scenarios, seeds, matched)
     planned = [(m, s, k) for k in seeds for s in scenarios for m in methods]
     repeats_path = args.out / "repeats.jsonl"
     stored_repeats = _load(repeats_path, with_repeat=True, settings=matched)
@@ -384,8 +496,7 @@ def _run(args: argparse.Namespace) -> int:
         if row is None:  # interrupted: nothing to keep
             return
         with lock:
-            with open(path if row["repeat"] == 1 else repeats_path, "a") as f:
-                f.write(json.dumps(row) + "\n")
+            _append_row(path if row["repeat"] == 1 else repeats_path, row)
             if row["repeat"] == 1:
                 done[_key(row["method"], row["scenario"], row["seed"])] = row
             verdict = "FAULT" if row["fault"] else ("success" if row["success"] else "fail")
@@ -415,8 +526,11 @@ def _run(args: argparse.Namespace) -> int:
             print(f"\nezreal bench nav: interrupted; {len(done)} episode(s) stored in {path} ({late} finished while "
                   "stopping), the running ones stopped and left out; the same command resumes", file=sys.stderr)
             return 130
-    rows = [_with_event_details(r, args.out)
-            for r in done.values() if r["method"] in methods and r["scenario"] in scenarios and r["seed"] in seeds]
+    rows, unscorable = split_scorable([_with_event_details(r, args.out) for r in done.values()
+                                       if r["method"] in methods and r["scenario"] in scenarios and r["seed"] in seeds])
+    notes = _notes(unreadable, unscorable, rows)
+    for note in notes:
+        print(f"bench nav: {note.strip('*')}", file=sys.stderr)
     cells = aggregate(rows, methods, scenarios, pooled=True)
     commits = sorted({str(r.get("commit", "unknown")) for r in rows})
     faults = sum(1 for r in rows if r.get("fault"))
@@ -425,7 +539,8 @@ def _run(args: argparse.Namespace) -> int:
     digests = dict(Counter(str(r.get("settings_digest")) for r in rows))
     figures = {"cells": cells, "episodes": len(rows), "faults": faults, "commits": commits, "pending": pending,
                "paired": pairs, "scoring_versions": versions, "settings_digests": digests,
-               "settings_digest_today": settings["settings_digest"]}
+               "settings_digest_today": settings["settings_digest"], "unreadable_lines": unreadable,
+               "unscorable_rows": [_key(r["method"], r["scenario"], r["seed"]) for r in unscorable]}
     if args.repeat > 1:
         verdicts = repeat_verdicts(args.out, planned, args.repeat)
         figures["repeats"] = verdicts
@@ -433,7 +548,7 @@ def _run(args: argparse.Namespace) -> int:
         (args.out / "repeat.md").write_text(repeat_markdown(verdicts))
     # The numbers first (files, then stdout), the picture last: a plotting error costs only the picture.
     write_outputs(cells, args.out, commits, pending, by_duration(rows, methods), figures, pairs, versions,
-                  settings_line(digests, settings["settings_digest"]) if args.any_settings else None)
+                  settings_line(digests, settings["settings_digest"]) if args.any_settings else None, notes)
     if args.json:
         print(json.dumps(figures), flush=True)
     else:

@@ -7,6 +7,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+from collections import Counter
 from pathlib import Path
 
 from ezreal.eval.figures import error_bars
@@ -89,6 +90,72 @@ def recovery_entries(result: dict) -> dict[str, int]:
     return entries
 
 
+def unscorable(row: dict) -> str | None:
+    """Why the tables cannot use a stored row (None: they can). Found in review: a line of
+    episodes.jsonl that parses but lacks a field the tables read (a hand-edited or foreign row, one
+    written by a tool that stopped half-way) crashed the whole report with a KeyError in one cell,
+    or in by_duration's strict zip; such a row is now left out and counted (`split_scorable`). A
+    faulted row needs nothing more: the metrics leave it out anyway."""
+    if not isinstance(row.get("method"), str) or not isinstance(row.get("scenario"), str):
+        return "no method or scenario"
+    if row.get("fault"):
+        return None
+    if not isinstance(row.get("success"), bool):
+        return "no success verdict"
+    events, recovered, paths = row.get("events"), row.get("recovered"), row.get("recovery_paths_m")
+    if not (_count(events) and _count(recovered) and recovered <= events):
+        return "no event counts"
+    if not (isinstance(paths, list) and len(paths) == recovered and all(_number(x) for x in paths)):
+        return "recovery paths do not match the recovered events"
+    for name in ("sim_time_s", "collisions"):
+        if row.get(name) is not None and not _number(row[name]):
+            return f"{name} is not a number"
+    durations = row.get("event_durations_s")
+    if durations is not None:  # event details (rows from before them have none: they are fine)
+        lists = [durations, row.get("event_recovered", []), row.get("event_open") or [False] * len(durations)]
+        if not all(isinstance(x, list) and len(x) == len(durations) for x in lists) \
+                or not all(_number(d) for d in durations):
+            return "event details do not line up"
+    return None
+
+
+def _count(x: object) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool) and x >= 0
+
+
+def _number(x: object) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def split_scorable(rows: list[dict]) -> tuple[list[dict], list[dict]]:
+    """(rows the tables use, rows left out as unscorable), in order."""
+    good = [r for r in rows if unscorable(r) is None]
+    return good, [r for r in rows if unscorable(r) is not None]
+
+
+def settings_key(row: dict) -> str:
+    """What an episode ran under, besides method, scenario and seed: the settings digest where the
+    row has one (else the configuration and overrides as given), the encoder and the budget. Two
+    rows with different keys ran different worlds or stacks, so they are neither one setting of a
+    table nor a pair (found in review: --any-settings pooled and paired them silently)."""
+    config = row.get("settings_digest") or f"config {row.get('config')} overrides {row.get('overrides') or []}"
+    budget = row.get("max_sim_time_s")
+    return f"{config}, encoder {row.get('encoder')}, budget {budget if budget is None else f'{budget:g}'} s"
+
+
+def mixed_settings_line(rows: list[dict]) -> str | None:
+    """A loud line when the rows of a table ran under more than one setting (`settings_key`), None
+    otherwise. The digest census of --any-settings listed only digests, so rows from before the
+    digest (all "None") that differ in budget, encoder or overrides, and two digests neither of which
+    is today's, were pooled into one cell without a word."""
+    keys = Counter(settings_key(r) for r in rows)
+    if len(keys) < 2:
+        return None
+    listed = "; ".join(f"{k} ({n} rows)" for k, n in sorted(keys.items()))
+    return (f"**Mixed settings: the cells pool episodes run under {len(keys)} settings ({listed}); "
+            "the paired comparison pairs only episodes of the same setting.**")
+
+
 def _state_at_time(transitions: list[dict], t: float) -> str | None:
     """The planner's state at time t: the last transition at or before it (None before the first)."""
     at = [tr for tr in transitions if tr["t"] <= t]
@@ -106,12 +173,20 @@ def by_duration(rows: list[dict], methods: list[str]) -> list[dict]:
                                                r.get("event_open") or [False] * len(r.get("event_durations_s", [])),
                                                strict=True)]
         for lo, hi in DURATION_BINS:
-            inside = [(ok, still_open) for d, ok, still_open in events if lo <= d < hi]
+            inside = [(ok, still_open) for d, ok, still_open in events if lo <= _binned(d) < hi]
             closed = [ok for ok, still_open in inside if not still_open]
             out.append({"method": method, "bin": (lo, hi), "events": len(inside),
                         "open": len(inside) - len(closed), "rsr": wilson(sum(ok for ok, _ in inside), len(inside)),
                         "rsr_closed": wilson(sum(closed), len(closed)), "closed": len(closed)})
     return out
+
+
+def _binned(duration: float) -> float:
+    """A duration as the bins read it: a difference of two sim stamps, so an occlusion of 40 steps of
+    0.1 s comes out as 3.9999999999999964 s for some start times and landed in "0-4 s" instead of
+    "4-10 s" (found in review: 48 of 1800 start times on a 0.1 s grid do that at 4 s, 80 at 10 s).
+    Rounded to the microsecond, far below a step."""
+    return round(duration, 6)
 
 
 def _cell(rows: list[dict], method: str, scenario: str) -> dict:
@@ -151,7 +226,9 @@ def leaders(cells: list[dict]) -> list[dict]:
     out = []
     for scenario in dict.fromkeys(c["scenario"] for c in cells):
         group = [c for c in cells if c["scenario"] == scenario]
-        row = {"scenario": scenario}
+        # Found in review: an interim table ranks methods over different episodes (the full method's
+        # 60 against an ablation's first 46), which the leaders line did not say; `episodes` lets it.
+        row = {"scenario": scenario, "episodes": {c["method"]: c["episodes"] for c in group}}
         for metric, higher in (("sr", True), ("rsr", True), ("rpl_m", False)):
             scored = [(c[metric][0], c) for c in group if c[metric][0] is not None]
             if not scored:
@@ -175,26 +252,32 @@ def paired(rows: list[dict], methods: list[str], reference: str = "full", listed
     neither, the exact sign test on the episodes that differ, and which those are. The ablations
     end most episodes exactly as the full method does, so their SR gap is a handful of episodes,
     and those episodes are what a reader has to look at."""
-    def outcomes(method: str) -> dict[tuple[str, int], bool]:
-        out: dict[tuple[str, int], bool] = {}
+    def outcomes(method: str) -> dict[tuple[str, int], tuple[bool, str]]:
+        out: dict[tuple[str, int], tuple[bool, str]] = {}
         for r in rows:
             if r["method"] == method and not r.get("fault"):
-                out.setdefault((r["scenario"], r["seed"]), bool(r["success"]))
+                out.setdefault((r["scenario"], r["seed"]), (bool(r["success"]), settings_key(r)))
         return out
 
     if reference not in methods:
         return []
-    ref = outcomes(reference)
+    ref_runs = outcomes(reference)
+    ref = {key: ok for key, (ok, _) in ref_runs.items()}
     result = []
     for method in methods:
         if method == reference:
             continue
-        other = outcomes(method)
-        common = sorted(set(ref) & set(other))
+        other_runs = outcomes(method)
+        other = {key: ok for key, (ok, _) in other_runs.items()}
+        # Found in review: with --any-settings, the same scenario and seed under another digest or
+        # budget is another world or stack, yet it was paired; such an episode is left out and counted.
+        shared = set(ref) & set(other)
+        common = sorted(key for key in shared if ref_runs[key][1] == other_runs[key][1])
         ref_only = [f"{s}-{k}" for s, k in common if ref[(s, k)] and not other[(s, k)]]
         other_only = [f"{s}-{k}" for s, k in common if other[(s, k)] and not ref[(s, k)]]
         both = sum(1 for key in common if ref[key] and other[key])
-        result.append({"reference": reference, "method": method, "episodes": len(common), "both": both,
+        result.append({"reference": reference, "method": method, "episodes": len(common),
+                       "other_settings": len(shared) - len(common), "both": both,
                        "reference_only": len(ref_only), "method_only": len(other_only),
                        "neither": len(common) - both - len(ref_only) - len(other_only),
                        "p": sign_test_p(len(ref_only), len(other_only)),
@@ -246,7 +329,10 @@ def versions_line(versions: dict[str, int]) -> str:
 
 def markdown(cells: list[dict], commits: list[str] | None = None, pending: int = 0,
              durations: list[dict] | None = None, pairs: list[dict] | None = None,
-             versions: dict[str, int] | None = None, settings: str | None = None) -> str:
+             versions: dict[str, int] | None = None, settings: str | None = None,
+             notes: list[str] | None = None) -> str:
+    """nav.md. `notes`: lines said under the table's provenance, e.g. how many stored lines could not
+    be read or scored, or that the rows mix settings (ezreal.bench.nav)."""
     lines = ["| method | scenario | n | events | RSR % | RPL m | SR % | paper RSR / RPL / SR | time s | collisions |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for c in cells:
@@ -262,6 +348,7 @@ def markdown(cells: list[dict], commits: list[str] | None = None, pending: int =
         lines.append(versions_line(versions))
     if settings:
         lines.append(settings)
+    lines += notes or []
     if pending:
         lines.append(f"**Interim figures: {pending} planned episodes are not run yet.**")
     lines += ["", "First per scenario (a * marks a leader whose interval excludes the runner-up):", "",
@@ -276,6 +363,11 @@ def markdown(cells: list[dict], commits: list[str] | None = None, pending: int =
             v = lead["value"] * (100 if pct else 1)
             parts.append(f"{', '.join(lead['methods'])} ({v:.1f}){' *' if lead['clear'] else ''}")
         lines.append(f"| {row['scenario']} | {' | '.join(parts)} |")
+    unequal = [f"{row['scenario']} ({', '.join(f'{m} {n}' for m, n in row['episodes'].items())})"
+               for row in leaders(cells) if len(set(row["episodes"].values())) > 1]
+    if unequal:
+        lines += ["", "**Ranked over unequal episode sets: " + "; ".join(unequal)
+                  + "; the paired comparison compares the same episodes.**"]
     lines += ["", "How episodes ended (seen through: invisibility events during which the planner stayed in "
               "PURSUE, i.e. perception kept reporting a target that was hidden):", "",
               "| method | scenario | " + " | ".join(OUTCOMES) + " | seen through |",
@@ -307,6 +399,10 @@ def markdown(cells: list[dict], commits: list[str] | None = None, pending: int =
                          f"{p['method_only']} | {p['neither']} | {pval} | "
                          f"{_episode_list(p['reference_only_episodes'], p['reference_only'])} | "
                          f"{_episode_list(p['method_only_episodes'], p['method_only'])} |")
+        unpaired = [f"{p['method']} {p['other_settings']}" for p in pairs if p.get("other_settings")]
+        if unpaired:
+            lines += ["", "**Not paired: episodes the two methods ran under different settings ("
+                      + ", ".join(unpaired) + ").**"]
     return "\n".join(lines) + "\n"
 
 
@@ -332,10 +428,10 @@ def _recovery_table(cells: list[dict]) -> list[str]:
 def write_outputs(cells: list[dict], out: Path, commits: list[str] | None = None, pending: int = 0,
                   durations: list[dict] | None = None, figures: dict | None = None,
                   pairs: list[dict] | None = None, versions: dict[str, int] | None = None,
-                  settings: str | None = None) -> None:
+                  settings: str | None = None, notes: list[str] | None = None) -> None:
     """OUT/nav.md, nav.csv and (with figures) nav.json: the numbers, before any picture (plot)."""
     out.mkdir(parents=True, exist_ok=True)
-    (out / "nav.md").write_text(markdown(cells, commits, pending, durations, pairs, versions, settings))
+    (out / "nav.md").write_text(markdown(cells, commits, pending, durations, pairs, versions, settings, notes))
     with open(out / "nav.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["method", "scenario", "episodes", "events", "rsr", "rsr_lo", "rsr_hi", "rpl_m", "rpl_lo",
