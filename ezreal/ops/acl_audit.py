@@ -35,6 +35,10 @@ _UNMATCHED = re.compile(r"(?P<zid>[0-9a-f]+) did not match any configured ACL su
 # Handshake failures are WARNs of the listener's accept task (thread acc-N).
 _TLS_REFUSED = re.compile(r"WARN acc-\S+ .*zenoh_link_tls\S*: (?P<reason>.+?)(?:\. Hint: .*)?$")
 _MAX_TRACKED = 10_000  # subjects/keys remembered for rate limiting; cleared beyond (long-running router)
+# Found in review: the rate limit was per (subject, action, key), so one misbehaving (or hostile)
+# certificate putting on ever new keys (ezreal/scout/x1, x2, ...) wrote one WARNING per message,
+# unbounded. Each subject now gets at most this many DENIED lines per period; the rest are counted.
+_PER_SUBJECT = 20
 _THREAD = re.compile(r"ThreadId\((\d+)\)")
 _BATCH = 10  # decisions zenoh precomputes per flow when it caches a declared key expression
 _installed = False
@@ -56,7 +60,18 @@ class DenialFilter:
         self._suppressed: dict[tuple[str, str, str], int] = {}
         self._subjects: dict[str, str] = {}
         self._caching: dict[str, tuple[str, int]] = {}  # thread -> (key being cached, decisions left)
+        self._budget: dict[str, tuple[float, int, int]] = {}  # subject -> (period start, lines, withheld)
         self.denials = 0
+
+    def _remember(self, zid: str, subject: str) -> None:
+        """Map a session id to its subject, bounded.
+
+        Found in review: the "matches no ACL subject" branch added an entry per session without the
+        size check of the decision branch, so a client reconnecting in a loop (new zid each time)
+        grew the router's memory without limit."""
+        if len(self._subjects) > _MAX_TRACKED:
+            self._subjects.clear()
+        self._subjects[zid] = subject
 
     def line(self, raw: str) -> str | None:
         """The line to write for one zenoh log line, or None to drop it."""
@@ -68,7 +83,7 @@ class DenialFilter:
                 return f"{time.strftime('%H:%M:%S')} W ezreal.acl: TLS connection refused: {m['reason']}\n"
             return text + "\n"
         if m := _UNMATCHED.search(text):
-            self._subjects[m["zid"]] = f"{m['zid']} (certificate matching no ACL subject)"
+            self._remember(m["zid"], f"{m['zid']} (certificate matching no ACL subject)")
             return (f"{time.strftime('%H:%M:%S')} W ezreal.acl: session {m['zid']} matches no ACL subject "
                     "(unknown certificate name): everything it sends is refused, mostly without a log line\n")
         thread = (_THREAD.search(text) or [None, ""])[1]
@@ -76,9 +91,7 @@ class DenialFilter:
             self._caching[thread] = (m["key"], _BATCH)
             return None
         if m := _DECISION.search(text):
-            if len(self._subjects) > _MAX_TRACKED:
-                self._subjects.clear()
-            self._subjects[m["zid"]] = _subject(m["subject"])
+            self._remember(m["zid"], _subject(m["subject"]))
             batch = self._caching.get(thread)
             if batch and batch[0] == m["key"]:
                 if batch[1] > 1:
@@ -101,12 +114,26 @@ class DenialFilter:
         if len(self._last) > _MAX_TRACKED:
             self._last.clear()
             self._suppressed.clear()
+        if len(self._budget) > _MAX_TRACKED:
+            self._budget.clear()
         if now - self._last.get(k, -1e18) < self.period_s:
             self._suppressed[k] = self._suppressed.get(k, 0) + 1
             return None
+        start, lines, withheld = self._budget.get(subject, (now, 0, 0))
+        if now - start >= self.period_s:
+            start, lines = now, 0
+        if lines >= _PER_SUBJECT:
+            self._budget[subject] = (start, lines, withheld + 1)
+            if withheld == 0:
+                return (f"{time.strftime('%H:%M:%S')} W ezreal.acl: {subject}: over {_PER_SUBJECT} refused keys in "
+                        f"{self.period_s:g} s; further refusals are counted, not logged\n")
+            return None
+        self._budget[subject] = (start, lines + 1, 0)
         n = self._suppressed.pop(k, 0)
         self._last[k] = now
         more = f" (+{n} more since last report)" if n else ""
+        if withheld:
+            more += f" (+{withheld} refusals on other keys not logged)"
         return f"{time.strftime('%H:%M:%S')} W ezreal.acl: DENIED {action} on {key} from {subject}{more}\n"
 
 

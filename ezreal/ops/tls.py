@@ -13,7 +13,10 @@ only connects, and one function serves both without knowing the session mode.
 from __future__ import annotations
 
 import argparse
+import datetime as dt
+import logging
 import os
+import re
 from pathlib import Path
 from typing import Any
 
@@ -22,10 +25,20 @@ from shared.config import ConfigError
 TLS_KEY = "transport/link/tls"
 ENV_DIR = "EZREAL_TLS_DIR"
 ENV_IDENTITY = "EZREAL_TLS_IDENTITY"
+# Same rule as `ezreal certs generate` (ezreal/commands/certs.py): one ASCII word, not the CA's stem.
+_IDENTITY = re.compile(r"[A-Za-z0-9_-]{1,64}")
+EXPIRY_WARNING_DAYS = 30
+log = logging.getLogger("ezreal.tls")
 
 
 def cert_files(cert_dir: str | Path, identity: str) -> dict[str, Path]:
-    """Paths of the CA and of `identity`'s pair; ConfigError naming what is missing and how to make it."""
+    """Paths of the CA and of `identity`'s pair; ConfigError naming what is missing and how to make it.
+
+    Found in review: the identity went into the file name unchecked, so `--tls-identity ../other/planner`
+    presented a certificate from outside --tls-dir and `--tls-identity ca` the CA's own pair."""
+    if not isinstance(identity, str) or not _IDENTITY.fullmatch(identity) or identity == "ca":
+        raise ConfigError(f"--tls-identity {identity!r}: must be 1 to 64 ASCII letters, digits, '_' or '-' "
+                          "(and not 'ca')")
     d = Path(cert_dir).expanduser().resolve()
     files = {"ca": d / "ca.pem", "cert": d / f"{identity}.pem", "key": d / f"{identity}.key"}
     missing = [str(p) for p in files.values() if not p.is_file()]
@@ -43,6 +56,7 @@ def tls_settings(cert_dir: str | Path, identity: str, *, verify_name: bool = Tru
     robot's router.
     """
     f = cert_files(cert_dir, identity)
+    check_certificates(f, identity)
     return {
         f"{TLS_KEY}/root_ca_certificate": str(f["ca"]),
         f"{TLS_KEY}/listen_certificate": str(f["cert"]),
@@ -52,6 +66,60 @@ def tls_settings(cert_dir: str | Path, identity: str, *, verify_name: bool = Tru
         f"{TLS_KEY}/enable_mtls": True,
         f"{TLS_KEY}/verify_name_on_connect": verify_name,
     }
+
+
+def check_certificates(files: dict[str, Path], identity: str, *, now: dt.datetime | None = None) -> None:
+    """ConfigError (one line, with the fix) unless `files` make a pair zenoh's mTLS will accept as `identity`.
+
+    Found in review: nothing was checked before zenoh got the paths. An expired certificate, a
+    pair copied under the wrong name (planner.pem holding CN=perception: the process silently got
+    perception's ACL rights), a certificate from another robot's CA next to this robot's ca.pem,
+    or a key that is not the certificate's, all surfaced only as an obscure TLS handshake error on
+    the far end (or as refusals in the router's log). Certificates close to expiry are warned about.
+    """
+    from cryptography import x509
+    from cryptography.exceptions import InvalidSignature
+    from cryptography.hazmat.primitives import serialization
+    from cryptography.x509.oid import NameOID
+
+    def load_cert(path: Path) -> Any:
+        try:
+            return x509.load_pem_x509_certificate(path.read_bytes())
+        except (OSError, ValueError) as exc:
+            raise ConfigError(f"TLS identity {identity!r}: {path} is not a readable PEM certificate ({exc})") from None
+
+    ca, cert = load_cert(files["ca"]), load_cert(files["cert"])
+    fix = f"reissue it with `ezreal certs generate --out {files['cert'].parent} --identities {identity} --force`"
+    cns = [a.value for a in cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)]
+    if cns != [identity]:
+        raise ConfigError(f"TLS identity {identity!r}: {files['cert']} is the certificate of "
+                          f"{', '.join(map(repr, cns)) or 'no common name'}, not {identity!r}: the router's ACL "
+                          "grants rights by that name; use the right file or --tls-identity")
+    try:
+        cert.verify_directly_issued_by(ca)
+    except (InvalidSignature, ValueError, TypeError) as exc:
+        raise ConfigError(f"TLS identity {identity!r}: {files['cert'].name} was not issued by the CA in "
+                          f"{files['ca']} (certificates of another robot or an older CA?): {fix}") from exc
+    try:
+        key = serialization.load_pem_private_key(files["key"].read_bytes(), password=None)
+    except (OSError, ValueError, TypeError) as exc:
+        raise ConfigError(f"TLS identity {identity!r}: cannot load {files['key']} ({exc})") from None
+    spki = serialization.Encoding.DER, serialization.PublicFormat.SubjectPublicKeyInfo
+    if key.public_key().public_bytes(*spki) != cert.public_key().public_bytes(*spki):
+        raise ConfigError(f"TLS identity {identity!r}: {files['key'].name} is not the key of {files['cert'].name}")
+    now = now or dt.datetime.now(dt.UTC)
+    for what, c, path in (("CA", ca, files["ca"]), ("certificate", cert, files["cert"])):
+        start, end = c.not_valid_before_utc, c.not_valid_after_utc
+        if now < start:
+            raise ConfigError(f"TLS identity {identity!r}: {what} {path} is not valid before {start:%Y-%m-%d %H:%M} "
+                              "UTC (is this host's clock right?)")
+        if now >= end:
+            raise ConfigError(f"TLS identity {identity!r}: {what} {path} expired on {end:%Y-%m-%d %H:%M} UTC: "
+                              + (fix if what == "certificate" else "issue a new CA with `ezreal certs generate "
+                                 "--new-ca --force` and copy the new certificates to every host"))
+        if end - now < dt.timedelta(days=EXPIRY_WARNING_DAYS):
+            log.warning("TLS identity %r: %s %s expires on %s UTC (in %d days)", identity, what, path,
+                        f"{end:%Y-%m-%d %H:%M}", (end - now).days)
 
 
 def apply(conf: Any, settings: dict[str, Any]) -> Any:
