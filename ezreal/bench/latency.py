@@ -19,7 +19,8 @@ the waiting one) never get an answer and are counted, not timed.
 own run (keyed "<encoder> +KEY=VALUE"), so a setting's effect is measured in one run of the benchmark.
 
 --json prints one object keyed by encoder: frames, total_ms and hops.<hop> each as p50/p99/max/mean
-(ms), counts, goal_p99_ms, meets_goal, and the settings.
+(ms), counts, goal_p99_ms, meets_goal, complete, frames_wanted, and the settings. meets_goal is true
+only for a complete run (--frames frames timed before --timeout) whose p99 is within the goal.
 """
 
 from __future__ import annotations
@@ -82,6 +83,10 @@ def _check_args(args: argparse.Namespace) -> None:
     names = [e.strip() for e in args.encoders.split(",") if e.strip()]
     if not names:
         raise ConfigError("--encoders: name at least one encoder")
+    if len(set(names)) != len(names):
+        # Found in review: "compact,compact" ran the stack twice and kept only the second run's figures
+        # under the one key, silently.
+        raise ConfigError(f"--encoders: an encoder is named twice in {args.encoders!r}")
     for name in names:
         check_name(name)
         if args.impl:
@@ -109,11 +114,13 @@ def run(args: argparse.Namespace) -> int:
           "hop means ms: to_perception / perception / memory / planner")
     for name, r in results.items():
         t, h = r["total_ms"], r["hops"]
-        print(f"{name:<22} {r['frames']:>6} {t['p50']:8.1f} {t['p99']:8.1f} {t['max']:8.1f} "
+        frames = f"{r['frames']}" if r.get("complete", True) else f"{r['frames']}?"
+        print(f"{name:<22} {frames:>6} {t['p50']:8.1f} {t['p99']:8.1f} {t['max']:8.1f} "
               f"{r['goal_p99_ms']:8.0f}{'' if r['meets_goal'] else '!'}   "
               + " / ".join(f"{h[k]['mean']:.1f}" for k in ("to_perception_ms", "perception_ms", "memory_ms",
                                                           "planner_ms")))
-    print(f"(camera {args.camera_hz:g} Hz; '!' = p99 above the goal of one perception period + 20 ms; "
+    print(f"(camera {args.camera_hz:g} Hz; '!' = p99 above the goal of one perception period + 20 ms, or a run "
+          f"that timed out before --frames {args.frames} frames were timed ('?' after its frames); "
           "skipped and superseded frames are in --json counts)")
     return 0
 
@@ -261,12 +268,22 @@ def measure(encoder: str, args: argparse.Namespace, overrides: list[str], log_di
     counts["frames_skipped_by_perception"] = (max(seqs) - min(seqs) + 1 - len(set(seqs))) if seqs else 0
     res = summarise(timed)
     goal_ms = 1000.0 / args.camera_hz + 20.0
+    complete = len(timed) >= args.frames
     res.update(encoder=encoder, impl=args.impl or "config", camera_hz=args.camera_hz, warmup=args.warmup,
-               counts=counts, goal_p99_ms=goal_ms, meets_goal=bool(res["frames"]) and res["total_ms"]["p99"] <= goal_ms,
-               complete=len(timed) >= args.frames, overrides=list(overrides),
+               counts=counts, goal_p99_ms=goal_ms, meets_goal=meets_goal(res, complete, goal_ms),
+               complete=complete, frames_wanted=args.frames, overrides=list(overrides),
                planner_control_rate_hz=_control_rate(args.config, overrides),
                perception_health=_short(health.get("perception")))
     return res
+
+
+def meets_goal(res: dict[str, Any], complete: bool, goal_ms: float) -> bool:
+    """Whether the p99 goal is met: on every one of the --frames timed frames, never on fewer.
+
+    Found in review: a stack that timed out after a handful of joined frames (a stalled perception, a
+    planner that stopped answering) reported meets_goal true whenever those few were fast, although
+    its p99 rested on a sliver of the run and the frames that never joined are the slow ones."""
+    return bool(complete and res["frames"]) and res["total_ms"]["p99"] <= goal_ms
 
 
 def _control_rate(config: str | None, overrides: list[str]) -> float:

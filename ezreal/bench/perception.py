@@ -15,6 +15,8 @@ download; built once into --hf-dir), and `hf-vit-b32-dense`: the same checkpoint
 dense` (one whole-frame pass, tiles pooled from patch tokens; encoders/dense.py), timed in the same
 run so that `dense_vs_tiles` (tile ms / dense ms) compares like with like. Speed does not depend on
 the weights. --hf-dir may name a real checkpoint (e.g. openai/clip-vit-base-patch32 saved locally).
+Every entry is timed after its own warm-up frames (WARMUP: 3 for compact and oracle, 1 for each hf
+entry), so no entry's figure carries the first forward's one-off cost.
 --json prints one object keyed by entry name, each with at least `frames_per_s` and
 `non_model_share` (0..1), plus `machine`: a one-thread fp32 GEMM rate measured at the start
 (GFLOP/s), so a run on a loaded machine shows as one.
@@ -180,9 +182,46 @@ def _hf_folder(args: argparse.Namespace, log: Any) -> Path:
     return folder
 
 
+# Warm-up frames per entry before timing. Found in review: the tile-path hf entry had none, so its
+# first timed frame carried the one-off costs (first forward's allocations and kernel selection, the
+# prompt's text encoding) and with the default --hf-frames 2 the median was the mean of a cold and a
+# warm frame, while hf-vit-b32-dense warmed up once: `dense_vs_tiles` did not compare like with like.
+WARMUP = {"compact": 3, "compact-nchw": 3, "oracle": 3, "hf-vit-b32": 1, "hf-vit-b32-dense": 1}
+MIN_SIDE = 32   # pixels: a frame smaller than this has no pyramid worth timing
+
+
+def check_args(args: argparse.Namespace) -> None:
+    """Reject arguments that make no sense with one line naming the flag (rc 2 via ezreal.cli).
+
+    Found in review: --frames 0 ended in statistics.StatisticsError, --threads 0 in torch's
+    RuntimeError and --width 0 in a ValueError from the camera model, each as a traceback."""
+    from ezreal.common import UsageError
+
+    if args.frames < 1:
+        raise UsageError(f"--frames: must be >= 1, got {args.frames}")
+    for flag, value in (("--hf-frames", args.hf_frames), ("--dense-frames", args.dense_frames)):
+        if value < 0:
+            raise UsageError(f"{flag}: must be >= 0 (0 skips the entry), got {value}")
+    if args.threads < 1:
+        raise UsageError(f"--threads: must be >= 1, got {args.threads}")
+    for flag, value in (("--width", args.width), ("--height", args.height)):
+        if value < MIN_SIDE:
+            raise UsageError(f"{flag}: must be >= {MIN_SIDE} pixels, got {value}")
+    wanted = [e.strip() for e in args.encoders.split(",") if e.strip()]
+    if not wanted:
+        raise UsageError("--encoders: name at least one entry")
+    unknown = [e for e in wanted if e not in WARMUP and e != GLIBC_DEFAULT]
+    if unknown:
+        raise UsageError(f"--encoders: unknown entry {unknown[0]!r} (known: {', '.join([*WARMUP, GLIBC_DEFAULT])})")
+    if len(set(wanted)) != len(wanted):
+        raise UsageError(f"--encoders: an entry is named twice in {args.encoders!r}")
+
+
 def run(args: argparse.Namespace) -> int:
     import cv2
     import torch
+
+    check_args(args)
 
     from services.perception.config import load
     from services.perception.encoders import make_encoder
@@ -211,18 +250,18 @@ def run(args: argparse.Namespace) -> int:
         if name in ("compact", "compact-nchw"):  # -nchw: the same weights in the layout used before
             enc = make_encoder("compact", pc)
             enc.set_channels_last(name == "compact")
-            size, frames, warm = enc.input_size, args.frames, 3
+            size, frames, warm = enc.input_size, args.frames, WARMUP[name]
         elif name == "oracle":
             enc = make_encoder("oracle", pc)
             aux = FrameAux(labels=labels, classes=["sky"] * 7 + ["water_tower"], target_kind="water_tower")
-            size, frames, warm = None, args.frames, 3
+            size, frames, warm = None, args.frames, WARMUP[name]
         elif name == "hf-vit-b32":
             if args.hf_frames <= 0:
                 continue
             from services.perception.encoders.hf import HFEncoder
 
             enc = HFEncoder(str(_hf_folder(args, log)), device=device, precision=precision)
-            size, frames, warm = enc.image_size, args.hf_frames, 0
+            size, frames, warm = enc.image_size, args.hf_frames, WARMUP[name]
         elif name == "hf-vit-b32-dense":
             if args.dense_frames <= 0:
                 continue
@@ -231,7 +270,7 @@ def run(args: argparse.Namespace) -> int:
             impl = "dense"
             enc = DenseHFEncoder(str(_hf_folder(args, log)), scale=pc.dense.scale, last_block=pc.dense.last_block,
                                  device=device, precision=precision)
-            size, frames, warm = None, args.dense_frames, 1
+            size, frames, warm = None, args.dense_frames, WARMUP[name]
         else:
             raise SystemExit(f"unknown encoder entry {name!r}")
         kind = f"hf:{args.hf_dir}" if name.startswith("hf") else name.removesuffix("-nchw")

@@ -336,14 +336,36 @@ def cached_render(view: rev.View, sim_cfg: Any, settings: dict[str, Any]) -> Ren
                       "max_redraws": settings["max_redraws"]}, sort_keys=True, default=str)
     path = Path(folder) / f"{hashlib.sha1(key.encode()).hexdigest()[:24]}.pkl.z"
     if path.is_file():
-        r = pickle.loads(zlib.decompress(path.read_bytes()))
-        r.render_s = 0.0
-        return r
+        r = _load_cached(path)
+        if r is not None:
+            r.render_s = 0.0
+            return r
     r = render_view(*args)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(f".tmp{id(r)}")
     tmp.write_bytes(zlib.compress(pickle.dumps(r, protocol=pickle.HIGHEST_PROTOCOL), 3))
     tmp.replace(path)
+    return r
+
+
+def _load_cached(path: Path) -> Rendered | None:
+    """A cached view, or None (the caller renders it afresh and overwrites the entry) when the file
+    is unreadable or does not hold a well-formed Rendered.
+
+    Found in review: a truncated or corrupt entry (a run killed mid-write by another tool, a full
+    disk) ended the whole benchmark with zlib.error, and a pickle of another shape would have been
+    scored as if it were the view."""
+    try:
+        r = pickle.loads(zlib.decompress(path.read_bytes()))
+    except Exception as exc:  # zlib.error, UnpicklingError, EOFError, AttributeError, ...: not a view
+        print(f"bench range: re-rendering the unreadable cached view {path.name} ({type(exc).__name__})",
+              file=sys.stderr)
+        return None
+    ok = (isinstance(r, Rendered) and isinstance(r.rgb, np.ndarray) and r.rgb.ndim == 3 and r.rgb.shape[2] == 3
+          and isinstance(r.labels, np.ndarray) and r.labels.shape == r.rgb.shape[:2])
+    if not ok:
+        print(f"bench range: re-rendering the malformed cached view {path.name}", file=sys.stderr)
+        return None
     return r
 
 
@@ -503,9 +525,13 @@ def cost_summary(timings: Sequence[dict[str, Any]], encoders: Sequence[str], n_v
     """Render cost and, per encoder, the full pipeline's frame rate and the cost of all variants."""
     out: dict[str, Any] = {}
     if timings:
-        r = [t["render_s"] for t in timings]
-        out["render_s_per_view"] = statistics.mean(r)
-        out["render_views_per_s"] = len(r) / sum(r) if sum(r) > 0 else None
+        # Found in review: a view served from --render-cache carries render_s 0 (cached_render), and
+        # those zeros were averaged in: with half the views cached the render cost read half of what
+        # a render costs and the rate twice. The render figures are over the views rendered here.
+        r = [t["render_s"] for t in timings if t["render_s"] > 0]
+        out["render_s_per_view"] = statistics.mean(r) if r else None
+        out["render_views_per_s"] = len(r) / sum(r) if r else None
+        out["cached_views"] = len(timings) - len(r)
         out["redraws"] = sum(t["redraws"] for t in timings)
     for e in encoders:
         full = [t["encoders"][e]["full_ms"] for t in timings if e in t["encoders"]]
@@ -585,7 +611,10 @@ def markdown(cells: Sequence[dict[str, Any]], rows: Sequence[dict[str, Any]], en
     out += ["", "Detection rate % (visible or partial) / mean error over detected views (deg):", "",
             f"| encoder | variant | {dh} |", "|---" * (len(distances) + 2) + "|"]
     out += _variant_rows(cells, encoders, variants, distances,
-                         lambda c: f"{_pct(c['detection_rate'][0])} / {_f(c['error_detected_deg'])}")
+                         # Found in review: a cell with target-absent views only (no target view at
+                         # that distance) has no detection rate and crashed the report in _pct(None).
+                         lambda c: "–" if c["detection_rate"][0] is None
+                         else f"{_pct(c['detection_rate'][0])} / {_f(c['error_detected_deg'])}")
     if any(c.get("n_negative") for c in cells):
         out += ["", "False detections % on target-absent views (the same prompt; detected = visible or partial), "
                 "and the number of such views per cell; by kind of view for the full method below:", "",
@@ -645,8 +674,10 @@ def markdown(cells: Sequence[dict[str, Any]], rows: Sequence[dict[str, Any]], en
             + "; ".join(f"{e} {[tuple(round(v, 4) for v in t) for t in th]}"
                         for e, th in meta.get("thresholds", {}).items())]
     cost = meta["cost"]
+    render_ms = None if cost.get("render_s_per_view") is None else cost["render_s_per_view"] * 1e3
     out += ["", "Cost (this machine): render "
-            f"{_f(cost.get('render_s_per_view', 0) * 1e3, 0)} ms/view (incl. world generation), "
+            f"{_f(render_ms, 0)} ms/view (incl. world generation; over the views rendered in this run, "
+            f"{cost.get('cached_views', 0)} more from --render-cache), "
             f"{cost.get('redraws', 0)} redraws of mostly hidden targets."]
     for enc in encoders:
         c = cost.get(enc)
@@ -861,6 +892,44 @@ def planned_views(cam: Any, targets: Sequence[str], distances: Sequence[float], 
     return out + rev.plan_negatives(out, sorted(TARGET_KINDS), negative_roles)
 
 
+def _twice(items: Sequence[Any]) -> Any:
+    """The first item named more than once, or None."""
+    seen: set[Any] = set()
+    for x in items:
+        if x in seen:
+            return x
+        seen.add(x)
+    return None
+
+
+def check_args(args: argparse.Namespace, targets: Sequence[str], distances: Sequence[float],
+               encoders: Sequence[str], variants: Sequence[str]) -> str | None:
+    """The one line naming the flag of the first argument that makes no sense, or None.
+
+    Found in review: --distances -10 or nan got as far as the world generator and failed there with
+    a message that named neither the flag nor the distance given ("distance -5.0 m" after the
+    footprint radius was added); --distances 50,50 (or a target kind named twice) planned every view
+    of that cell twice with the same bearings and prompts and reported n doubled, so the intervals
+    were computed on twice the views there were; --max-redraws -1 failed on the first view as "no
+    usable world in 0 draws"; --jobs 0 and --threads 0 ran as 1 while the reported command said 0.
+    """
+    for d in distances:
+        if not math.isfinite(d) or d <= 0:
+            return f"--distances: every distance must be a finite number > 0 m, got {d:g}"
+    if (d := _twice([round(x, 3) for x in distances])) is not None:   # plan_views keys worlds on :.3f
+        return f"--distances: {d:g} m is named twice (each view would be counted twice)"
+    for flag, items in (("--targets", targets), ("--encoders", encoders), ("--variants", variants)):
+        if (x := _twice(items)) is not None:
+            return f"{flag}: {x!r} is named twice"
+    if args.max_redraws < 0:
+        return f"--max-redraws: must be >= 0, got {args.max_redraws}"
+    if args.jobs < 1:
+        return f"--jobs: must be >= 1, got {args.jobs}"
+    if args.threads < 1:
+        return f"--threads: must be >= 1, got {args.threads}"
+    return None
+
+
 def _run(args: argparse.Namespace) -> int:
     import os
 
@@ -891,6 +960,10 @@ def _run(args: argparse.Namespace) -> int:
             return 2
     if args.views < 1 or not distances or not encoders or not variants:
         err("need --views >= 1 and at least one distance, encoder and variant")
+        return 2
+    problem = check_args(args, targets, distances, encoders, variants)
+    if problem:
+        err(problem)
         return 2
     settings = _settings(args, encoders, variants)
     try:
