@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from collections.abc import Callable
 
 MAX_SECONDS = 1e6
 
@@ -88,3 +89,18 @@ def hertz_or_zero(value: str) -> float:
     if 1.0 / x > MAX_SECONDS:
         raise argparse.ArgumentTypeError(f"{value!r} Hz: a period over {MAX_SECONDS:g} seconds")
     return x
+
+
+def integer_at_least(low: int) -> Callable[[str], int]:
+    """An argparse type: an integer >= low (a count of seeds, jobs or repeats; a first seed)."""
+    def parse(value: str) -> int:
+        try:
+            n = int(value)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{value!r} is not an integer") from None
+        if n < low:
+            raise argparse.ArgumentTypeError(f"{value!r} must be at least {low}")
+        return n
+
+    parse.__name__ = f"integer >= {low}"  # what argparse calls the type in its messages
+    return parse

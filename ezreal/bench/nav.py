@@ -27,12 +27,11 @@ import sys
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 
 from ezreal import progress
-from ezreal.argtypes import seconds
+from ezreal.argtypes import integer_at_least, seconds
 from ezreal.common import add_config_arguments
 from ezreal.eval.determinism import compare_runs, describe
 from ezreal.eval.episode import SCORING_VERSION, EpisodeLog, log_from_files, rescored
@@ -65,24 +64,6 @@ SCENARIOS = ("short", "long", "mixed")
 KNOWN_SCENARIOS = ("open", *SCENARIOS)
 
 
-def _count_at_least(low: int) -> Callable[[str], int]:
-    """An argparse type: an integer >= low. Found in review: --seeds 0 (or -3) planned no episode
-    and wrote an empty table with exit 0, --jobs 0 silently ran one job, a negative --seed-start
-    reached the simulator's RNG, and --repeat 0 was refused only after --rescore had rewritten the
-    stored rows; argparse's error now names the flag before anything runs."""
-    def parse(value: str) -> int:
-        try:
-            n = int(value)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{value!r} is not an integer") from None
-        if n < low:
-            raise argparse.ArgumentTypeError(f"{value!r} must be at least {low}")
-        return n
-
-    parse.__name__ = f"integer >= {low}"  # what argparse calls the type in its messages
-    return parse
-
-
 def _names(flag: str, value: str, known: tuple[str, ...] | dict) -> list[str]:
     """A comma list of known names, each once. Found in review: --methods full,full planned every
     episode twice (two runs at once in one folder) and printed duplicate rows; --scenarios shrot
@@ -104,9 +85,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenarios", default=",".join(SCENARIOS), help="comma list (default %(default)s)")
     p.add_argument("--methods", default=",".join(METHODS), help=f"comma list of {', '.join(METHODS)}")
-    p.add_argument("--seeds", type=_count_at_least(1), default=20, help="seeds per cell, K (default %(default)s)")
-    p.add_argument("--seed-start", type=_count_at_least(0), default=1, help="first seed (default %(default)s)")
-    p.add_argument("--jobs", type=_count_at_least(1), default=2, help="episodes in parallel (default %(default)s)")
+    # Found in review: --seeds 0 (or -3) planned no episode and wrote an empty table with exit 0,
+    # --jobs 0 silently ran one job, a negative --seed-start reached the simulator's RNG, and
+    # --repeat 0 was refused only after --rescore had rewritten the stored rows.
+    p.add_argument("--seeds", type=integer_at_least(1), default=20, help="seeds per cell, K (default %(default)s)")
+    p.add_argument("--seed-start", type=integer_at_least(0), default=1, help="first seed (default %(default)s)")
+    p.add_argument("--jobs", type=integer_at_least(1), default=2, help="episodes in parallel (default %(default)s)")
     p.add_argument("--encoder", default="compact", help="perception encoder (default %(default)s)")
     p.add_argument("--max-sim-time", type=seconds, default=180.0,
                    help="episode budget in sim seconds (default %(default)s; the straight approach is 60-80 s)")
@@ -125,7 +109,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="re-derive the stored rows' events, RSR and RPL from their episodes' result.json "
                         "under today's scoring rules (ezreal.eval.episode.SCORING_VERSION), run no episode, "
                         "and write the tables (rows scored before the rules carry no scoring_version)")
-    p.add_argument("--repeat", type=_count_at_least(1), default=1, metavar="N",
+    p.add_argument("--repeat", type=integer_at_least(1), default=1, metavar="N",
                    help="run every episode N times in all and report whether the runs agree bit for bit "
                         "(lockstep determinism; the extra runs are not part of the table; default 1)")
     add_config_arguments(p)  # e.g. the long-occlusion study: --set sim.scenario.long_range_s=[10.5,16]

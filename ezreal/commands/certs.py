@@ -34,6 +34,8 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from ezreal.ops.tls import IDENTITY_PATTERN, RESERVED_IDENTITIES
+
 IDENTITIES = ("router", "planner", "base_driver", "camera", "perception", "memory", "tools", "ros2_bridge", "ros2")
 # Issued only when asked for (`--identities ... ros2_teleop`): the bridge certificate that may drive.
 OPTIONAL_IDENTITIES = ("ros2_teleop",)
@@ -42,10 +44,6 @@ CA_NAME = "ezreal-ca"
 # Found in review: --days 100000000 crashed with an OverflowError traceback. Ten years is far beyond
 # any sensible rotation period and far below the datetime limit.
 MAX_DAYS = 3650
-# Identity = certificate CN = ACL subject = file stem: one ASCII key-chunk-like word, at most the
-# 64 characters X.509 allows in a CN. "ca" is the CA's own file stem (ca.pem/ca.key).
-_IDENTITY = re.compile(r"[A-Za-z0-9_-]{1,64}")
-RESERVED_IDENTITIES = ("ca",)
 _DNS_LABEL = re.compile(r"(?!-)[A-Za-z0-9-]{1,63}(?<!-)")
 
 
@@ -96,7 +94,7 @@ def check_identity(name: str) -> str:
     Found in review: the old check used str.isalnum(), which accepts non-ASCII letters and digits
     ('²', 'é'), and nothing refused 'ca', whose files are the CA's own (`--identities ca --force`
     replaced ca.pem/ca.key with a leaf and broke every certificate)."""
-    if not isinstance(name, str) or not _IDENTITY.fullmatch(name):
+    if not isinstance(name, str) or not IDENTITY_PATTERN.fullmatch(name):
         raise ValueError(f"--identities {name!r}: must be 1 to 64 ASCII letters, digits, '_' or '-'")
     if name in RESERVED_IDENTITIES:
         raise ValueError(f"--identities {name!r}: reserved for the CA's own files ({name}.pem, {name}.key)")

@@ -25,8 +25,11 @@ from shared.config import ConfigError
 TLS_KEY = "transport/link/tls"
 ENV_DIR = "EZREAL_TLS_DIR"
 ENV_IDENTITY = "EZREAL_TLS_IDENTITY"
-# Same rule as `ezreal certs generate` (ezreal/commands/certs.py): one ASCII word, not the CA's stem.
-_IDENTITY = re.compile(r"[A-Za-z0-9_-]{1,64}")
+# Identity = certificate CN = ACL subject = file stem: one ASCII key-chunk-like word, at most the
+# 64 characters X.509 allows in a CN; "ca" is the CA's own file stem (ca.pem/ca.key). The one rule
+# for both `ezreal certs generate` (which issues) and cert_files (which loads).
+IDENTITY_PATTERN = re.compile(r"[A-Za-z0-9_-]{1,64}")
+RESERVED_IDENTITIES = ("ca",)
 EXPIRY_WARNING_DAYS = 30
 log = logging.getLogger("ezreal.tls")
 
@@ -36,7 +39,7 @@ def cert_files(cert_dir: str | Path, identity: str) -> dict[str, Path]:
 
     Found in review: the identity went into the file name unchecked, so `--tls-identity ../other/planner`
     presented a certificate from outside --tls-dir and `--tls-identity ca` the CA's own pair."""
-    if not isinstance(identity, str) or not _IDENTITY.fullmatch(identity) or identity == "ca":
+    if not isinstance(identity, str) or not IDENTITY_PATTERN.fullmatch(identity) or identity in RESERVED_IDENTITIES:
         raise ConfigError(f"--tls-identity {identity!r}: must be 1 to 64 ASCII letters, digits, '_' or '-' "
                           "(and not 'ca')")
     d = Path(cert_dir).expanduser().resolve()
